@@ -1,0 +1,1 @@
+"""Solvers and controllers that know nothing about neural networks."""

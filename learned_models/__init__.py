@@ -1,0 +1,1 @@
+"""Learned dynamics models: the ac-RKN (forward + inverse), baselines, data, training, evaluation."""

@@ -1,0 +1,1 @@
+"""Shipped pretrained checkpoints (one .pt and one model card .md per model)."""

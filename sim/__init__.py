@@ -1,0 +1,1 @@
+"""MuJoCo robots, references, data collection and the closed-loop runner."""
