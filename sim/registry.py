@@ -1,0 +1,82 @@
+"""The one registry of robots and ``make_robot``."""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from typing import Any
+
+from sim.errors import OverrideError, UnknownRobotError
+from sim.robots.base import MujocoRobot
+from sim.robots.hydraulic import HydraulicConfig, make_hydraulic
+from sim.robots.pam import PamConfig, make_pam
+from sim.robots.panda import PandaConfig, make_panda
+
+#: name -> (config dataclass, builder)
+ROBOTS: dict[str, tuple[type, Callable[[Any], MujocoRobot]]] = {
+    "panda": (PandaConfig, make_panda),
+    "pam": (PamConfig, make_pam),
+    "hydraulic": (HydraulicConfig, make_hydraulic),
+}
+
+_NON_NEGATIVE = ("payload_kg", "friction_scale", "stiffness_scale")
+
+
+def robot_config(name: str, **overrides: Any) -> Any:
+    """The frozen config of robot ``name`` with ``overrides`` applied (validated)."""
+    if name not in ROBOTS:
+        raise UnknownRobotError(f"unknown robot {name!r}; known robots: {sorted(ROBOTS)}")
+    cls = ROBOTS[name][0]
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = sorted(set(overrides) - set(fields))
+    if unknown:
+        raise OverrideError(f"unknown override(s) {unknown} for robot {name!r}; "
+                            f"known overrides: {sorted(fields)}")
+    clean = {k: _coerce(k, v, getattr(cls(), k)) for k, v in overrides.items()}
+    cfg = cls(**clean)
+    _check(name, cfg)
+    return cfg
+
+
+def _coerce(key: str, value: Any, default: Any) -> Any:
+    if isinstance(default, tuple):
+        try:
+            out = tuple(float(v) for v in value)
+        except TypeError as exc:
+            raise OverrideError(f"override {key!r} expects a sequence of {len(default)} "
+                                f"numbers, got {value!r}") from exc
+        if len(out) != len(default):
+            raise OverrideError(f"override {key!r} expects {len(default)} numbers, "
+                                f"got {len(out)}")
+        return out
+    if isinstance(default, str):
+        return str(value)
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise OverrideError(f"override {key!r} expects a number, got {value!r}")
+    return float(value)
+
+
+def _check(name: str, cfg: Any) -> None:
+    for key in _NON_NEGATIVE:
+        if getattr(cfg, key) < 0:
+            raise OverrideError(f"{name}: {key} must be >= 0, got {getattr(cfg, key)}")
+    n = cfg.dt / cfg.timestep
+    if not (0.001 - 1e-12 <= cfg.dt <= 0.02 + 1e-12) or abs(n - round(n)) > 1e-9 or n < 1:
+        raise OverrideError(f"{name}: dt must be a multiple of the physics step {cfg.timestep} s "
+                            f"between 0.001 and 0.02 s, got {cfg.dt}")
+
+
+def make_robot(name: str, **overrides: Any) -> MujocoRobot:
+    """Build a simulated robot.
+
+    Args:
+        name: one of ``ROBOTS`` ("panda", "pam", "hydraulic").
+        **overrides: fields of the robot's config, e.g. ``payload_kg`` (kg at the tool),
+            ``friction_scale``, ``stiffness_scale``, ``dt`` (control period, s).
+
+    Raises:
+        UnknownRobotError: ``name`` is not registered (the message lists the known ones).
+        OverrideError: an unknown override (the message lists the known ones) or a bad value.
+    """
+    cfg = robot_config(name, **overrides)
+    return ROBOTS[name][1](cfg)

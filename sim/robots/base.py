@@ -1,0 +1,295 @@
+"""The generic MuJoCo plant shared by every robot: stepping, state, limits and oracle Jacobians.
+
+A robot module builds two MJCF models (the true plant and the nominal rigid-body model) and a
+:class:`RobotSpec`; :class:`MujocoRobot` turns them into the plant of the contract in
+``docs/design.md``. The physics state is ``x = [qpos (nq), qvel (nv), act (na)]`` (every joint
+is a hinge, so ``nq == nv`` and the tangent space of ``mjd_transitionFD`` is ``x`` itself). Link
+joint positions are sums of hinge angles (motor angle + deflection), so the observation is
+linear in ``x``: ``obs = C x``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import mujoco
+import numpy as np
+
+from sim.errors import ActionError, SimulationError
+from sim.nominal import NominalModel
+
+_UNSTABLE = (mujoco.mjtWarning.mjWARN_BADQACC, mujoco.mjtWarning.mjWARN_BADQVEL,
+             mujoco.mjtWarning.mjWARN_BADQPOS)
+
+
+@dataclass(frozen=True)
+class RobotSpec:
+    """Static description of a robot, everything except the MuJoCo models.
+
+    Attributes:
+        name: registry name.
+        dt: control period (s).
+        home: reset pose (rad), (n_joints,).
+        joint_low, joint_high: joint limits (rad), (n_joints,).
+        velocity_limit: joint speed limits (rad/s).
+        acceleration_limit: stated acceleration limits for references (rad/s^2).
+        jerk_limit: stated jerk limits for references (rad/s^3).
+        pd_kp, pd_kd: stated PD gains (Nm/rad, Nm s/rad).
+        action_low, action_high: actuator command limits, (d_a,).
+        action_names: one name per command.
+        link_qpos: per joint, the qpos indices whose sum is the link angle.
+        motor_dofs: per joint, the dof index where the actuator torque acts.
+        parameters: every physical parameter (JSON-serialisable), for metadata.
+        init_noise: std of the random perturbation of the reset pose (rad).
+    """
+
+    name: str
+    dt: float
+    home: np.ndarray
+    joint_low: np.ndarray
+    joint_high: np.ndarray
+    velocity_limit: np.ndarray
+    acceleration_limit: np.ndarray
+    jerk_limit: np.ndarray
+    pd_kp: np.ndarray
+    pd_kd: np.ndarray
+    action_low: np.ndarray
+    action_high: np.ndarray
+    action_names: tuple[str, ...]
+    link_qpos: tuple[tuple[int, ...], ...]
+    motor_dofs: tuple[int, ...]
+    parameters: dict[str, Any] = field(default_factory=dict)
+    init_noise: float = 0.01
+
+
+class MujocoRobot:
+    """A simulated robot (the plant). See ``docs/design.md``, "The robot (plant) contract".
+
+    Subclasses provide the static actuator map (:meth:`action_to_torque`,
+    :meth:`torque_to_action`) and optionally a command pre-map (:meth:`_command_to_ctrl`, e.g. a
+    deadzone) that sits between the action and MuJoCo's ``ctrl``.
+    """
+
+    ee_site: str | None = None
+
+    def __init__(self, spec: RobotSpec, model: mujoco.MjModel, nominal_model: mujoco.MjModel):
+        self.spec = spec
+        self.name = spec.name
+        self.model = model
+        self.data = mujoco.MjData(model)
+        self._scratch = mujoco.MjData(model)
+        self.dt = float(spec.dt)
+        self.n_substeps = int(round(self.dt / model.opt.timestep))
+        self.n_joints = len(spec.link_qpos)
+        self.obs_dim = 2 * self.n_joints
+        self.act_dim = int(model.nu)
+        self.position_slice = slice(0, self.n_joints)
+        self.velocity_slice = slice(self.n_joints, 2 * self.n_joints)
+        self.obs_names = tuple(f"q{i + 1}" for i in range(self.n_joints)) + tuple(
+            f"qd{i + 1}" for i in range(self.n_joints))
+        self.action_names = spec.action_names
+        for key in ("action_low", "action_high", "joint_low", "joint_high", "velocity_limit",
+                    "acceleration_limit", "jerk_limit", "pd_kp", "pd_kd", "home"):
+            setattr(self, key, np.asarray(getattr(spec, key), dtype=np.float64).copy())
+        self._S = np.zeros((self.n_joints, model.nq))
+        for j, idx in enumerate(spec.link_qpos):
+            self._S[j, list(idx)] = 1.0
+        self._C = np.zeros((self.obs_dim, self.state_dim))
+        self._C[self.position_slice, : model.nq] = self._S
+        self._C[self.velocity_slice, model.nq : model.nq + model.nv] = self._S
+        self._motor = np.asarray(spec.motor_dofs, dtype=np.int64)
+        self._state_spec = mujoco.mjtState.mjSTATE_INTEGRATION
+        self.nominal = NominalModel(nominal_model, self.dt, self.action_to_torque,
+                                    self.torque_to_action, self.n_joints)
+        self.limit_hits = 0
+        self.last_torque = np.zeros(self.n_joints)
+        self.reset(0)
+
+    # ---------------------------------------------------------------- static actuator map
+    def action_to_torque(self, action: np.ndarray, obs: np.ndarray) -> np.ndarray:
+        """Idealised static map from a command to joint torques (Nm), no actuator dynamics."""
+        return np.asarray(action, dtype=np.float64).copy()
+
+    def torque_to_action(self, tau: np.ndarray, obs: np.ndarray) -> np.ndarray:
+        """Inverse of :meth:`action_to_torque`, clipped to the action limits."""
+        return np.clip(np.asarray(tau, dtype=np.float64), self.action_low, self.action_high)
+
+    def _command_to_ctrl(self, u: np.ndarray) -> np.ndarray:
+        """Map a (clipped) action to MuJoCo ctrl; identity unless the robot has a deadzone."""
+        return u
+
+    def _command_derivative(self, u: np.ndarray) -> np.ndarray:
+        """Diagonal of d ctrl / d action at ``u``."""
+        return np.ones_like(u)
+
+    # ---------------------------------------------------------------- plant API
+    @property
+    def state_dim(self) -> int:
+        """Dimension of the oracle state ``x = [qpos, qvel, act]``."""
+        return int(self.model.nq + self.model.nv + self.model.na)
+
+    def reset(self, seed: int | None = None, q0: np.ndarray | None = None) -> np.ndarray:
+        """Reset to rest at ``q0`` (default: the home pose plus seeded noise of ``init_noise``).
+
+        Args:
+            seed: seed of the reset-pose perturbation (ignored when ``q0`` is given).
+            q0: link joint positions (rad), (n_joints,); deflections and actuators start at 0.
+
+        Returns:
+            The observation ``[q, qd]``, (obs_dim,).
+        """
+        mujoco.mj_resetData(self.model, self.data)
+        if q0 is None:
+            rng = np.random.default_rng(seed)
+            q0 = self.home + self.spec.init_noise * rng.standard_normal(self.n_joints)
+            q0 = np.clip(q0, self.joint_low, self.joint_high)
+        q0 = np.asarray(q0, dtype=np.float64)
+        if q0.shape != (self.n_joints,) or not np.all(np.isfinite(q0)):
+            raise ActionError(f"q0 must be finite with shape ({self.n_joints},), got {q0!r}")
+        for j, idx in enumerate(self.spec.link_qpos):
+            self.data.qpos[idx[0]] = q0[j]
+        mujoco.mj_forward(self.model, self.data)
+        self.limit_hits = 0
+        self.last_torque = np.zeros(self.n_joints)
+        return self.observation()
+
+    def observation(self) -> np.ndarray:
+        """Link-side ``[q (n_joints), qd (n_joints)]`` (rad, rad/s)."""
+        return np.concatenate([self._S @ self.data.qpos, self._S @ self.data.qvel])
+
+    def link_acceleration(self) -> np.ndarray:
+        """Link-side joint accelerations (rad/s^2) from the last physics step."""
+        return self._S @ self.data.qacc
+
+    def check_action(self, action: np.ndarray) -> np.ndarray:
+        """Validate shape and finiteness; return a float64 copy (unclipped)."""
+        a = np.asarray(action, dtype=np.float64)
+        if a.shape != (self.act_dim,):
+            raise ActionError(f"{self.name}: action must have shape ({self.act_dim},), "
+                              f"got {a.shape}")
+        if not np.all(np.isfinite(a)):
+            raise ActionError(f"{self.name}: action must be finite, got {a}")
+        return a.copy()
+
+    def step(self, action: np.ndarray) -> np.ndarray:
+        """Apply ``action`` for one control period (zero-order hold) and return the observation.
+
+        Out-of-range components are clipped to ``[action_low, action_high]`` and counted in
+        ``limit_hits``. ``last_torque`` holds the mean applied joint torque over the period.
+
+        Raises:
+            ActionError: wrong shape or non-finite action.
+            SimulationError: the state became non-finite or MuJoCo flagged instability.
+        """
+        a = self.check_action(action)
+        clipped = np.clip(a, self.action_low, self.action_high)
+        self.limit_hits += int(np.count_nonzero(clipped != a))
+        self.data.ctrl[:] = self._command_to_ctrl(clipped)
+        torque = np.zeros(self.n_joints)
+        for _ in range(self.n_substeps):
+            mujoco.mj_step(self.model, self.data)
+            torque += self.data.qfrc_actuator[self._motor]
+        self.last_torque = torque / self.n_substeps
+        self._check_stable()
+        return self.observation()
+
+    def _check_stable(self) -> None:
+        d = self.data
+        bad = any(d.warning[w].number > 0 for w in _UNSTABLE)
+        if bad or not (np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qvel))):
+            state = np.concatenate([d.qpos, d.qvel, d.act])
+            raise SimulationError(f"{self.name}: simulation diverged at t={d.time:.4f} s "
+                                  f"(expected a finite, stable state), state={state}")
+
+    def get_state(self) -> np.ndarray:
+        """Full physics state (time, qpos, qvel, act, warm start, ...), exact round trip."""
+        size = mujoco.mj_stateSize(self.model, self._state_spec)
+        out = np.empty(size)
+        mujoco.mj_getState(self.model, self.data, out, self._state_spec)
+        return np.concatenate([out, [float(self.limit_hits)]])
+
+    def set_state(self, state: np.ndarray) -> None:
+        """Restore a state from :meth:`get_state`."""
+        state = np.asarray(state, dtype=np.float64)
+        size = mujoco.mj_stateSize(self.model, self._state_spec)
+        if state.shape != (size + 1,):
+            raise ActionError(f"{self.name}: state must have shape ({size + 1},), "
+                              f"got {state.shape}")
+        mujoco.mj_setState(self.model, self.data, state[:size], self._state_spec)
+        self.limit_hits = int(state[size])
+        mujoco.mj_forward(self.model, self.data)
+
+    def metadata(self) -> dict[str, Any]:
+        """The JSON metadata of the episode format (without ``seed``)."""
+        return {
+            "format": "acrkn-episodes", "version": 1, "robot": self.name, "dt": self.dt,
+            "obs_names": list(self.obs_names), "action_names": list(self.action_names),
+            "action_low": self.action_low.tolist(), "action_high": self.action_high.tolist(),
+            "joint_low": self.joint_low.tolist(), "joint_high": self.joint_high.tolist(),
+            "velocity_limit": self.velocity_limit.tolist(),
+            "parameters": dict(self.spec.parameters),
+        }
+
+    def ee_position(self, q: np.ndarray) -> np.ndarray | None:
+        """End-effector position (m) at link angles ``q`` (nominal kinematics), or None."""
+        if self.ee_site is None:
+            return None
+        return self.nominal.site_position(self.ee_site, q)
+
+    # ---------------------------------------------------------------- oracle hooks
+    def sim_state(self) -> np.ndarray:
+        """Oracle state ``x = [qpos, qvel, act]`` of the true plant, (state_dim,)."""
+        d = self.data
+        return np.concatenate([d.qpos, d.qvel, d.act])
+
+    def _load_scratch(self, x: np.ndarray, u: np.ndarray) -> mujoco.MjData:
+        m, d = self.model, self._scratch
+        x = np.asarray(x, dtype=np.float64)
+        if x.shape != (self.state_dim,):
+            raise ActionError(f"{self.name}: x must have shape ({self.state_dim},), got {x.shape}")
+        mujoco.mj_resetData(m, d)
+        d.qpos[:] = x[: m.nq]
+        d.qvel[:] = x[m.nq : m.nq + m.nv]
+        d.act[:] = x[m.nq + m.nv :]
+        d.ctrl[:] = self._command_to_ctrl(self.check_action(u))
+        return d
+
+    def step_sim_state(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """One control period of the true plant from oracle state ``x`` with action ``u``.
+
+        Stateless (uses a scratch ``MjData``); ``u`` is not clipped (the caller's bounds rule).
+        """
+        d = self._load_scratch(x, u)
+        mujoco.mj_step(self.model, d, nstep=self.n_substeps)
+        return np.concatenate([d.qpos, d.qvel, d.act])
+
+    def linearize(self, x: np.ndarray, u: np.ndarray, eps: float = 1e-6
+                  ) -> tuple[np.ndarray, np.ndarray]:
+        """Jacobians of :meth:`step_sim_state` over one control period.
+
+        Chains MuJoCo's per-physics-step ``mjd_transitionFD`` (centred) across the substeps:
+        ``A = A_n ... A_1``, ``B = sum_i A_n ... A_{i+1} B_i`` (the action is held).
+
+        Returns:
+            ``A`` (state_dim, state_dim) and ``B`` (state_dim, act_dim).
+        """
+        m = self.model
+        d = self._load_scratch(x, u)
+        n, nu = self.state_dim, m.nu
+        a_step, b_step = np.zeros((n, n)), np.zeros((n, nu))
+        a_tot, b_tot = np.eye(n), np.zeros((n, nu))
+        for _ in range(self.n_substeps):
+            mujoco.mjd_transitionFD(m, d, eps, True, a_step, b_step, None, None)
+            a_tot = a_step @ a_tot
+            b_tot = a_step @ b_tot + b_step
+            mujoco.mj_step(m, d)
+        return a_tot, b_tot * self._command_derivative(np.asarray(u, dtype=np.float64))
+
+    def state_to_obs(self, x: np.ndarray) -> np.ndarray:
+        """Observation of oracle state ``x``: ``C x``."""
+        return self._C @ np.asarray(x, dtype=np.float64)
+
+    def obs_jacobian(self) -> np.ndarray:
+        """``C`` with ``obs = C x``, (obs_dim, state_dim)."""
+        return self._C.copy()
