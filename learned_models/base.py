@@ -1,0 +1,158 @@
+"""What every sequence model shares: the output record, input checks, save and load.
+
+Every model maps ``(obs (B, T, d_o), act (B, T, d_a), valid (B, T))`` to predictions of the next
+observation at each step: output ``t`` predicts ``o_{t+1}``, from ``o_{<=t}`` (where valid) and
+``a_{<=t}``. All inputs and the returned ``pred_obs`` are in physical units; the model
+normalises internally with the statistics it carries as buffers.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+from typing import Any, ClassVar, NamedTuple
+
+import torch
+from torch import nn
+
+from learned_models.errors import CheckpointError, ShapeError
+from learned_models.normalization import Normalizer
+
+FORMAT = "acrkn-mpc-model"
+FORMAT_VERSION = 1
+
+
+class SequenceOutput(NamedTuple):
+    """What a sequence forward pass returns (output ``t`` is about step ``t + 1``).
+
+    Attributes:
+        pred_obs: ``(B, T, d_o)`` predicted next observation, physical units.
+        pred_diff: ``(B, T, d_o)`` predicted normalised difference ``o_{t+1} - o_t``.
+        pred_var: ``(B, T, d_o)`` variance of ``pred_diff`` (normalised units), or None.
+        pred_action: ``(B, T, d_a)`` inverse model's action for step ``t`` (physical), or None.
+        pred_action_diff: ``(B, T, d_a)`` its normalised action difference, or None.
+    """
+
+    pred_obs: torch.Tensor
+    pred_diff: torch.Tensor
+    pred_var: torch.Tensor | None = None
+    pred_action: torch.Tensor | None = None
+    pred_action_diff: torch.Tensor | None = None
+
+
+def check_sequence_inputs(
+    obs: torch.Tensor, act: torch.Tensor, valid: torch.Tensor | None, obs_dim: int, act_dim: int
+) -> torch.Tensor:
+    """Check shapes and finiteness; return ``valid`` with non-finite observations marked missing.
+
+    Raises:
+        ShapeError: wrong ranks or sizes, or a non-finite action.
+    """
+    if obs.ndim != 3 or obs.shape[-1] != obs_dim:
+        raise ShapeError(f"obs must be (B, T, {obs_dim}), got {tuple(obs.shape)}")
+    if act.ndim != 3 or act.shape[:2] != obs.shape[:2] or act.shape[-1] != act_dim:
+        raise ShapeError(f"act must be (B, T, {act_dim}) with obs's B, T = {tuple(obs.shape[:2])}, got {tuple(act.shape)}")
+    if not torch.isfinite(act).all():
+        raise ShapeError("act holds NaN or infinite values; actions are known inputs and must be finite")
+    if valid is None:
+        valid = torch.ones(obs.shape[:2], dtype=torch.bool, device=obs.device)
+    if valid.shape != obs.shape[:2]:
+        raise ShapeError(f"valid must be (B, T) = {tuple(obs.shape[:2])}, got {tuple(valid.shape)}")
+    # A NaN or infinite observation is treated as missing (documented), never propagated.
+    return valid.bool() & torch.isfinite(obs).all(-1)
+
+
+def accumulate_memory(model: SequenceModel, obs: torch.Tensor, valid: torch.Tensor, diff: torch.Tensor) -> torch.Tensor:
+    """``pred_obs (B, T, d_o)`` from normalised differences with the observation memory."""
+    delta = model.normalizer.denorm("obs_diff", diff)
+    clean = torch.where(valid[..., None], obs, torch.zeros_like(obs))
+    mem = clean[:, 0]
+    preds = []
+    for t in range(obs.shape[1]):
+        mem = torch.where(valid[:, t, None], clean[:, t], mem)
+        mem = mem + delta[:, t]
+        preds.append(mem)
+    return torch.stack(preds, 1)
+
+
+class SequenceModel(nn.Module):
+    """Base class: a config dataclass, a :class:`Normalizer`, ``forward`` and save/load."""
+
+    model_type: ClassVar[str] = ""
+    config_class: ClassVar[type] = object
+    uses_imputation: ClassVar[bool] = True  # train with observations masked out at random
+    registry: ClassVar[dict[str, type[SequenceModel]]] = {}
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        if cls.model_type:
+            SequenceModel.registry[cls.model_type] = cls
+
+    def __init__(self, config: Any) -> None:
+        super().__init__()
+        self.config = config
+        self.normalizer = Normalizer(config.obs_dim, config.act_dim)
+        self.metadata: dict[str, Any] = {}
+
+    @property
+    def obs_dim(self) -> int:
+        return self.config.obs_dim
+
+    @property
+    def act_dim(self) -> int:
+        return self.config.act_dim
+
+    def forward(self, obs: torch.Tensor, act: torch.Tensor, valid: torch.Tensor | None = None) -> SequenceOutput:
+        raise NotImplementedError
+
+    # ------------------------------------------------------------------ save / load
+    def save(self, path: str | Path, **metadata: Any) -> Path:
+        """Write a self-describing checkpoint: format version, model type, config, weights with
+        normalisation buffers, and ``metadata`` (plus :attr:`metadata`), as plain types."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        payload = {
+            "format": FORMAT,
+            "version": FORMAT_VERSION,
+            "model_type": self.model_type,
+            "config": dataclasses.asdict(self.config),
+            "state_dict": {k: v.detach().cpu() for k, v in self.state_dict().items()},
+            "metadata": {**self.metadata, **metadata},
+        }
+        torch.save(payload, path)
+        return path
+
+    @staticmethod
+    def load(path: str | Path) -> SequenceModel:
+        """Rebuild any saved model from its file alone (``torch.load(weights_only=True)``).
+
+        Raises:
+            CheckpointError: missing or unreadable file, unknown format, version or model type.
+        """
+        path = Path(path)
+        if not path.is_file():
+            raise CheckpointError(f"checkpoint not found: {path}")
+        try:
+            payload = torch.load(path, map_location="cpu", weights_only=True)
+        except Exception as exc:  # noqa: BLE001 - any unpickling failure means a bad file
+            raise CheckpointError(f"checkpoint {path} is corrupted or not a torch file: {exc}") from exc
+        if not isinstance(payload, dict) or payload.get("format") != FORMAT:
+            raise CheckpointError(f"{path} is not an {FORMAT} checkpoint")
+        if payload.get("version") != FORMAT_VERSION:
+            raise CheckpointError(f"{path} has format version {payload.get('version')}, expected {FORMAT_VERSION}")
+        cls = SequenceModel.registry.get(payload.get("model_type", ""))
+        if cls is None:
+            raise CheckpointError(f"{path}: unknown model type {payload.get('model_type')!r}; known: {sorted(SequenceModel.registry)}")
+        config = cls.config_class(**_tuples(payload["config"]))
+        model = cls(config)
+        try:
+            model.load_state_dict(payload["state_dict"])
+        except RuntimeError as exc:
+            raise CheckpointError(f"{path}: weights do not match the config: {exc}") from exc
+        model.metadata = dict(payload.get("metadata", {}))
+        return model.eval()
+
+
+def _tuples(config: dict[str, Any]) -> dict[str, Any]:
+    """JSON-like lists back to the tuples the frozen configs use."""
+    return {k: tuple(v) if isinstance(v, list) else v for k, v in config.items()}

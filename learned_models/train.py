@@ -1,0 +1,158 @@
+"""Training: Adam, gradient-norm clipping, imputation masking, early stopping on validation,
+the best checkpoint kept (really the best), a progress bar with the running losses."""
+
+from __future__ import annotations
+
+import copy
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+from tqdm.auto import tqdm
+
+from learned_models.base import SequenceModel, SequenceOutput
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Training hyperparameters.
+
+    Attributes:
+        epochs: maximum number of passes over the training windows.
+        batch_size: windows per step.
+        lr: Adam learning rate.
+        grad_clip: gradient-norm clip.
+        imputation: fraction of observations marked missing at random (models that use it).
+        keep_first: the first steps of every window are always observed.
+        patience: stop after this many epochs without a validation improvement.
+        max_minutes: wall-clock budget (the best model so far is kept).
+        seed: seeds the masks and the batch order (seed the model's init yourself).
+        progress: show a progress bar.
+    """
+
+    epochs: int = 60
+    batch_size: int = 64
+    lr: float = 3.1e-3
+    grad_clip: float = 5.0
+    imputation: float = 0.75
+    keep_first: int = 5
+    patience: int = 8
+    max_minutes: float = 5.0
+    seed: int = 0
+    progress: bool = True
+
+
+@dataclass
+class TrainResult:
+    """What a training run did; ``history`` holds ``(epoch, train_loss, val_loss)`` rows."""
+
+    best_epoch: int
+    best_val: float
+    epochs_run: int
+    seconds: float
+    stopped_by: str
+    history: list[tuple[int, float, float]] = field(default_factory=list)
+
+
+def imputation_mask(shape: tuple[int, int], fraction: float, keep_first: int, generator: torch.Generator) -> torch.Tensor:
+    """``(B, T)`` bool: True = observed. A ``fraction`` is dropped, the first steps always kept."""
+    valid = torch.rand(shape, generator=generator) >= fraction
+    valid[:, :keep_first] = True
+    return valid
+
+
+def sequence_loss(model: SequenceModel, out: SequenceOutput, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
+    """The paper's loss: RMSE of the normalised next-step differences over all steps; with an
+    inverse head ``RMSE(normalised action differences) + lambda * forward loss``."""
+    target = model.normalizer.norm("obs_diff", obs[:, 1:] - obs[:, :-1])  # (B, T-1, d_o)
+    fwd = torch.sqrt(torch.mean((out.pred_diff[:, :-1] - target) ** 2))
+    if out.pred_action_diff is None:
+        return fwd
+    act_target = model.normalizer.norm("act_diff", act[:, 1:-1] - act[:, :-2])  # steps 1..T-2
+    inv = torch.sqrt(torch.mean((out.pred_action_diff[:, 1:-1] - act_target) ** 2))
+    return inv + model.config.inverse_weight * fwd
+
+
+def _valid_for(model: SequenceModel, shape: tuple[int, int], config: TrainConfig, gen: torch.Generator) -> torch.Tensor:
+    if not model.uses_imputation or config.imputation <= 0:
+        return torch.ones(shape, dtype=torch.bool)
+    return imputation_mask(shape, config.imputation, config.keep_first, gen)
+
+
+@torch.no_grad()
+def evaluate_loss(model: SequenceModel, obs: torch.Tensor, act: torch.Tensor, valid: torch.Tensor, batch: int = 512) -> float:
+    """Mean of :func:`sequence_loss` over batches, in eval mode."""
+    model.eval()
+    losses, weights = [], []
+    for s in range(0, len(obs), batch):
+        o, a, v = obs[s : s + batch], act[s : s + batch], valid[s : s + batch]
+        losses.append(float(sequence_loss(model, model(o, a, v), o, a)))
+        weights.append(len(o))
+    return float(np.average(losses, weights=weights))
+
+
+def train_model(
+    model: SequenceModel,
+    train: tuple[np.ndarray, np.ndarray],
+    val: tuple[np.ndarray, np.ndarray],
+    config: TrainConfig = TrainConfig(),
+    fit_normalizer: bool = True,
+) -> TrainResult:
+    """Train ``model`` in place on windows ``(obs (N, T, d_o), act (N, T, d_a))``; on return the
+    model holds the weights of the epoch with the lowest validation loss.
+
+    Models without parameters (copy-last) only get their normaliser fitted.
+    """
+    if fit_normalizer:
+        model.normalizer.fit(*train)
+    gen = torch.Generator().manual_seed(config.seed)
+    obs, act = (torch.as_tensor(x) for x in train)
+    v_obs, v_act = (torch.as_tensor(x) for x in val)
+    v_valid = _valid_for(model, v_obs.shape[:2], config, torch.Generator().manual_seed(10_000 + config.seed))
+    params = [p for p in model.parameters() if p.requires_grad]
+    start = time.perf_counter()
+    if not params:
+        val_loss = evaluate_loss(model, v_obs, v_act, v_valid)
+        return TrainResult(0, val_loss, 0, time.perf_counter() - start, "no_parameters", [(0, math.nan, val_loss)])
+    opt = torch.optim.Adam(params, lr=config.lr)
+    best = (math.inf, -1, copy.deepcopy(model.state_dict()))
+    history: list[tuple[int, float, float]] = []
+    stopped_by = "epochs"
+    bar = tqdm(range(config.epochs), desc=f"train {model.model_type}", disable=not config.progress, leave=False)
+    for epoch in bar:
+        train_loss = _train_epoch(model, opt, obs, act, config, gen)
+        val_loss = evaluate_loss(model, v_obs, v_act, v_valid)
+        history.append((epoch, train_loss, val_loss))
+        if val_loss < best[0]:
+            best = (val_loss, epoch, copy.deepcopy(model.state_dict()))
+        bar.set_postfix(train=f"{train_loss:.4f}", val=f"{val_loss:.4f}", best=f"{best[0]:.4f}@{best[1]}")
+        if epoch - best[1] >= config.patience:
+            stopped_by = "early_stopping"
+            break
+        if time.perf_counter() - start > 60 * config.max_minutes:
+            stopped_by = "time_budget"
+            break
+    bar.close()
+    model.load_state_dict(best[2])
+    model.eval()
+    return TrainResult(best[1], best[0], len(history), time.perf_counter() - start, stopped_by, history)
+
+
+def _train_epoch(model, opt, obs, act, config: TrainConfig, gen: torch.Generator) -> float:
+    model.train()
+    perm = torch.randperm(len(obs), generator=gen)
+    total, count = 0.0, 0
+    for s in range(0, len(obs), config.batch_size):
+        idx = perm[s : s + config.batch_size]
+        o, a = obs[idx], act[idx]
+        valid = _valid_for(model, o.shape[:2], config, gen)
+        loss = sequence_loss(model, model(o, a, valid), o, a)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), config.grad_clip)
+        opt.step()
+        total += float(loss) * len(idx)
+        count += len(idx)
+    return total / count
