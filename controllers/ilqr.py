@@ -1,0 +1,304 @@
+"""Box-constrained iLQR (control-limited DDP, Tassa et al. 2014) with Gauss-Newton costs.
+
+The rate cost and rate bounds couple ``u_k`` to ``u_{k-1}``, so the backward pass runs on the
+augmented state ``z_k = [x_k ; u_{k-1}]`` (nz = nx + nu) with ``z_{k+1} = [f(x_k, u_k) ; u_k]``.
+Per iteration: one batched linearisation over the horizon, one backward pass (box QP on
+``Q_uu`` by projected Newton, Levenberg-Marquardt regularisation ``Q_uu + mu I``), one forward
+pass that rolls out all line-search step sizes as one batch.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from controllers.boxqp import box_qp
+from controllers.dynamics import Dynamics, linearize, output_numpy, step_numpy
+from controllers.objective import (
+    check_problem,
+    evaluate_cost,
+    output_gradient_hessian,
+    output_violation,
+    project_actions,
+)
+from controllers.problem import (
+    Bounds,
+    LinearizedDynamics,
+    MPCSolution,
+    QuadraticCost,
+    SolveStatus,
+)
+from controllers.receding import shift_plan
+
+
+@dataclass(frozen=True)
+class ILQRConfig:
+    """Settings of :class:`ILQR`.
+
+    Attributes:
+        max_iterations: Outer iterations per solve.
+        cost_tolerance: Converged when the expected or achieved decrease is below
+            ``cost_tolerance * max(1, |J|)``.
+        time_budget_s: Wall-time budget per solve (s); None = unlimited. The solver stops
+            before an iteration that would overrun (estimated from the previous one) and
+            returns the best plan so far with status "time_budget".
+        mu_init, mu_min, mu_max, mu_factor: Levenberg-Marquardt regularisation of ``Q_uu``.
+        line_search: Step sizes tried, all in one batched rollout.
+    """
+
+    max_iterations: int = 50
+    cost_tolerance: float = 1e-9
+    time_budget_s: float | None = None
+    mu_init: float = 1e-6
+    mu_min: float = 1e-9
+    mu_max: float = 1e10
+    mu_factor: float = 10.0
+    line_search: tuple[float, ...] = (1.0, 0.5, 0.25, 0.1, 0.03, 0.01)
+
+
+@dataclass(frozen=True)
+class _Policy:
+    k: np.ndarray  # (T, nu) feed-forward steps
+    K: np.ndarray  # (T, nu, nz) feedback gains on dz = [dx ; du_prev]
+    expected: tuple[float, float]  # linear and quadratic parts of the expected change
+
+
+class ILQR:
+    """Box-DDP solver on a :class:`~controllers.dynamics.Dynamics`.
+
+    Args:
+        dynamics: The model.
+        horizon: T, number of actions planned.
+        bounds: Actuator / rate / soft output bounds.
+        config: The settings.
+    """
+
+    def __init__(
+        self, dynamics: Dynamics, horizon: int, bounds: Bounds, config: ILQRConfig | None = None
+    ) -> None:
+        self.dynamics, self.horizon, self.bounds = dynamics, horizon, bounds
+        self.config = config or ILQRConfig()
+        bounds.check_output_dim(dynamics.output_dim)
+        self._previous: MPCSolution | None = None
+
+    def reset(self) -> None:
+        """Forget the previous plan used by :meth:`step`."""
+        self._previous = None
+
+    def step(self, x0: np.ndarray, cost: QuadraticCost) -> MPCSolution:
+        """Receding-horizon solve warm-started from the previous plan shifted by one step."""
+        guess = None if self._previous is None else shift_plan(self._previous.actions)
+        sol = self.solve(x0, cost, warm_start=guess)
+        self._previous = sol
+        return sol
+
+    def solve(
+        self, x0: np.ndarray, cost: QuadraticCost, warm_start: np.ndarray | None = None
+    ) -> MPCSolution:
+        """Minimise the cost from ``x0``.
+
+        Args:
+            x0: (nx,) initial state.
+            cost: The cost of this solve (horizon T).
+            warm_start: (T, nu) initial action guess, default ``cost.u_ref``; made feasible.
+
+        Returns:
+            The :class:`MPCSolution` (info: ``regularization``, ``line_search_step``).
+
+        Raises:
+            ProblemError: Malformed or non-finite ``x0`` / cost.
+        """
+        t0 = time.perf_counter()
+        dyn, cfg, T = self.dynamics, self.config, self.horizon
+        x0 = check_problem(x0, cost, self.bounds, dyn.state_dim, dyn.output_dim, T)
+        guess = cost.u_ref if warm_start is None else np.asarray(warm_start, dtype=np.float64)
+        us = project_actions(self.bounds, guess.reshape(T, -1), cost.u_prev)
+        xs, ys = self._rollout(x0, us[None], None)
+        J = float(evaluate_cost(cost, self.bounds, ys, us[None])[0])
+        xs, ys = xs[0], ys[0]
+        if not np.isfinite(J):
+            return self._result(xs, ys, us, J, SolveStatus.FAILED, 0, t0, {"reason": "rollout"})
+        mu, status, it, last_dt, alpha = cfg.mu_init, SolveStatus.MAX_ITERATIONS, 0, 0.0, 0.0
+        info_reason = ""
+
+        while it < cfg.max_iterations:
+            t_it = time.perf_counter()
+            if cfg.time_budget_s is not None and t_it - t0 + last_dt > cfg.time_budget_s:
+                status = SolveStatus.TIME_BUDGET
+                break
+            it += 1
+            lin = linearize(dyn, xs, us)
+            policy, mu = self._backward_with_regularization(lin, cost, xs, us, ys, mu)
+            if policy is None:
+                info_reason = "regularization_exhausted"
+                break
+            exp_lin, exp_quad = policy.expected
+            if -(exp_lin + exp_quad) < cfg.cost_tolerance * max(1.0, abs(J)):
+                status = SolveStatus.CONVERGED
+                break
+            cand = self._forward(x0, cost, xs, us, policy, J)
+            if cand is None:
+                mu = min(cfg.mu_max, max(mu * cfg.mu_factor, cfg.mu_min))
+            else:
+                new_J, xs, us, ys, alpha = cand
+                decrease, J = J - new_J, new_J
+                mu = max(cfg.mu_min, mu / cfg.mu_factor)
+                if decrease < cfg.cost_tolerance * max(1.0, abs(J)):
+                    status = SolveStatus.CONVERGED
+                    break
+            if mu >= cfg.mu_max:
+                status = SolveStatus.CONVERGED  # no descent left at any regularisation
+                break
+            last_dt = time.perf_counter() - t_it
+        info = {"regularization": mu, "line_search_step": alpha, "reason": info_reason}
+        return self._result(xs, ys, us, J, status, it, t0, info)
+
+    # ------------------------------------------------------------------ internals
+
+    def _result(self, xs, ys, us, J, status, it, t0, info) -> MPCSolution:
+        viol = output_violation(self.bounds, ys) if self.bounds.soft_index.size else np.zeros(1)
+        return MPCSolution(
+            actions=us,
+            states=xs,
+            outputs=ys,
+            cost=float(J),
+            status=status,
+            iterations=it,
+            solve_time_s=time.perf_counter() - t0,
+            output_violation=float(viol.max(initial=0.0)) if np.isfinite(viol).all() else np.inf,
+            info=info,
+        )
+
+    def _rollout(self, x0, us, policy_args):
+        """Batched rollout; with ``policy_args`` the feedback policy is applied and clamped."""
+        nb, T, _ = us.shape
+        nx = self.dynamics.state_dim
+        xs = np.empty((nb, T + 1, nx))
+        xs[:, 0] = x0
+        if policy_args is None:
+            for k in range(T):
+                xs[:, k + 1] = step_numpy(self.dynamics, xs[:, k], us[:, k])
+            return xs, output_numpy(self.dynamics, xs[:, 1:])
+        x_nom, u_nom, u_prev, policy, alphas = policy_args
+        out_u = np.empty_like(us)
+        prev = np.broadcast_to(u_prev, (nb, u_prev.size))
+        for k in range(T):
+            p_nom = u_prev if k == 0 else u_nom[k - 1]
+            dz = np.concatenate([xs[:, k] - x_nom[k], prev - p_nom], axis=1)  # (nb, nz)
+            u = u_nom[k] + alphas[:, None] * policy.k[k] + dz @ policy.K[k].T
+            u = self._clip_window(u, prev)
+            out_u[:, k] = u
+            xs[:, k + 1] = step_numpy(self.dynamics, xs[:, k], u)
+            prev = u
+        return xs, output_numpy(self.dynamics, xs[:, 1:]), out_u
+
+    def _clip_window(self, u: np.ndarray, prev: np.ndarray) -> np.ndarray:
+        b = self.bounds
+        if b.rate_max is None:
+            return np.clip(u, b.action_low, b.action_high)
+        lo = np.clip(prev - b.rate_max, b.action_low, b.action_high)
+        hi = np.clip(prev + b.rate_max, b.action_low, b.action_high)
+        return np.clip(u, lo, hi)
+
+    def _forward(self, x0, cost, xs, us, policy, J):
+        """Try all step sizes at once; return the best improving candidate or None."""
+        alphas = np.asarray(self.config.line_search, dtype=np.float64)
+        dummy = np.broadcast_to(us, (alphas.size, *us.shape))
+        cx, cy, cu = self._rollout(x0, dummy, (xs, us, cost.u_prev, policy, alphas))
+        costs = evaluate_cost(cost, self.bounds, cy, cu)
+        best = int(np.argmin(costs))
+        if not np.isfinite(costs[best]) or costs[best] >= J:
+            return None
+        return float(costs[best]), cx[best], cu[best], cy[best], float(alphas[best])
+
+    def _backward_with_regularization(self, lin, cost, xs, us, ys, mu):
+        cfg = self.config
+        terms = self._quadratize(lin, cost, us, ys)
+        while mu < cfg.mu_max:
+            policy = self._backward(lin, terms, us, cost.u_prev, mu)
+            if policy is not None:
+                return policy, mu
+            mu = max(mu * cfg.mu_factor, cfg.mu_min)
+        return None, mu
+
+    def _quadratize(self, lin: LinearizedDynamics, cost: QuadraticCost, us, ys):
+        """Stage-cost derivatives, vectorised over the horizon."""
+        gy, hy = output_gradient_hessian(cost, self.bounds, ys)  # (T, ny) each
+        lx = np.einsum("tyx,ty->tx", lin.C, gy)  # (T, nx): output term of x_{k+1}
+        lxx = np.einsum("tyx,ty,tyz->txz", lin.C, hy, lin.C)  # (T, nx, nx)
+        prev = np.vstack([cost.u_prev[None], us[:-1]])
+        du = us - prev
+        R2, S2 = 2 * cost.u_weight, 2 * cost.du_weight
+        lu = R2 * (us - cost.u_ref) + S2 * du  # (T, nu)
+        lp = -S2 * du  # (T, nu) w.r.t. u_{k-1}
+        return lx, lxx, lu, lp, np.diag(R2 + S2), np.diag(S2)
+
+    def _backward(self, lin, terms, us, u_prev, mu) -> _Policy | None:
+        """Box-constrained Riccati sweep on z = [x ; u_prev]; None if Q_uu is not PD."""
+        T, nx = lin.A.shape[0], lin.A.shape[1]
+        nu = us.shape[1]
+        nz = nx + nu
+        lx, lxx, lu, lp, luu, lpp = terms
+        Vz, Vzz = np.zeros(nz), np.zeros((nz, nz))
+        Vz[:nx], Vzz[:nx, :nx] = lx[T - 1], lxx[T - 1]  # terminal output term of x_T
+        ks, Ks = np.zeros((T, nu)), np.zeros((T, nu, nz))
+        e_lin = e_quad = 0.0
+        prev = np.vstack([u_prev[None], us[:-1]])
+        lo_all, hi_all = self.bounds.first_window(prev)
+        b = self.bounds
+        rate_edge = (lo_all > b.action_low, hi_all < b.action_high)  # window edge set by rate
+        rate_edge = np.stack(rate_edge, axis=1)  # (T, 2, nu)
+        lo_all, hi_all = lo_all - us, hi_all - us  # (T, nu) bounds on du
+        Qz, Qzz, Quz = np.zeros(nz), np.zeros((nz, nz)), np.zeros((nu, nz))
+        Qzz[nx:, nx:] = lpp
+        Quz[:, nx:] = -lpp  # d2 l / du dp of the rate term
+        reg = mu * np.eye(nu)
+        for k in range(T - 1, -1, -1):
+            A, B = lin.A[k], lin.B[k]
+            Vx, Vp = Vz[:nx], Vz[nx:]
+            Vxx, Vxp, Vpp = Vzz[:nx, :nx], Vzz[:nx, nx:], Vzz[nx:, nx:]
+            # z_{k+1} = [A dx + B du ; du]  =>  Fz = [[A, 0], [0, 0]], Fu = [[B], [I]]
+            BtVxx, BtVxp = B.T @ Vxx, B.T @ Vxp
+            Qu = lu[k] + B.T @ Vx + Vp
+            Quu = luu + BtVxx @ B + BtVxp + BtVxp.T + Vpp
+            Quu = 0.5 * (Quu + Quu.T)
+            Quz[:, :nx] = (BtVxx + Vxp.T) @ A
+            Qz[:nx], Qz[nx:] = A.T @ Vx, lp[k]
+            Qzz[:nx, :nx] = A.T @ Vxx @ A
+            if k > 0:
+                Qz[:nx] += lx[k - 1]
+                Qzz[:nx, :nx] += lxx[k - 1]
+            res = box_qp(Quu + reg, Qu, lo_all[k], hi_all[k])
+            if not res.ok:
+                return None
+            K = Ks[k]
+            if res.free.all():
+                K[:] = -np.linalg.solve(res.H_free, Quz)
+            else:
+                self._clamped_gains(K, res, Quu + reg, Quz, rate_edge[k], nx)
+            kk = ks[k] = res.x
+            Quu_k = Quu @ kk
+            e_lin += kk @ Qu
+            e_quad += 0.5 * kk @ Quu_k
+            Vz = Qz + K.T @ (Quu_k + Qu) + Quz.T @ kk
+            M = K.T @ (Quu @ K + Quz)
+            Vzz = Qzz + M + (Quz.T @ K)
+            Vzz = 0.5 * (Vzz + Vzz.T)
+            del M
+        return _Policy(ks, Ks, (e_lin, e_quad))
+
+    @staticmethod
+    def _clamped_gains(K, res, H, Quz, rate_edge, nx) -> None:
+        """Feedback with clamped components: an action held at an actuator bound does not move
+        (gain 0); one held at a rate bound follows the previous action (``du_j = dp_j``); the
+        free components respond optimally to both."""
+        at_lo = ~res.free & (res.x <= 0.0) & rate_edge[0]
+        at_hi = ~res.free & (res.x > 0.0) & rate_edge[1]
+        follow = np.flatnonzero(at_lo | at_hi)
+        K[:] = 0.0
+        K[follow, nx + follow] = 1.0
+        if res.free.any():
+            f = res.free
+            K[f] = -np.linalg.solve(res.H_free, Quz[f] + H[f] @ K)
