@@ -1,1 +1,21 @@
-"""MuJoCo robots, references, data collection and the closed-loop runner."""
+"""MuJoCo robots, references, data collection and the closed-loop runner.
+
+``sim`` imports only numpy, mujoco, ruckig, matplotlib, tqdm and gymnasium; it never imports
+``learned_models``, ``controllers`` or ``acrkn_mpc``.
+"""
+
+from sim.collect import CollectConfig, collect_episodes
+from sim.episodes import read_episodes, write_episodes
+from sim.errors import ActionError, OverrideError, SimError, SimulationError, UnknownRobotError
+from sim.nominal import NominalModel
+from sim.reference import Reference, ReferenceWindow, make_reference, reference_from_waypoints
+from sim.registry import ROBOTS, make_robot, robot_config
+from sim.robots.base import MujocoRobot, RobotSpec
+from sim.runner import ClosedLoopResult, run_closed_loop
+
+__all__ = [
+    "ROBOTS", "ActionError", "ClosedLoopResult", "CollectConfig", "MujocoRobot", "NominalModel",
+    "OverrideError", "Reference", "ReferenceWindow", "RobotSpec", "SimError", "SimulationError",
+    "UnknownRobotError", "collect_episodes", "make_reference", "make_robot", "read_episodes",
+    "reference_from_waypoints", "robot_config", "run_closed_loop", "write_episodes",
+]

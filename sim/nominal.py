@@ -54,7 +54,7 @@ class NominalModel:
         """
         q, qd, qdd = (np.asarray(v, dtype=np.float64) for v in (q, qd, qdd))
         if q.ndim == 2:
-            return np.stack([self.inverse_dynamics(*row) for row in zip(q, qd, qdd)])
+            return np.stack([self.inverse_dynamics(*row) for row in zip(q, qd, qdd, strict=True)])
         return self._t2a(self.inverse_torque(q, qd, qdd), np.concatenate([q, qd]))
 
     def inverse_torque(self, q: np.ndarray, qd: np.ndarray, qdd: np.ndarray) -> np.ndarray:

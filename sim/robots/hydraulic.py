@@ -62,8 +62,8 @@ class HydraulicConfig:
     joint_low: tuple[float, ...] = (-0.3, -2.4, -1.5)
     joint_high: tuple[float, ...] = (1.2, -0.3, 1.0)
     home: tuple[float, ...] = (0.4, -1.2, -0.4)
-    pd_kp: tuple[float, ...] = (4000.0, 1500.0, 300.0)
-    pd_kd: tuple[float, ...] = (1000.0, 250.0, 30.0)
+    pd_kp: tuple[float, ...] = (15000.0, 5000.0, 800.0)
+    pd_kd: tuple[float, ...] = (3000.0, 800.0, 60.0)
 
 
 def _body(j: int, cfg: HydraulicConfig, true_plant: bool) -> str:

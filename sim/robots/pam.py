@@ -59,8 +59,8 @@ class PamConfig:
     joint_low: tuple[float, ...] = (-1.5, -1.2, -1.5, -1.5)
     joint_high: tuple[float, ...] = (1.5, 1.2, 1.5, 1.5)
     home: tuple[float, ...] = (0.0, 0.3, 0.5, 0.3)
-    pd_kp: tuple[float, ...] = (20.0, 20.0, 10.0, 3.0)
-    pd_kd: tuple[float, ...] = (1.0, 1.0, 0.5, 0.12)
+    pd_kp: tuple[float, ...] = (40.0, 40.0, 20.0, 6.0)
+    pd_kd: tuple[float, ...] = (2.0, 2.0, 1.0, 0.25)
 
 
 def _body(j: int, cfg: PamConfig, true_plant: bool) -> str:

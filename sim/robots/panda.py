@@ -86,7 +86,8 @@ def _joint_xml(i: int, cfg: PandaConfig, lim: dict, flexible: bool) -> str:
     if not flexible:
         return f'<joint name="j{i}" axis="0 0 1" range="{rng}"/>'
     k = cfg.stiffness[i - 1] * cfg.stiffness_scale
-    return (f'<joint name="j{i}_motor" axis="0 0 1" range="{rng}" '
+    return (f'<joint name="j{i}_motor" axis="0 0 1" range="{rng}" solreflimit="0.004 1" '
+            f'solimplimit="0.95 0.99 0.001" '
             f'armature="{fmt(cfg.armature[i - 1])}" '
             f'damping="{fmt(cfg.viscous[i - 1] * cfg.friction_scale)}" '
             f'frictionloss="{fmt(cfg.coulomb[i - 1] * cfg.friction_scale)}"/>'

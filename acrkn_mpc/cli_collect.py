@@ -1,0 +1,40 @@
+"""``acrkn-mpc collect``: collect episodes from a simulated robot into one episode file."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Flags of ``acrkn-mpc collect``."""
+    parser.add_argument("--robot", default="panda", help="panda | pam | hydraulic")
+    parser.add_argument("--episodes", type=int, default=10, help="number of episodes")
+    parser.add_argument("--steps", type=int, default=1000, help="control steps per episode")
+    parser.add_argument("--seed", type=int, default=0, help="master seed")
+    parser.add_argument("--out", default="data", help="output directory (or a .npz file)")
+    parser.add_argument("--workers", type=int, default=1, help="parallel processes")
+    parser.add_argument("--override", action="append", default=[], metavar="KEY=VALUE",
+                        help="physical override, e.g. payload_kg=1.0 (repeatable)")
+    parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+
+
+def _overrides(items: list[str]) -> dict:
+    out = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep:
+            raise SystemExit(f"--override expects KEY=VALUE, got {item!r}")
+        out[key] = json.loads(value)
+    return out
+
+
+def run(args: argparse.Namespace) -> int:
+    """Collect and print the written path."""
+    from sim import collect_episodes
+
+    path = collect_episodes(args.robot, args.episodes, args.steps, args.seed, args.out,
+                            overrides=_overrides(args.override), workers=args.workers,
+                            progress=not args.no_progress)
+    print(path)
+    return 0

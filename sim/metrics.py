@@ -1,0 +1,52 @@
+"""Closed-loop tracking metrics (see ``../shared/docs/evaluation.md``, section 2)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def tracking_metrics(q: np.ndarray, q_ref: np.ndarray, joint_low: np.ndarray,
+                     joint_high: np.ndarray, solve_s: np.ndarray, dt: float,
+                     limit_hits: int, finite: bool, ee: np.ndarray | None = None,
+                     ee_ref: np.ndarray | None = None) -> dict[str, float | int | bool]:
+    """Metrics of one closed-loop run.
+
+    Args:
+        q, q_ref: measured (true, noise-free) and reference joint positions (rad), (T, n).
+        joint_low, joint_high: joint limits (rad), (n,).
+        solve_s: controller time per step (s), (T_act,).
+        dt: control period (s).
+        limit_hits: clipped action components over the run.
+        finite: whether the run stayed finite.
+        ee, ee_ref: end-effector positions (m), (T, 3), or None where undefined.
+
+    Returns:
+        ``rmse`` and ``max_error`` (rad, over all joints and steps), ``ee_rmse_mm`` (or NaN),
+        ``limit_hits``, ``joint_limit_violations`` (joint-step pairs outside the limits),
+        ``finite``, ``solve_ms_p50``, ``solve_ms_p99``, ``missed_period_share``, ``steps``.
+    """
+    err = np.asarray(q) - np.asarray(q_ref)
+    ok = np.all(np.isfinite(err), axis=1)
+    e = err[ok]
+    out: dict[str, float | int | bool] = {
+        "rmse": float(np.sqrt(np.mean(e**2))) if e.size else float("nan"),
+        "max_error": float(np.max(np.abs(e))) if e.size else float("nan"),
+        "ee_rmse_mm": float("nan"),
+        "limit_hits": int(limit_hits),
+        "joint_limit_violations": int(np.count_nonzero(
+            (q[ok] < joint_low) | (q[ok] > joint_high))),
+        "finite": bool(finite and ok.all()),
+        "solve_ms_p50": float("nan"),
+        "solve_ms_p99": float("nan"),
+        "missed_period_share": float("nan"),
+        "steps": int(len(q)),
+    }
+    if ee is not None and ee_ref is not None and len(ee):
+        d = np.linalg.norm(np.asarray(ee) - np.asarray(ee_ref), axis=1)
+        out["ee_rmse_mm"] = float(1000.0 * np.sqrt(np.mean(d[np.isfinite(d)] ** 2)))
+    solve_s = np.asarray(solve_s, dtype=np.float64)
+    if solve_s.size:
+        out["solve_ms_p50"] = float(1000.0 * np.percentile(solve_s, 50))
+        out["solve_ms_p99"] = float(1000.0 * np.percentile(solve_s, 99))
+        out["missed_period_share"] = float(np.mean(solve_s > dt))
+    return out

@@ -1,0 +1,133 @@
+"""Jerk-limited joint-space references from Ruckig through waypoints.
+
+Each segment between two waypoints is one Ruckig time-optimal trajectory that starts and ends
+at rest (zero velocity and acceleration), followed by a short hold, so the whole reference is
+continuous in position, velocity and acceleration and respects the velocity, acceleration and
+jerk limits of every segment. Limits are the robot's ``velocity_limit``,
+``acceleration_limit`` and ``jerk_limit`` scaled by ``speed``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import ruckig
+
+from sim.errors import SimError
+
+
+@dataclass(frozen=True)
+class ReferenceWindow:
+    """Rows k .. k + lookahead of a reference, each (lookahead + 1, n_joints)."""
+
+    q: np.ndarray
+    qd: np.ndarray
+    qdd: np.ndarray
+
+
+@dataclass(frozen=True)
+class Reference:
+    """A joint-space reference sampled at the control period.
+
+    Attributes:
+        t: sample times (s), (N,).
+        q, qd, qdd: positions (rad), velocities (rad/s), accelerations (rad/s^2), (N, n_joints).
+        dt: sample period (s).
+    """
+
+    t: np.ndarray
+    q: np.ndarray
+    qd: np.ndarray
+    qdd: np.ndarray
+    dt: float
+
+    def __len__(self) -> int:
+        return len(self.t)
+
+    def window(self, k: int, lookahead: int = 1) -> ReferenceWindow:
+        """Rows ``k .. k + lookahead``, padded by repeating the last sample."""
+        idx = np.minimum(np.arange(k, k + lookahead + 1), len(self.t) - 1)
+        return ReferenceWindow(q=self.q[idx], qd=self.qd[idx], qdd=self.qdd[idx])
+
+
+def _limits(robot: Any, speed: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    if not 0.0 < speed <= 1.0:
+        raise SimError(f"speed must be a fraction in (0, 1], got {speed}")
+    return (speed * np.asarray(robot.velocity_limit), speed * np.asarray(robot.acceleration_limit),
+            speed * np.asarray(robot.jerk_limit))
+
+
+def _segment(start: np.ndarray, goal: np.ndarray, limits: tuple) -> ruckig.Trajectory:
+    n = len(start)
+    otg, inp, traj = ruckig.Ruckig(n), ruckig.InputParameter(n), ruckig.Trajectory(n)
+    inp.current_position, inp.target_position = list(start), list(goal)
+    inp.current_velocity = inp.current_acceleration = [0.0] * n
+    inp.target_velocity = inp.target_acceleration = [0.0] * n
+    inp.max_velocity, inp.max_acceleration, inp.max_jerk = (list(v) for v in limits)
+    result = otg.calculate(inp, traj)
+    if result not in (ruckig.Result.Working, ruckig.Result.Finished):
+        raise SimError(f"Ruckig failed from {start} to {goal}: {result}")
+    return traj
+
+
+def reference_from_waypoints(robot: Any, waypoints: np.ndarray, speed: float = 0.3,
+                             hold_s: float = 0.2) -> Reference:
+    """A reference through ``waypoints`` (rad), (W, n_joints); the first row is the start.
+
+    Args:
+        robot: anything with ``dt``, ``velocity_limit``, ``acceleration_limit``, ``jerk_limit``.
+        waypoints: joint positions to visit in order, (W, n_joints), W >= 1.
+        speed: fraction of the robot's velocity / acceleration / jerk limits.
+        hold_s: rest at each waypoint (s).
+    """
+    wp = np.asarray(waypoints, dtype=np.float64)
+    if wp.ndim != 2 or wp.shape[1] != len(robot.velocity_limit) or not np.all(np.isfinite(wp)):
+        raise SimError(f"waypoints must be finite (W, {len(robot.velocity_limit)}), "
+                       f"got {wp.shape}")
+    limits = _limits(robot, speed)
+    segments, starts, t0 = [], [], hold_s
+    for a, b in zip(wp[:-1], wp[1:], strict=True):
+        traj = _segment(a, b, limits)
+        segments.append(traj)
+        starts.append(t0)
+        t0 += traj.duration + hold_s
+    n = max(int(np.floor(t0 / robot.dt + 1e-9)) + 1, 2)
+    t = np.arange(n) * robot.dt
+    q, qd, qdd = np.tile(wp[0], (n, 1)), np.zeros((n, wp.shape[1])), np.zeros((n, wp.shape[1]))
+    for traj, ts, goal in zip(segments, starts, wp[1:], strict=True):
+        inside = t >= ts
+        q[inside] = goal
+        for k in np.flatnonzero(inside & (t <= ts + traj.duration)):
+            pos, vel, acc = traj.at_time(t[k] - ts)
+            q[k], qd[k], qdd[k] = pos, vel, acc
+    return Reference(t=t, q=q, qd=qd, qdd=qdd, dt=float(robot.dt))
+
+
+def random_waypoints(robot: Any, n_waypoints: int, rng: np.random.Generator,
+                     margin: float = 0.15, start: np.ndarray | None = None) -> np.ndarray:
+    """``n_waypoints`` uniform points inside the joint limits shrunk by ``margin`` of the range,
+    preceded by ``start`` (default: the robot's home pose); (n_waypoints + 1, n_joints)."""
+    low, high = np.asarray(robot.joint_low), np.asarray(robot.joint_high)
+    pad = margin * (high - low)
+    pts = rng.uniform(low + pad, high - pad, size=(n_waypoints, len(low)))
+    first = np.asarray(robot.home if start is None else start, dtype=np.float64)
+    return np.vstack([first, pts])
+
+
+def make_reference(robot: Any, n_waypoints: int = 4, seed: int = 0, speed: float = 0.3,
+                   margin: float = 0.15, hold_s: float = 0.2) -> Reference:
+    """A Ruckig reference from the robot's home pose through random waypoints.
+
+    Args:
+        robot: a plant from ``make_robot`` (uses its limits, ``home`` and ``dt``).
+        n_waypoints: number of random waypoints after the start.
+        seed: seed of the waypoints.
+        speed: fraction of the velocity / acceleration / jerk limits (default 0.3).
+        margin: waypoints stay this fraction of each joint's range inside the limits.
+        hold_s: rest at each waypoint (s).
+    """
+    rng = np.random.default_rng(seed)
+    return reference_from_waypoints(robot, random_waypoints(robot, n_waypoints, rng, margin),
+                                    speed=speed, hold_s=hold_s)

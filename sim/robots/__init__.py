@@ -1,0 +1,1 @@
+"""The simulated robots: one module per robot plus the shared plant base."""

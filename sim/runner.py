@@ -1,0 +1,155 @@
+"""The closed-loop runner: a controller (duck-typed, see ``docs/design.md``) on a plant."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sim.errors import SimulationError
+from sim.metrics import tracking_metrics
+from sim.reference import Reference
+
+
+@dataclass(frozen=True, eq=False)
+class ClosedLoopResult:
+    """Everything a closed-loop run recorded.
+
+    Attributes:
+        robot: robot name.
+        dt: control period (s).
+        t: times of the recorded observations (s), (K + 1,).
+        obs: true observations (K + 1, d_o); row k is before action k.
+        measured: what the controller saw (noise, NaN when dropped), (K, d_o).
+        actions: commands as returned by the controller (before clipping), (K, d_a).
+        valid: whether observation k reached the controller, (K,).
+        solve_time_s: controller time per step (s), (K,).
+        reference: the reference (all of it; rows 0..K were used).
+        metrics: see :func:`sim.metrics.tracking_metrics`.
+        error: the message of a divergence or invalid action, else None.
+        sim_states: oracle states ``robot.sim_state()`` per recorded row, for video.
+    """
+
+    robot: str
+    dt: float
+    t: np.ndarray
+    obs: np.ndarray
+    measured: np.ndarray
+    actions: np.ndarray
+    valid: np.ndarray
+    solve_time_s: np.ndarray
+    reference: Reference
+    metrics: dict[str, Any]
+    error: str | None = None
+    sim_states: np.ndarray | None = None
+    model: Any = field(default=None, repr=False)
+    position_slice: slice = field(default_factory=lambda: slice(None))
+
+    def plot(self, path: str | Path) -> Path:
+        """Reference vs actual per joint, tracking error and commands (PNG, matplotlib Agg)."""
+        from sim.plots import plot_result
+
+        return plot_result(self, Path(path))
+
+    def save_video(self, path: str | Path, fps: int = 30) -> bool:
+        """Render the run to an animated GIF; False (with a message) when no GL is available."""
+        from sim.plots import save_video
+
+        return save_video(self, Path(path), fps=fps)
+
+
+def _solve_time(controller: Any, wall: float) -> float:
+    diag = getattr(controller, "diagnostics", None)
+    if isinstance(diag, dict):
+        value = diag.get("solve_time_s")
+        if isinstance(value, (int, float)) and np.isfinite(value):
+            return float(value)
+    return wall
+
+
+def run_closed_loop(robot: Any, controller: Any, reference: Reference, seed: int = 0,
+                    drop_rate: float = 0.0, obs_noise_std: float = 0.0,
+                    n_steps: int | None = None, record_states: bool = True) -> ClosedLoopResult:
+    """Run ``controller`` on ``robot`` along ``reference`` and measure the tracking.
+
+    The robot is reset at rest on the reference's first sample; at step k the controller gets
+    the (possibly noisy or dropped) observation and ``reference.window(k, lookahead)``; the
+    action is applied for one control period. A divergence or a non-finite action stops the run
+    and is recorded (``metrics["finite"] = False``, ``error``), never raised.
+
+    Args:
+        robot: a plant (``make_robot``) or anything with the same methods.
+        controller: ``reset()``, ``act(obs, window, valid=...)``, optional ``lookahead`` and
+            ``diagnostics["solve_time_s"]``.
+        reference: the reference; its ``dt`` should equal ``robot.dt``.
+        seed: seed of the reset, the drops and the noise.
+        drop_rate: probability that an observation is dropped (``valid=False``, all NaN).
+        obs_noise_std: std of Gaussian noise added to the observation (rad, rad/s).
+        n_steps: run at most this many control steps (default: the whole reference).
+        record_states: keep the oracle state per step (for ``save_video``).
+    """
+    if abs(reference.dt - robot.dt) > 1e-12:
+        raise ValueError(f"reference dt {reference.dt} s must equal robot dt {robot.dt} s")
+    rng = np.random.default_rng(seed)
+    obs = robot.reset(seed, q0=reference.q[0])
+    controller.reset()
+    lookahead = max(int(getattr(controller, "lookahead", 1)), 1)
+    n_act = len(reference) - 1 if n_steps is None else min(n_steps, len(reference) - 1)
+    obs_log = np.full((n_act + 1, robot.obs_dim), np.nan)
+    measured = np.full((n_act, robot.obs_dim), np.nan)
+    actions = np.full((n_act, robot.act_dim), np.nan)
+    valid = np.zeros(n_act, dtype=bool)
+    solve = np.zeros(n_act)
+    states = [robot.sim_state()] if record_states and hasattr(robot, "sim_state") else None
+    obs_log[0] = obs
+    error, k_done = None, 0
+    for k in range(n_act):
+        valid[k] = rng.random() >= drop_rate
+        meas = obs + obs_noise_std * rng.standard_normal(obs.shape) if valid[k] else (
+            np.full(obs.shape, np.nan))
+        measured[k] = meas
+        t0 = time.perf_counter()
+        action = controller.act(meas, reference.window(k, lookahead), valid=bool(valid[k]))
+        solve[k] = _solve_time(controller, time.perf_counter() - t0)
+        action = np.asarray(action, dtype=np.float64).reshape(-1)
+        actions[k, : action.size] = action[: robot.act_dim]
+        if action.shape != (robot.act_dim,) or not np.all(np.isfinite(action)):
+            error = (f"controller returned an invalid action at step {k}: expected a finite "
+                     f"({robot.act_dim},) array, got {action!r}")
+            break
+        try:
+            obs = robot.step(action)
+        except SimulationError as exc:
+            error = str(exc)
+            break
+        k_done = k + 1
+        obs_log[k_done] = obs
+        if states is not None:
+            states.append(robot.sim_state())
+    return _result(robot, reference, obs_log[: k_done + 1], measured[:k_done], actions[:k_done],
+                   valid[:k_done], solve[:k_done], error, states)
+
+
+def _result(robot: Any, reference: Reference, obs: np.ndarray, measured: np.ndarray,
+            actions: np.ndarray, valid: np.ndarray, solve: np.ndarray, error: str | None,
+            states: list | None) -> ClosedLoopResult:
+    n = len(obs)
+    q = obs[:, robot.position_slice]
+    q_ref = reference.q[:n]
+    ee = ee_ref = None
+    ee_fn = getattr(robot, "ee_position", None)
+    if ee_fn is not None and ee_fn(q_ref[0]) is not None:
+        ee = np.array([ee_fn(row) for row in q])
+        ee_ref = np.array([ee_fn(row) for row in q_ref])
+    metrics = tracking_metrics(q, q_ref, robot.joint_low, robot.joint_high, solve, robot.dt,
+                               int(robot.limit_hits), error is None, ee, ee_ref)
+    metrics["error"] = error
+    return ClosedLoopResult(
+        robot=str(getattr(robot, "name", "robot")), dt=float(robot.dt), t=reference.t[:n],
+        obs=obs, measured=measured, actions=actions, valid=valid, solve_time_s=solve,
+        reference=reference, metrics=metrics, error=error,
+        sim_states=None if states is None else np.array(states[:n]),
+        model=getattr(robot, "model", None), position_slice=robot.position_slice)
