@@ -22,6 +22,8 @@ def output_violation(bounds: Bounds, ys: np.ndarray) -> np.ndarray:
         (..., T, ns) violations (output units), ns = ``bounds.soft_index.size``.
     """
     idx = bounds.soft_index
+    if not idx.size:
+        return np.zeros((*ys.shape[:-1], 0))
     yb = ys[..., idx]
     over = yb - bounds.output_high[idx]
     under = bounds.output_low[idx] - yb

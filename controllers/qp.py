@@ -1,0 +1,262 @@
+"""QP-MPC: sequential quadratic programming in real-time-iteration form on OSQP.
+
+Each :meth:`OSQPMPC.step` linearises the dynamics around the previous plan shifted by one step
+(multiple shooting: the shifted predicted states with the measured ``x0`` in front), fills the
+fixed-pattern QP (``update(q, l, u, Ax[, Px])``, the OSQP workspace is set up once), warm-starts
+OSQP with the shifted primal and dual solution, solves, and takes the best of a few step sizes
+towards the QP solution (one batched nonlinear rollout; step 0 is the shifted plan itself).
+With ``sqp_iterations > 1`` it iterates this to convergence (full SQP, Gauss-Newton Hessian).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+import osqp
+
+from controllers.dynamics import Dynamics, linearize, rollout
+from controllers.objective import check_problem, evaluate_cost, output_violation, project_actions
+from controllers.problem import Bounds, MPCSolution, QuadraticCost, SolveStatus
+from controllers.qp_layout import CondensedLayout, SparseLayout
+from controllers.receding import shift_plan
+
+_TL = osqp.SolverStatus.OSQP_TIME_LIMIT_REACHED
+_TIME_LIMIT = "time_limit_reached"
+_UNUSABLE = (
+    osqp.SolverStatus.OSQP_PRIMAL_INFEASIBLE,
+    osqp.SolverStatus.OSQP_DUAL_INFEASIBLE,
+    osqp.SolverStatus.OSQP_NON_CVX,
+    osqp.SolverStatus.OSQP_UNSOLVED,
+)
+
+
+@dataclass(frozen=True)
+class QPConfig:
+    """Settings of :class:`OSQPMPC`.
+
+    Attributes:
+        form: "condensed" (states eliminated) or "sparse" (multiple shooting); see
+            docs/controllers.md for the measurement behind the default.
+        sqp_iterations: QP solves per call (1 = real-time iteration).
+        step_tolerance: SQP converged when ``max |u_new - u_old|`` is below this (action units).
+        line_search: Step sizes towards the QP solution, tried in one batched rollout.
+        warm_start: Warm-start OSQP with the shifted primal / dual solution.
+        eps_abs, eps_rel, max_iter, polish, adaptive_rho: OSQP settings.
+        time_budget_s: Wall-time budget per call (s), None = unlimited; also OSQP's time limit.
+    """
+
+    form: Literal["condensed", "sparse"] = "condensed"
+    sqp_iterations: int = 1
+    step_tolerance: float = 1e-6
+    line_search: tuple[float, ...] = (1.0, 0.5, 0.25, 0.0)
+    warm_start: bool = True
+    eps_abs: float = 1e-5
+    eps_rel: float = 1e-5
+    max_iter: int = 1000
+    polish: bool = False
+    adaptive_rho: bool = True
+    time_budget_s: float | None = None
+
+
+class OSQPMPC:
+    """SQP / RTI MPC on OSQP.
+
+    Args:
+        dynamics: The model.
+        horizon: T.
+        bounds: Hard actuator / rate bounds, soft output bounds (same as :class:`ILQR`).
+        config: The settings.
+    """
+
+    def __init__(
+        self, dynamics: Dynamics, horizon: int, bounds: Bounds, config: QPConfig | None = None
+    ) -> None:
+        self.dynamics, self.horizon, self.bounds = dynamics, horizon, bounds
+        self.config = config or QPConfig()
+        bounds.check_output_dim(dynamics.output_dim)
+        Layout = CondensedLayout if self.config.form == "condensed" else SparseLayout
+        dims = (horizon, dynamics.state_dim, dynamics.action_dim, dynamics.output_dim)
+        self.layout = Layout(*dims, bounds)
+        self._solver: osqp.OSQP | None = None
+        self._weights: tuple | None = None
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the previous plan and OSQP's warm-start point (keeps the OSQP setup)."""
+        self._previous: MPCSolution | None = None
+        self._primal: np.ndarray | None = None
+        self._dual: np.ndarray | None = None
+
+    def step(self, x0: np.ndarray, cost: QuadraticCost) -> MPCSolution:
+        """One receding-horizon call: linearise around the shifted previous plan and solve."""
+        if self._previous is None:
+            return self.solve(x0, cost)
+        t0 = time.perf_counter()
+        x0 = check_problem(x0, cost, self.bounds, *self._dims())
+        us = project_actions(self.bounds, shift_plan(self._previous.actions), cost.u_prev)
+        xs = shift_plan(self._previous.states[1:])
+        xs = np.vstack([x0[None], xs])  # (T+1, nx): measured x0, shifted predictions
+        if self._primal is not None:
+            L = self.layout
+            self._primal = L.shift(self._primal, L.primal_groups)
+            self._dual = L.shift(self._dual, L.dual_groups)
+        return self._sqp(x0, cost, xs, us, t0)
+
+    def solve(
+        self, x0: np.ndarray, cost: QuadraticCost, warm_start: np.ndarray | None = None
+    ) -> MPCSolution:
+        """Solve from an action guess (rolled out for the linearisation point).
+
+        Args:
+            x0: (nx,) initial state.
+            cost: The cost (horizon T).
+            warm_start: (T, nu) action guess, default ``cost.u_ref``; made feasible.
+
+        Returns:
+            :class:`MPCSolution`; info: ``osqp_iterations`` (total), ``osqp_status``,
+            ``qp_form``, and the time split ``linearize_s``, ``qp_build_s``, ``osqp_s``,
+            ``rollout_s``.
+        """
+        t0 = time.perf_counter()
+        x0 = check_problem(x0, cost, self.bounds, *self._dims())
+        guess = cost.u_ref if warm_start is None else np.asarray(warm_start, dtype=np.float64)
+        us = project_actions(self.bounds, guess.reshape(self.horizon, -1), cost.u_prev)
+        xs, ys = rollout(self.dynamics, x0, us[None])
+        ss = output_violation(self.bounds, ys[0])
+        self._primal = self.layout.primal_guess(us, xs[0], ys[0], ss)
+        self._dual = np.zeros(self.layout.m)
+        return self._sqp(x0, cost, xs[0], us, t0)
+
+    # ------------------------------------------------------------------ internals
+
+    def _dims(self) -> tuple[int, int, int]:
+        return self.dynamics.state_dim, self.dynamics.output_dim, self.horizon
+
+    def _sqp(self, x0, cost, xs, us, t0) -> MPCSolution:
+        cfg = self.config
+        timing = {"linearize_s": 0.0, "qp_build_s": 0.0, "osqp_s": 0.0, "rollout_s": 0.0}
+        status, osqp_iters, osqp_status, it = SolveStatus.MAX_ITERATIONS, 0, "", 0
+        best = None
+        for it in range(1, cfg.sqp_iterations + 1):
+            if self._over_budget(t0):
+                status, it = SolveStatus.TIME_BUDGET, it - 1
+                break
+            t = time.perf_counter()
+            lin = linearize(self.dynamics, xs, us)
+            timing["linearize_s"] += time.perf_counter() - t
+            u_qp, n_it, osqp_status = self._solve_qp(lin, cost, x0, t0, timing)
+            osqp_iters += n_it
+            t = time.perf_counter()
+            best = self._line_search(x0, cost, us, u_qp)
+            timing["rollout_s"] += time.perf_counter() - t
+            if best is None:
+                break
+            step = float(np.abs(best[1] - us).max())
+            xs, us = best[0], best[1]
+            if osqp_status == _TIME_LIMIT:
+                status = SolveStatus.TIME_BUDGET
+                break
+            if step < cfg.step_tolerance:
+                status = SolveStatus.CONVERGED
+                break
+        if best is None:  # the dynamics gave no finite rollout at all
+            status = SolveStatus.FAILED
+            cx, cy = rollout(self.dynamics, x0, us[None])
+            best = (cx[0], us, cy[0], np.inf)
+        xs, us, ys, J = best
+        self._previous = MPCSolution(
+            actions=us,
+            states=xs,
+            outputs=ys,
+            cost=float(J),
+            status=status,
+            iterations=it,
+            solve_time_s=time.perf_counter() - t0,
+            output_violation=float(output_violation(self.bounds, ys).max(initial=0.0))
+            if np.isfinite(ys).all()
+            else np.inf,
+            info={
+                "osqp_iterations": osqp_iters,
+                "osqp_status": osqp_status,
+                "qp_form": cfg.form,
+                **timing,
+            },
+        )
+        return self._previous
+
+    def _over_budget(self, t0: float) -> bool:
+        budget = self.config.time_budget_s
+        return budget is not None and time.perf_counter() - t0 >= budget
+
+    def _line_search(self, x0, cost, us, u_qp):
+        """Best of ``us + a (u_qp - us)`` over the step sizes; None if none is finite."""
+        if u_qp is None:
+            cands = us[None]
+        else:
+            alphas = np.asarray(self.config.line_search)[:, None, None]
+            cands = project_actions(self.bounds, us + alphas * (u_qp - us), cost.u_prev)
+        cx, cy = rollout(self.dynamics, x0, cands)
+        costs = evaluate_cost(cost, self.bounds, cy, cands)
+        i = int(np.argmin(costs))
+        if not np.isfinite(costs[i]):
+            return None
+        return cx[i], cands[i], cy[i], float(costs[i])
+
+    def _solve_qp(self, lin, cost, x0, t0, timing):
+        """Fill, warm-start and solve the QP; return (T, nu) actions or None, iterations, status."""
+        t = time.perf_counter()
+        L = self.layout
+        weights = (cost.y_weight.tobytes(), cost.u_weight.tobytes(), cost.du_weight.tobytes())
+        if isinstance(L, CondensedLayout):
+            Px, Ax, q, lo, hi = L.values(lin, cost, x0)
+            P = L.P_pattern.copy()
+            P.data = Px
+        else:
+            Ax, q, lo, hi = L.values(lin, cost, x0)
+            Px, P = None, None
+            if weights != self._weights:
+                P = L.P_matrix(cost)
+        rebuild = self._solver is None or (P is not None and isinstance(L, SparseLayout))
+        if rebuild:  # first call, or the sparse form's constant P changed with the weights
+            A = L.A_pattern.copy()
+            A.data = Ax
+            self._setup(P, q, A, lo, hi)
+        else:
+            self._solver.update(q=q, l=lo, u=hi, Ax=Ax, **({} if Px is None else {"Px": Px}))
+        self._weights = weights
+        if self.config.time_budget_s is not None:
+            remaining = self.config.time_budget_s - (time.perf_counter() - t0)
+            self._solver.update_settings(time_limit=max(remaining, 1e-6))
+        if self.config.warm_start and self._primal is not None:
+            self._solver.warm_start(x=self._primal, y=self._dual)
+        timing["qp_build_s"] += time.perf_counter() - t
+        t = time.perf_counter()
+        res = self._solver.solve(raise_error=False)
+        timing["osqp_s"] += time.perf_counter() - t
+        x = None if res.x is None else np.asarray(res.x)
+        status = res.info.status_val
+        if x is None or not np.isfinite(x).all() or status in _UNUSABLE:
+            return None, int(res.info.iter), res.info.status
+        self._primal, self._dual = x.copy(), np.asarray(res.y).copy()
+        return L.actions(x).copy(), int(res.info.iter), _TIME_LIMIT if status == _TL else res.info.status
+
+    def _setup(self, P, q, A, lo, hi) -> None:
+        cfg = self.config
+        self._solver = osqp.OSQP()
+        self._solver.setup(
+            P,
+            q,
+            A,
+            lo,
+            hi,
+            eps_abs=cfg.eps_abs,
+            eps_rel=cfg.eps_rel,
+            max_iter=cfg.max_iter,
+            polishing=cfg.polish,
+            adaptive_rho=cfg.adaptive_rho,
+            warm_starting=cfg.warm_start,
+            verbose=False,
+        )

@@ -1,0 +1,292 @@
+"""Fixed-sparsity QP layouts of the linearised MPC problem for OSQP (sparse and condensed).
+
+OSQP solves ``min 0.5 w'Pw + q'w  s.t.  l <= Aw <= u``. A layout builds the sparsity pattern
+of ``P`` (upper triangle) and ``A`` once; each step it only computes the new values in that
+fixed pattern order (``Px``, ``Ax``) and the vectors ``q``, ``l``, ``u``. It also knows how to
+shift a primal / dual solution by one time step for warm starting.
+
+Sparse form, variables ``w = [u_0..u_{T-1}, x_1..x_T, y_1..y_T, s_1..s_T]``: dynamics and
+output map as equality rows, so ``P`` is constant (only ``Ax`` changes).
+Condensed form, variables ``w = [u, s]``: states eliminated, ``y = G u + y0`` with ``G``
+lower block triangular, so ``P`` is dense in ``u`` and changes every step.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+
+from controllers.problem import Bounds, LinearizedDynamics, QuadraticCost
+
+INF = np.inf
+
+
+class _Coo:
+    """Collects matrix entries in a known order; maps them to CSC data order."""
+
+    def __init__(self) -> None:
+        self.rows: list[np.ndarray] = []
+        self.cols: list[np.ndarray] = []
+        self.vals: list[np.ndarray] = []
+        self.size = 0
+
+    def add(self, rows: np.ndarray, cols: np.ndarray, value: float = 1.0) -> slice:
+        """Append entries (in C order of the broadcast index arrays) with a constant value."""
+        rows, cols = np.broadcast_arrays(rows, cols)
+        self.rows.append(rows.ravel())
+        self.cols.append(cols.ravel())
+        self.vals.append(np.full(rows.size, value))
+        start, self.size = self.size, self.size + rows.size
+        return slice(start, self.size)
+
+    def build(self, shape: tuple[int, int]) -> tuple[sp.csc_matrix, np.ndarray]:
+        """Return the pattern (CSC) and ``perm``: CSC data = coo_values[perm]."""
+        rows, cols = np.concatenate(self.rows), np.concatenate(self.cols)
+        marks = np.arange(1, rows.size + 1, dtype=np.float64)
+        mat = sp.coo_matrix((marks, (rows, cols)), shape=shape).tocsc()
+        mat.sort_indices()
+        if mat.nnz != rows.size:
+            raise AssertionError("duplicate entries in a QP pattern")
+        perm = mat.data.astype(np.int64) - 1
+        return sp.csc_matrix((np.ones(rows.size), mat.indices, mat.indptr), shape=shape), perm
+
+
+def _block(r0, nr, c0, nc, T, r_step, c_step):
+    """Row / column indices of T dense blocks (nr x nc), block k at (r0 + k r_step, c0 + k c_step)."""
+    k = np.arange(T)[:, None, None]
+    i = np.arange(nr)[None, :, None]
+    j = np.arange(nc)[None, None, :]
+    return r0 + k * r_step + i + 0 * j, c0 + k * c_step + j + 0 * i
+
+
+def _diag(r0, c0, n):
+    return r0 + np.arange(n), c0 + np.arange(n)
+
+
+def effort_hessian(cost: QuadraticCost) -> np.ndarray:
+    """Dense (T nu, T nu) Hessian of effort + rate terms (``2 R`` and ``2 S`` Laplacian)."""
+    T = cost.horizon
+    lap = 2 * np.eye(T) - np.eye(T, k=1) - np.eye(T, k=-1)
+    lap[-1, -1] = 1.0
+    return np.kron(np.eye(T), np.diag(2 * cost.u_weight)) + np.kron(lap, np.diag(2 * cost.du_weight))
+
+
+def effort_gradient(cost: QuadraticCost) -> np.ndarray:
+    """(T nu,) linear term of effort + rate at u = 0."""
+    g = -2 * cost.u_weight * cost.u_ref
+    g[0] -= 2 * cost.du_weight * cost.u_prev
+    return g.ravel()
+
+
+class _Layout:
+    """What both forms share: dims, action / rate / slack rows, shifting."""
+
+    def __init__(self, T: int, nx: int, nu: int, ny: int, bounds: Bounds) -> None:
+        self.T, self.nx, self.nu, self.ny, self.bounds = T, nx, nu, ny, bounds
+        self.idx = bounds.soft_index
+        self.ns = self.idx.size
+        self.has_rate = bounds.rate_max is not None and T > 1
+        self.primal_groups: list[tuple[int, int, int]] = []  # (offset, blocks, block size)
+        self.dual_groups: list[tuple[int, int, int]] = []
+
+    def _action_rows(self, A: _Coo, r0: int, u0: int) -> int:
+        T, nu = self.T, self.nu
+        A.add(*_diag(r0, u0, T * nu))
+        self.dual_groups.append((r0, T, nu))
+        r = r0 + T * nu
+        if self.has_rate:
+            A.add(*_diag(r, u0 + nu, (T - 1) * nu))
+            A.add(*_diag(r, u0, (T - 1) * nu), value=-1.0)
+            self.dual_groups.append((r, T - 1, nu))
+            r += (T - 1) * nu
+        return r
+
+    def _slack_rows(self, A: _Coo, r0: int, yrows, s0: int) -> int:
+        """Rows ``y_b + s >= lo``, ``y_b - s <= hi``, ``s >= 0``; ``yrows(r)`` adds the y part."""
+        T, ns = self.T, self.ns
+        for g, sign in ((0, 1.0), (1, -1.0)):
+            yrows(r0 + g * T * ns)
+            A.add(*_diag(r0 + g * T * ns, s0, T * ns), value=sign)
+        A.add(*_diag(r0 + 2 * T * ns, s0, T * ns))
+        for g in range(3):
+            self.dual_groups.append((r0 + g * T * ns, T, ns))
+        return r0 + 3 * T * ns
+
+    def _action_bounds(self, cost: QuadraticCost) -> tuple[np.ndarray, np.ndarray]:
+        b, T = self.bounds, self.T
+        lo, hi = np.tile(b.action_low, (T, 1)), np.tile(b.action_high, (T, 1))
+        lo[0], hi[0] = b.first_window(cost.u_prev)
+        out_lo, out_hi = [lo.ravel()], [hi.ravel()]
+        if self.has_rate:
+            out_lo.append(np.tile(-b.rate_max, T - 1))
+            out_hi.append(np.tile(b.rate_max, T - 1))
+        return np.concatenate(out_lo), np.concatenate(out_hi)
+
+    def _slack_bounds(self, y_offset: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Bounds of the slack rows given the constant part ``y_offset`` (T, ns) of y_b."""
+        b, T, ns = self.bounds, self.T, self.ns
+        lo_b, hi_b = b.output_low[self.idx] - y_offset, b.output_high[self.idx] - y_offset
+        lo = [lo_b.ravel(), np.full(T * ns, -INF), np.zeros(T * ns)]
+        hi = [np.full(T * ns, INF), hi_b.ravel(), np.full(T * ns, INF)]
+        return np.concatenate(lo), np.concatenate(hi)
+
+    def shift(self, vec: np.ndarray, groups: list[tuple[int, int, int]]) -> np.ndarray:
+        """Shift every time-blocked group of ``vec`` by one block, repeating the last."""
+        out = vec.copy()
+        for off, nb, bs in groups:
+            seg = vec[off : off + nb * bs]
+            out[off : off + (nb - 1) * bs] = seg[bs:]
+        return out
+
+    def actions(self, w: np.ndarray) -> np.ndarray:
+        return w[: self.T * self.nu].reshape(self.T, self.nu)
+
+
+class SparseLayout(_Layout):
+    """Sparse (multiple-shooting) form; ``P`` constant, ``A`` holds ``-A_k, -B_k, -C_k``."""
+
+    def __init__(self, T: int, nx: int, nu: int, ny: int, bounds: Bounds) -> None:
+        super().__init__(T, nx, nu, ny, bounds)
+        ns = self.ns
+        self.u0, self.x0 = 0, T * nu
+        self.y0 = self.x0 + T * nx
+        self.s0 = self.y0 + T * ny
+        self.n = self.s0 + T * ns
+        self.primal_groups = [(0, T, nu), (self.x0, T, nx), (self.y0, T, ny), (self.s0, T, ns)]
+        A = _Coo()
+        A.add(*_diag(0, self.x0, T * nx))  # x_{k+1}
+        self._sA = A.add(*_block(nx, nx, self.x0, nx, T - 1, nx, nx)) if T > 1 else None
+        self._sB = A.add(*_block(0, nx, self.u0, nu, T, nx, nu))
+        r = T * nx
+        A.add(*_diag(r, self.y0, T * ny))
+        self._sC = A.add(*_block(r, ny, self.x0, nx, T, ny, nx))
+        self.dual_groups = [(0, T, nx), (r, T, ny)]
+        r = self._action_rows(A, r + T * ny, self.u0)
+        self._r_soft = r
+
+        def yrows(row0: int) -> None:
+            k = np.arange(T)[:, None]
+            A.add(row0 + k * ns + np.arange(ns), self.y0 + k * ny + self.idx)
+
+        r = self._slack_rows(A, r, yrows, self.s0) if ns else r
+        self.m = r
+        self.A_pattern, self._permA = A.build((self.m, self.n))
+        self._valsA = np.concatenate(A.vals)
+
+    def P_matrix(self, cost: QuadraticCost) -> sp.csc_matrix:
+        T, ns = self.T, self.ns
+        blocks = [
+            sp.csc_matrix(effort_hessian(cost)),
+            sp.csc_matrix((T * self.nx, T * self.nx)),
+            sp.diags(2 * cost.y_weight.ravel()),
+            sp.diags(np.full(T * ns, 2 * self.bounds.slack_quadratic)),
+        ]
+        return sp.triu(sp.block_diag(blocks, format="csc"), format="csc")
+
+    def values(self, lin: LinearizedDynamics, cost: QuadraticCost, x0: np.ndarray):
+        """``(Ax, q, l, u)`` for this step; ``P`` comes from :meth:`P_matrix`."""
+        vals = self._valsA
+        if self._sA is not None:
+            vals[self._sA] = -lin.A[1:].ravel()
+        vals[self._sB] = -lin.B.ravel()
+        vals[self._sC] = -lin.C.ravel()
+        Ax = vals[self._permA]
+        T, ns = self.T, self.ns
+        q = np.concatenate(
+            [
+                effort_gradient(cost),
+                np.zeros(T * self.nx),
+                (-2 * cost.y_weight * cost.y_ref).ravel(),
+                np.full(T * ns, self.bounds.slack_linear),
+            ]
+        )
+        c = lin.c.copy()
+        c[0] += lin.A[0] @ x0
+        a_lo, a_hi = self._action_bounds(cost)
+        lo, hi = [c.ravel(), lin.d.ravel(), a_lo], [c.ravel(), lin.d.ravel(), a_hi]
+        if ns:
+            s_lo, s_hi = self._slack_bounds(np.zeros((T, ns)))
+            lo.append(s_lo)
+            hi.append(s_hi)
+        return Ax, q, np.concatenate(lo), np.concatenate(hi)
+
+    def primal_guess(self, us, xs, ys, ss) -> np.ndarray:
+        return np.concatenate([us.ravel(), xs[1:].ravel(), ys.ravel(), ss.ravel()])
+
+
+class CondensedLayout(_Layout):
+    """Condensed (single-shooting) form; dense ``P`` in u, dense ``G`` rows for soft bounds."""
+
+    def __init__(self, T: int, nx: int, nu: int, ny: int, bounds: Bounds) -> None:
+        super().__init__(T, nx, nu, ny, bounds)
+        ns, nU = self.ns, T * nu
+        self.s0, self.n = nU, nU + T * ns
+        self.primal_groups = [(0, T, nu), (self.s0, T, ns)]
+        iu, ju = np.triu_indices(nU)
+        P = _Coo()
+        P.add(iu, ju)
+        P.add(*_diag(nU, nU, T * ns))
+        self._iu, self._ju = iu, ju
+        self.P_pattern, self._permP = P.build((self.n, self.n))
+        A = _Coo()
+        r = self._action_rows(A, 0, 0)
+        self._gidx: list[np.ndarray] = []
+        if ns:
+            # entry (k, j, m, a) of G_b (T, ns, T, nu), m <= k
+            k, j, m, a = np.meshgrid(
+                np.arange(T), np.arange(ns), np.arange(T), np.arange(nu), indexing="ij"
+            )
+            keep = (m <= k).ravel()
+            flat = np.flatnonzero(keep)
+            rows_rel = (k * ns + j).ravel()[keep]
+            cols = (m * nu + a).ravel()[keep]
+            self._gflat = flat
+
+            def yrows(row0: int) -> None:
+                self._gidx.append(A.add(row0 + rows_rel, cols))
+
+            r = self._slack_rows(A, r, yrows, self.s0)
+        self.m = r
+        self.A_pattern, self._permA = A.build((self.m, self.n))
+        self._valsA = np.concatenate(A.vals)
+
+    def condense(self, lin: LinearizedDynamics, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``G`` (T, ny, T nu) and ``y0`` (T, ny) with ``y = G u + y0`` (outputs y_1..y_T)."""
+        T, nx, nu = self.T, self.nx, self.nu
+        M = np.zeros((nx, T * nu))
+        e = x0.copy()
+        Ms = np.empty((T, nx, T * nu))
+        es = np.empty((T, nx))
+        for k in range(T):
+            if k:
+                M[:, : k * nu] = lin.A[k] @ M[:, : k * nu]
+            M[:, k * nu : (k + 1) * nu] = lin.B[k]
+            e = lin.A[k] @ e + lin.c[k]
+            Ms[k], es[k] = M, e
+        G = np.matmul(lin.C, Ms)  # (T, ny, T nu)
+        y0 = np.einsum("tyx,tx->ty", lin.C, es) + lin.d
+        return G, y0
+
+    def values(self, lin: LinearizedDynamics, cost: QuadraticCost, x0: np.ndarray):
+        """``(Px, Ax, q, l, u)`` for this step."""
+        T, ny, ns = self.T, self.ny, self.ns
+        G, y0 = self.condense(lin, x0)
+        G2 = G.reshape(T * ny, -1)
+        w = cost.y_weight.ravel()
+        Puu = 2 * G2.T @ (w[:, None] * G2) + effort_hessian(cost)
+        Pvals = np.concatenate([Puu[self._iu, self._ju], np.full(T * ns, 2 * self.bounds.slack_quadratic)])
+        qu = 2 * G2.T @ (w * (y0 - cost.y_ref).ravel()) + effort_gradient(cost)
+        q = np.concatenate([qu, np.full(T * ns, self.bounds.slack_linear)])
+        a_lo, a_hi = self._action_bounds(cost)
+        lo, hi = [a_lo], [a_hi]
+        if ns:
+            gb = G[:, self.idx].ravel()[self._gflat]
+            for sl in self._gidx:
+                self._valsA[sl] = gb
+            s_lo, s_hi = self._slack_bounds(y0[:, self.idx])
+            lo.append(s_lo)
+            hi.append(s_hi)
+        return Pvals[self._permP], self._valsA[self._permA], q, np.concatenate(lo), np.concatenate(hi)
+
+    def primal_guess(self, us, xs, ys, ss) -> np.ndarray:
+        return np.concatenate([us.ravel(), ss.ravel()])
