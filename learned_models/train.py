@@ -30,6 +30,8 @@ class TrainConfig:
         max_minutes: wall-clock budget (the best model so far is kept).
         seed: seeds the masks and the batch order (seed the model's init yourself).
         progress: show a progress bar.
+        variance_weight: weight of the Gaussian NLL that trains the variance decoder (on the
+            detached residual, so the mean is trained by the paper's RMSE alone).
     """
 
     epochs: int = 60
@@ -42,6 +44,7 @@ class TrainConfig:
     max_minutes: float = 5.0
     seed: int = 0
     progress: bool = True
+    variance_weight: float = 0.1
 
 
 @dataclass
@@ -63,11 +66,22 @@ def imputation_mask(shape: tuple[int, int], fraction: float, keep_first: int, ge
     return valid
 
 
-def sequence_loss(model: SequenceModel, out: SequenceOutput, obs: torch.Tensor, act: torch.Tensor) -> torch.Tensor:
+def sequence_loss(
+    model: SequenceModel, out: SequenceOutput, obs: torch.Tensor, act: torch.Tensor, variance_weight: float = 0.0
+) -> torch.Tensor:
     """The paper's loss: RMSE of the normalised next-step differences over all steps; with an
-    inverse head ``RMSE(normalised action differences) + lambda * forward loss``."""
+    inverse head ``RMSE(normalised action differences) + lambda * forward loss``.
+
+    With ``variance_weight > 0`` and a variance decoder, adds ``variance_weight`` times the
+    Gaussian NLL of the detached residual under the predicted variance: it trains the variance
+    head (and, through it, the covariance path) without changing the mean's objective.
+    """
     target = model.normalizer.norm("obs_diff", obs[:, 1:] - obs[:, :-1])  # (B, T-1, d_o)
-    fwd = torch.sqrt(torch.mean((out.pred_diff[:, :-1] - target) ** 2))
+    residual = out.pred_diff[:, :-1] - target
+    fwd = torch.sqrt(torch.mean(residual**2))
+    if variance_weight > 0 and out.pred_var is not None:
+        var = out.pred_var[:, :-1]
+        fwd = fwd + variance_weight * 0.5 * torch.mean(torch.log(var) + residual.detach() ** 2 / var)
     if out.pred_action_diff is None:
         return fwd
     act_target = model.normalizer.norm("act_diff", act[:, 1:-1] - act[:, :-2])  # steps 1..T-2
@@ -83,7 +97,8 @@ def _valid_for(model: SequenceModel, shape: tuple[int, int], config: TrainConfig
 
 @torch.no_grad()
 def evaluate_loss(model: SequenceModel, obs: torch.Tensor, act: torch.Tensor, valid: torch.Tensor, batch: int = 512) -> float:
-    """Mean of :func:`sequence_loss` over batches, in eval mode."""
+    """Mean of :func:`sequence_loss` (without the variance term) over batches, in eval mode:
+    early stopping watches the prediction error."""
     model.eval()
     losses, weights = [], []
     for s in range(0, len(obs), batch):
@@ -148,11 +163,11 @@ def _train_epoch(model, opt, obs, act, config: TrainConfig, gen: torch.Generator
         idx = perm[s : s + config.batch_size]
         o, a = obs[idx], act[idx]
         valid = _valid_for(model, o.shape[:2], config, gen)
-        loss = sequence_loss(model, model(o, a, valid), o, a)
+        loss = sequence_loss(model, model(o, a, valid), o, a, config.variance_weight)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), config.grad_clip)
         opt.step()
-        total += float(loss) * len(idx)
+        total += loss.item() * len(idx)
         count += len(idx)
     return total / count

@@ -1,0 +1,178 @@
+"""ac-RKN model properties: step API == fused sequence pass, positive covariances, save/load,
+gradients, bad input, NaN handling."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from learned_models.acrkn import ACRKN, ACRKNConfig
+from learned_models.base import SequenceModel
+from learned_models.errors import CheckpointError, ShapeError
+from learned_models.registry import MODEL_NAMES, ModelSizes, build_model
+from learned_models.train import sequence_loss
+
+SMALL = ModelSizes(lod=6, num_basis=3, encoder_hidden=(16,), decoder_hidden=(16,), control_hidden=(16, 16))
+D_O, D_A = 3, 2
+
+
+def _data(B=4, T=12, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    obs = torch.cumsum(torch.randn(B, T, D_O, generator=g) * 0.1, 1)
+    act = torch.randn(B, T, D_A, generator=g)
+    valid = torch.rand(B, T, generator=g) > 0.4
+    valid[:, :2] = True
+    return obs, act, valid
+
+
+def _fitted(name: str, seed: int = 0) -> SequenceModel:
+    torch.manual_seed(seed)
+    model = build_model(name, D_O, D_A, SMALL)
+    obs, act, _ = _data(B=16, T=20, seed=seed + 1)
+    model.normalizer.fit(obs.numpy(), act.numpy())
+    return model.eval()
+
+
+@pytest.mark.parametrize("name", ["acrkn", "acrkn_locally_linear", "acrkn_linear", "rkn", "acrkn_inverse"])
+def test_step_api_gives_the_fused_sequence_numbers(name):
+    model = _fitted(name)
+    obs, act, valid = _data()
+    out = model(obs, act, valid)
+    belief = model.initial_belief(obs.shape[0])
+    preds, actions = [], []
+    for t in range(obs.shape[1]):
+        belief = model.filter(belief, obs[:, t], valid[:, t], act[:, t] if model.config.action_in_encoder else None)
+        if model.config.inverse and t + 1 < obs.shape[1]:
+            actions.append(model.action(belief, obs[:, t + 1], act[:, t - 1] if t else act[:, 0]))
+        belief = model.predict(belief, act[:, t])
+        preds.append(belief.mem)
+    torch.testing.assert_close(out.pred_obs, torch.stack(preds, 1), rtol=1e-5, atol=1e-6)
+    if model.config.inverse:
+        torch.testing.assert_close(out.pred_action[:, :-1], torch.stack(actions, 1), rtol=1e-5, atol=1e-6)
+
+
+def test_decode_is_the_predicted_difference():
+    model = _fitted("acrkn")
+    obs, act, _ = _data()
+    belief = model.filter(model.initial_belief(obs.shape[0]), obs[:, 0])
+    prior = model.predict(belief, act[:, 0])
+    diff, var = model.decode(prior)
+    torch.testing.assert_close(prior.mem, obs[:, 0] + diff)
+    assert var is not None and bool((var > 0).all())
+
+
+@pytest.mark.parametrize("observe_every", [0, 7])
+def test_covariances_stay_positive_over_1000_steps(observe_every):
+    torch.manual_seed(3)
+    model = build_model("acrkn", D_O, D_A, SMALL).double()
+    with torch.no_grad():  # away from the initialisation, mildly unstable like a trained model can be
+        model.transition.basis.add_(torch.randn_like(model.transition.basis) * 0.03)
+        model.transition.coefficients.weight.normal_(0.0, 1.0)
+    belief = model.initial_belief(8)
+    g = torch.Generator().manual_seed(4)
+    with torch.no_grad():
+        for t in range(1000):
+            if observe_every and t % observe_every == 0:
+                belief = model.filter(belief, torch.randn(8, D_O, generator=g, dtype=torch.float64))
+            belief = model.predict(belief, torch.randn(8, D_A, generator=g, dtype=torch.float64))
+            lat = belief.latent
+            assert bool((lat.cov_u > 0).all()) and bool((lat.cov_l > 0).all()), f"step {t}"
+            # each 2x2 block [[s_u, s_s], [s_s, s_l]] stays positive definite
+            assert bool((lat.cov_u * lat.cov_l - lat.cov_s**2 > 0).all()), f"step {t}"
+    assert torch.isfinite(belief.latent.mean).all()
+    assert bool((belief.latent.cov_u.max() > 1.0))  # the rollout really grew the uncertainty
+
+
+@pytest.mark.parametrize("name", [n for n in MODEL_NAMES if n != "copy_last"])
+def test_save_load_round_trip_is_identical(name, tmp_path):
+    model = _fitted(name)
+    obs, act, valid = _data()
+    path = model.save(tmp_path / f"{name}.pt", robot="test")
+    loaded = SequenceModel.load(path)
+    assert type(loaded) is type(model) and loaded.config == model.config
+    assert loaded.metadata["robot"] == "test"
+    a, b = model(obs, act, valid), loaded(obs, act, valid)
+    assert torch.equal(a.pred_obs, b.pred_obs)
+    for key in ("obs_mean", "obs_std", "act_diff_std"):  # normalisation travels with the weights
+        assert torch.equal(getattr(loaded.normalizer, key), getattr(model.normalizer, key))
+
+
+def test_corrupted_or_foreign_checkpoint_is_a_clear_error(tmp_path):
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"not a checkpoint")
+    with pytest.raises(CheckpointError, match="corrupted"):
+        SequenceModel.load(bad)
+    with pytest.raises(CheckpointError, match="not found"):
+        SequenceModel.load(tmp_path / "missing.pt")
+    torch.save({"something": 1}, tmp_path / "foreign.pt")
+    with pytest.raises(CheckpointError, match="not an"):
+        SequenceModel.load(tmp_path / "foreign.pt")
+
+
+@pytest.mark.parametrize("name", [n for n in MODEL_NAMES if n != "copy_last"])
+def test_gradients_reach_every_parameter(name):
+    model = _fitted(name)
+    model.train()
+    obs, act, valid = _data(B=8, T=10)
+    loss = sequence_loss(model, model(obs, act, valid), obs, act, variance_weight=0.1)
+    loss.backward()
+    missing = [n for n, p in model.named_parameters() if p.grad is None or not bool((p.grad != 0).any())]
+    assert not missing, f"no gradient reaches {missing}"
+
+
+def test_wrong_shapes_give_clear_errors():
+    model = _fitted("acrkn")
+    obs, act, valid = _data()
+    with pytest.raises(ShapeError, match=r"obs must be \(B, T, 3\)"):
+        model(obs[..., :2], act, valid)
+    with pytest.raises(ShapeError, match="act must be"):
+        model(obs, act[:, :-1], valid)
+    with pytest.raises(ShapeError, match="valid must be"):
+        model(obs, act, valid[:, :-1])
+    with pytest.raises(ShapeError, match="obs must be"):
+        model.filter(model.initial_belief(4), obs[:, 0, :2])
+    with pytest.raises(ShapeError, match="action must be"):
+        model.predict(model.initial_belief(4), act[:, 0, :1])
+    with pytest.raises(ShapeError, match="NaN"):
+        model(obs, act.masked_fill(torch.ones_like(act, dtype=torch.bool), float("nan")), valid)
+    with pytest.raises(ValueError, match="control_model"):
+        ACRKNConfig(obs_dim=2, act_dim=1, control_model="magic")
+
+
+def test_nan_observation_is_treated_as_missing_never_propagated():
+    model = _fitted("acrkn")
+    obs, act, valid = _data()
+    nan_obs = obs.clone()
+    nan_obs[1, 5] = float("nan")
+    nan_obs[2, 7, 0] = float("inf")
+    marked = valid.clone()
+    marked[1, 5] = False
+    marked[2, 7] = False
+    out_nan = model(nan_obs, act, valid)
+    out_marked = model(obs, act, marked)
+    assert torch.isfinite(out_nan.pred_obs).all()
+    torch.testing.assert_close(out_nan.pred_obs, out_marked.pred_obs)
+    # the single-step API does the same
+    b = model.filter(model.initial_belief(4), nan_obs[:, 5])
+    assert torch.isfinite(b.latent.mean).all() and torch.isfinite(b.mem).all()
+    # and a NaN observation leaves no NaN gradient behind
+    model.train()
+    loss = sequence_loss(model, model(nan_obs, act, valid), obs, act)  # targets: the true values
+    loss.backward()
+    assert all(torch.isfinite(p.grad).all() for p in model.parameters() if p.grad is not None)
+
+
+def test_inverse_head_requires_an_inverse_model():
+    model = _fitted("acrkn")
+    obs, act, _ = _data()
+    with pytest.raises(ShapeError, match="no inverse head"):
+        model.action(model.initial_belief(4), obs[:, 1], act[:, 0])
+
+
+def test_model_is_deterministic_in_eval_mode():
+    model = _fitted("acrkn_inverse")
+    obs, act, valid = _data()
+    assert torch.equal(model(obs, act, valid).pred_obs, model(obs, act, valid).pred_obs)
+    assert isinstance(model, ACRKN) and not any(isinstance(m, torch.nn.Dropout) for m in model.modules())
+    assert np.isfinite(model(obs, act, valid).pred_action.detach().numpy()).all()
