@@ -1,1 +1,68 @@
-"""Solvers and controllers that know nothing about neural networks."""
+"""Solvers and controllers that know nothing about neural networks.
+
+Dynamics (protocol, torch with batched Jacobians, numpy adapter), the tracking cost, bounds,
+box-DDP iLQR, RTI/SQP MPC on OSQP, a CasADi + IPOPT reference, PD / feed-forward / computed
+torque, the Controller protocol, and receding-horizon helpers. See docs/controllers.md.
+"""
+
+from controllers.baselines import PD, ComputedTorque, FeedForwardPD
+from controllers.dynamics import (
+    Dynamics,
+    NumpyDynamics,
+    TorchDynamics,
+    finite_difference_linearize,
+    linearize,
+    rollout,
+)
+from controllers.errors import ControllerError, ProblemError, SolverError
+from controllers.ilqr import ILQR, ILQRConfig
+from controllers.nlp import CasadiNLP, NLPConfig
+from controllers.objective import evaluate_cost, output_violation, project_actions
+from controllers.problem import (
+    Bounds,
+    LinearizedDynamics,
+    MPCSolution,
+    QuadraticCost,
+    SolveStatus,
+    TrackingCost,
+)
+from controllers.protocol import Controller, ReferenceWindow
+from controllers.qp import OSQPMPC, QPConfig
+from controllers.receding import RecedingHorizon, shift_plan
+
+QPMPC = OSQPMPC
+
+__all__ = [
+    "PD",
+    "ComputedTorque",
+    "FeedForwardPD",
+    "Dynamics",
+    "NumpyDynamics",
+    "TorchDynamics",
+    "finite_difference_linearize",
+    "linearize",
+    "rollout",
+    "ControllerError",
+    "ProblemError",
+    "SolverError",
+    "ILQR",
+    "ILQRConfig",
+    "CasadiNLP",
+    "NLPConfig",
+    "evaluate_cost",
+    "output_violation",
+    "project_actions",
+    "Bounds",
+    "LinearizedDynamics",
+    "MPCSolution",
+    "QuadraticCost",
+    "SolveStatus",
+    "TrackingCost",
+    "Controller",
+    "ReferenceWindow",
+    "OSQPMPC",
+    "QPMPC",
+    "QPConfig",
+    "RecedingHorizon",
+    "shift_plan",
+]

@@ -33,75 +33,61 @@ def box_qp(
     g: np.ndarray,
     lower: np.ndarray,
     upper: np.ndarray,
-    x0: np.ndarray | None = None,
-    max_iter: int = 100,
+    max_iter: int = 50,
     grad_tol: float = 1e-10,
     armijo: float = 0.1,
     step_decrease: float = 0.6,
 ) -> BoxQPResult:
     """Solve a box QP by projected Newton steps on the free subspace.
 
+    Starts from the projection of the unconstrained minimiser (exact when no bound is active).
+
     Args:
-        H: (n, n) symmetric Hessian.
+        H: (n, n) symmetric positive-definite Hessian.
         g: (n,) gradient.
-        lower, upper: (n,) bounds with ``lower <= upper`` (may be +-inf).
-        x0: (n,) warm start, projected into the box; default zeros (projected).
+        lower, upper: (n,) bounds with ``lower <= 0 <= upper`` (may be +-inf).
         max_iter: Newton iterations.
         grad_tol: Stop when the free gradient norm is below this.
         armijo: Sufficient-decrease fraction of the projected line search.
         step_decrease: Backtracking factor.
 
     Returns:
-        The :class:`BoxQPResult`.
+        The :class:`BoxQPResult` (``ok`` False if ``H`` is not positive definite).
     """
     n = g.size
     try:
-        L = np.linalg.cholesky(H)
+        np.linalg.cholesky(H)
     except np.linalg.LinAlgError:
         return BoxQPResult(np.zeros(n), np.ones(n, dtype=bool), H, False)
-    # Fast path: the unconstrained minimiser is inside the box.
-    x_unc = -np.linalg.solve(H, g)
-    del L
-    if (x_unc >= lower).all() and (x_unc <= upper).all():
-        return BoxQPResult(x_unc, np.ones(n, dtype=bool), H, True)
-    x = np.clip(np.zeros(n) if x0 is None else x0, lower, upper)
+    x = -np.linalg.solve(H, g)
+    if (x >= lower).all() and (x <= upper).all():
+        return BoxQPResult(x, np.ones(n, dtype=bool), H, True)
+    x = np.minimum(np.maximum(x, lower), upper)
     value = x @ g + 0.5 * x @ H @ x
-    free = np.ones(n, dtype=bool)
-    H_free = H
     for _ in range(max_iter):
         grad = g + H @ x
-        clamped = ((x <= lower) & (grad > 0)) | ((x >= upper) & (grad < 0))
-        free = ~clamped
-        if not free.any():
-            return BoxQPResult(x, free, np.zeros((0, 0)), True)
-        H_free = H[np.ix_(free, free)]
-        try:
-            np.linalg.cholesky(H_free)
-        except np.linalg.LinAlgError:
-            return BoxQPResult(x, free, H_free, False)
-        if np.linalg.norm(grad[free]) < grad_tol:
+        free = ~(((x <= lower) & (grad > 0)) | ((x >= upper) & (grad < 0)))
+        if not free.any() or np.linalg.norm(grad[free]) < grad_tol:
             break
-        # Newton step on the free set, clamped components held where they are.
+        # Newton step on the free set with the clamped components held.
+        Hf = H[free]
         search = np.zeros(n)
-        rhs = g[free] + H[np.ix_(free, clamped)] @ x[clamped]
-        search[free] = -np.linalg.solve(H_free, rhs) - x[free]
+        search[free] = -np.linalg.solve(Hf[:, free], grad[free])
         slope = search @ grad
-        if slope >= -1e-300:
+        if slope >= 0.0:
             break
-        step, accepted = 1.0, False
-        while step > 1e-20:
-            cand = np.clip(x + step * search, lower, upper)
+        step = 1.0
+        while step > 1e-12:
+            cand = np.minimum(np.maximum(x + step * search, lower), upper)
             cand_value = cand @ g + 0.5 * cand @ H @ cand
             if cand_value - value <= armijo * step * slope:
-                accepted = True
                 break
             step *= step_decrease
-        if not accepted:
+        else:
             break
-        improvement = value - cand_value
-        x, value = cand, cand_value
+        improvement, x, value = value - cand_value, cand, cand_value
         if improvement < 1e-14 * max(1.0, abs(value)):
             break
     grad = g + H @ x
     free = ~(((x <= lower) & (grad > 0)) | ((x >= upper) & (grad < 0)))
-    return BoxQPResult(x, free, H[np.ix_(free, free)], True)
+    return BoxQPResult(x, free, H[free][:, free], True)

@@ -1,0 +1,199 @@
+"""Baseline controllers: PD, PD + any feed-forward, computed torque (PD + nominal inverse dynamics).
+
+All implement :class:`controllers.protocol.Controller`. Units: the PD law works in joint-torque
+units (``pd_kp`` in torque/rad, ``pd_kd`` in torque/(rad/s)); ``torque_to_action`` maps torque
+to the robot's command. A feed-forward returns an ACTION (the command space, like
+``robot.nominal.inverse_dynamics`` and a learned inverse model). The final action is clipped to
+the actuator limits and every clipped component is counted.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from controllers.errors import ProblemError
+from controllers.protocol import ReferenceWindow
+
+TorqueToAction = Callable[[np.ndarray, np.ndarray], np.ndarray]
+
+
+def _vector(value: Any, name: str) -> np.ndarray:
+    arr = np.asarray(value, dtype=np.float64).ravel()
+    if not np.isfinite(arr).all():
+        raise ProblemError(f"{name}: expected finite values, got {arr}")
+    return arr
+
+
+class PD:
+    """Joint-space PD on the current reference sample (row 0 of the window).
+
+    ``tau = kp (q_ref - q) + kd (qd_ref - qd)``; ``action = clip(torque_to_action(tau, obs))``.
+    An invalid observation (``valid=False`` or non-finite) is replaced by the last valid one;
+    before any valid one, the action is zero torque (clipped).
+
+    Args:
+        kp, kd: (n_joints,) gains (torque / rad, torque / (rad/s)).
+        position_slice, velocity_slice: Where q and qd sit in the observation.
+        torque_to_action: ``(tau (n,), obs) -> action (d_a,)``; None = identity.
+        action_low, action_high: (d_a,) actuator limits.
+    """
+
+    lookahead = 1
+
+    def __init__(
+        self,
+        kp: Any,
+        kd: Any,
+        position_slice: slice,
+        velocity_slice: slice,
+        torque_to_action: TorqueToAction | None,
+        action_low: Any,
+        action_high: Any,
+    ) -> None:
+        self.kp, self.kd = _vector(kp, "kp"), _vector(kd, "kd")
+        if self.kp.shape != self.kd.shape:
+            raise ProblemError(f"kp and kd: same shape expected, got {self.kp.shape}, {self.kd.shape}")
+        self.position_slice, self.velocity_slice = position_slice, velocity_slice
+        self.torque_to_action = torque_to_action or (lambda tau, obs: tau)
+        self.action_low = np.asarray(action_low, dtype=np.float64)
+        self.action_high = np.asarray(action_high, dtype=np.float64)
+        if (self.action_low > self.action_high).any():
+            raise ProblemError(f"action_low <= action_high expected, got {action_low}, {action_high}")
+        self.diagnostics: dict[str, Any] = {}
+        self.reset()
+
+    @classmethod
+    def for_robot(cls, robot: Any) -> PD:
+        """Build from a robot's stated gains, slices, actuator map and limits (duck-typed)."""
+        return cls(
+            robot.pd_kp,
+            robot.pd_kd,
+            robot.position_slice,
+            robot.velocity_slice,
+            robot.torque_to_action,
+            robot.action_low,
+            robot.action_high,
+        )
+
+    def reset(self) -> None:
+        self._last_obs: np.ndarray | None = None
+        self.clip_count = 0
+        self.held_count = 0
+        self.diagnostics = {"solve_time_s": 0.0, "clipped": 0, "clip_count": 0, "held": False}
+
+    def observe(self, obs: np.ndarray, valid: bool) -> np.ndarray | None:
+        """The observation to act on: ``obs`` if usable, else the last valid one (or None)."""
+        obs = np.asarray(obs, dtype=np.float64)
+        if valid and np.isfinite(obs).all():
+            self._last_obs = obs.copy()
+            self.diagnostics["held"] = False
+        else:
+            self.held_count += 1
+            self.diagnostics["held"] = True
+        return self._last_obs
+
+    def torque(self, obs: np.ndarray, reference: ReferenceWindow) -> np.ndarray:
+        """PD torque (n_joints,) for a usable observation."""
+        q, qd = obs[self.position_slice], obs[self.velocity_slice]
+        return self.kp * (reference.q[0] - q) + self.kd * (reference.qd[0] - qd)
+
+    def finish(self, action: np.ndarray, t0: float) -> np.ndarray:
+        """Clip to the actuator limits, count, record timing."""
+        action = np.asarray(action, dtype=np.float64)
+        action = np.where(np.isfinite(action), action, 0.0)
+        clipped = np.clip(action, self.action_low, self.action_high)
+        n = int(np.count_nonzero(clipped != action))
+        self.clip_count += n
+        self.diagnostics.update(
+            solve_time_s=time.perf_counter() - t0,
+            clipped=n,
+            clip_count=self.clip_count,
+            held_count=self.held_count,
+        )
+        return clipped
+
+    def act(self, obs: np.ndarray, reference: ReferenceWindow, valid: bool = True) -> np.ndarray:
+        t0 = time.perf_counter()
+        o = self.observe(obs, valid)
+        if o is None:
+            return self.finish(np.zeros_like(self.action_low), t0)
+        return self.finish(self.torque_to_action(self.torque(o, reference), o), t0)
+
+
+class FeedForwardPD:
+    """PD plus a feed-forward action from any inverse-dynamics callable.
+
+    ``action = clip(ff + torque_to_action(tau_pd))`` (summed in action space), or, when
+    ``action_to_torque`` is given, ``clip(torque_to_action(action_to_torque(ff) + tau_pd))``
+    (summed in torque space; right for nonlinear actuator maps).
+
+    Args:
+        pd: The feedback part (its slices, gains, limits and actuator map are used).
+        feedforward: ``(obs, reference_window) -> action (d_a,)``; receives the held
+            observation when the current one is invalid.
+        action_to_torque: Optional ``(action, obs) -> tau``.
+    """
+
+    def __init__(
+        self,
+        pd: PD,
+        feedforward: Callable[[np.ndarray, ReferenceWindow], np.ndarray],
+        action_to_torque: TorqueToAction | None = None,
+    ) -> None:
+        self.pd, self.feedforward, self.action_to_torque = pd, feedforward, action_to_torque
+        self.lookahead = pd.lookahead
+
+    @property
+    def diagnostics(self) -> dict[str, Any]:
+        return self.pd.diagnostics
+
+    def reset(self) -> None:
+        self.pd.reset()
+
+    def act(self, obs: np.ndarray, reference: ReferenceWindow, valid: bool = True) -> np.ndarray:
+        t0 = time.perf_counter()
+        pd = self.pd
+        o = pd.observe(obs, valid)
+        if o is None:
+            return pd.finish(np.zeros_like(pd.action_low), t0)
+        ff = np.asarray(self.feedforward(o, reference), dtype=np.float64)
+        tau = pd.torque(o, reference)
+        if self.action_to_torque is not None:
+            action = pd.torque_to_action(self.action_to_torque(ff, o) + tau, o)
+        else:
+            action = ff + pd.torque_to_action(tau, o)
+        return pd.finish(action, t0)
+
+
+class ComputedTorque(FeedForwardPD):
+    """PD + the nominal model's inverse dynamics at the reference (row 0 of the window).
+
+    Args:
+        pd: The feedback part.
+        inverse_dynamics: ``(q_ref, qd_ref, qdd_ref) -> action``.
+        action_to_torque: Optional, see :class:`FeedForwardPD`.
+    """
+
+    def __init__(
+        self,
+        pd: PD,
+        inverse_dynamics: Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray],
+        action_to_torque: TorqueToAction | None = None,
+    ) -> None:
+        def feedforward(obs: np.ndarray, ref: ReferenceWindow) -> np.ndarray:
+            return inverse_dynamics(ref.q[0], ref.qd[0], ref.qdd[0])
+
+        super().__init__(pd, feedforward, action_to_torque)
+
+    @classmethod
+    def for_robot(cls, robot: Any) -> ComputedTorque:
+        """PD.for_robot + ``robot.nominal.inverse_dynamics`` (+ ``robot.action_to_torque``)."""
+        return cls(
+            PD.for_robot(robot),
+            robot.nominal.inverse_dynamics,
+            getattr(robot, "action_to_torque", None),
+        )
