@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
+
 import numpy as np
 
 
@@ -50,3 +52,37 @@ def tracking_metrics(q: np.ndarray, q_ref: np.ndarray, joint_low: np.ndarray,
         out["solve_ms_p99"] = float(1000.0 * np.percentile(solve_s, 99))
         out["missed_period_share"] = float(np.mean(solve_s > dt))
     return out
+
+
+def kstep_rmse(predict: Callable[[np.ndarray, np.ndarray], np.ndarray], obs: np.ndarray,
+               actions: np.ndarray, offsets: np.ndarray, ks: Sequence[int], stride: int = 10,
+               columns: slice = slice(None)) -> dict[int, float]:
+    """k-step-ahead open-loop prediction RMSE of a model against recorded episodes.
+
+    For every episode and every start ``t`` (every ``stride`` steps, while ``t + k`` stays in
+    the episode) the model is rolled out from the true ``obs[t]`` with the recorded
+    ``actions[t : t + k]``; its last prediction is compared with ``obs[t + k]``.
+
+    Args:
+        predict: ``(obs0 (d_o,), actions (k, d_a)) -> obs (k, d_o)``, e.g. ``robot.nominal.predict``.
+        obs, actions: concatenated episodes, (N, d_o) and (N, d_a).
+        offsets: episode boundaries, (E + 1,).
+        ks: horizons (control steps).
+        stride: steps between starts.
+        columns: observation columns scored (default all), e.g. ``robot.position_slice``.
+
+    Returns:
+        ``{k: RMSE}`` over all starts and scored columns (units of the observation).
+    """
+    k_max = max(ks)
+    sq: dict[int, list[np.ndarray]] = {k: [] for k in ks}
+    for a, b in zip(offsets[:-1], offsets[1:], strict=True):
+        for t in range(int(a), int(b) - min(ks), stride):
+            horizon = min(k_max, int(b) - 1 - t)
+            if horizon < min(ks):
+                continue
+            pred = predict(obs[t].astype(np.float64), actions[t : t + horizon].astype(np.float64))
+            for k in ks:
+                if k <= horizon:
+                    sq[k].append((pred[k - 1, columns] - obs[t + k, columns]) ** 2)
+    return {k: float(np.sqrt(np.mean(v))) if v else float("nan") for k, v in sq.items()}

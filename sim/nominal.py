@@ -27,11 +27,18 @@ class NominalModel:
         action_to_torque: static map ``(action, obs) -> tau``.
         torque_to_action: static map ``(tau, obs) -> action``.
         n_joints: number of joints.
+        static_model: optional rigid model whose actuators implement the static map at the
+            physics rate (``ctrl = action``, no actuator dynamics); ``predict`` uses it when
+            given (needed where the map depends on velocity, which must be integrated
+            implicitly), else holds ``action_to_torque`` at the start of each period.
     """
 
     def __init__(self, model: mujoco.MjModel, dt: float, action_to_torque: StaticMap,
-                 torque_to_action: StaticMap, n_joints: int):
+                 torque_to_action: StaticMap, n_joints: int,
+                 static_model: mujoco.MjModel | None = None):
         self.model = model
+        self.static_model = static_model
+        self._static_data = None if static_model is None else mujoco.MjData(static_model)
         self.data = mujoco.MjData(model)
         self.dt = dt
         self.n_joints = n_joints
@@ -101,9 +108,22 @@ class NominalModel:
             raise ActionError(f"predict expects obs ({2 * self.n_joints},) and actions (T, d_a), "
                               f"got {obs.shape} and {actions.shape}")
         out = np.empty((len(actions), obs.size))
+        if self.static_model is not None:
+            return self._predict_static(obs, actions, out)
         for t, a in enumerate(actions):
             obs = self.step_torque(obs, self._a2t(a, obs))
             out[t] = obs
+        return out
+
+    def _predict_static(self, obs: np.ndarray, actions: np.ndarray, out: np.ndarray
+                        ) -> np.ndarray:
+        m, d, n = self.static_model, self._static_data, self.n_joints
+        mujoco.mj_resetData(m, d)
+        d.qpos[:], d.qvel[:] = obs[:n], obs[n:]
+        for t, a in enumerate(actions):
+            d.ctrl[:] = a
+            mujoco.mj_step(m, d, nstep=self.n_substeps)
+            out[t, :n], out[t, n:] = d.qpos, d.qvel
         return out
 
     def site_position(self, site: str, q: np.ndarray) -> np.ndarray:

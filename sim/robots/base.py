@@ -73,7 +73,8 @@ class MujocoRobot:
 
     ee_site: str | None = None
 
-    def __init__(self, spec: RobotSpec, model: mujoco.MjModel, nominal_model: mujoco.MjModel):
+    def __init__(self, spec: RobotSpec, model: mujoco.MjModel,
+                 nominal_model: mujoco.MjModel | tuple[mujoco.MjModel, mujoco.MjModel]):
         self.spec = spec
         self.name = spec.name
         self.model = model
@@ -100,8 +101,10 @@ class MujocoRobot:
         self._C[self.velocity_slice, model.nq : model.nq + model.nv] = self._S
         self._motor = np.asarray(spec.motor_dofs, dtype=np.int64)
         self._state_spec = mujoco.mjtState.mjSTATE_INTEGRATION
-        self.nominal = NominalModel(nominal_model, self.dt, self.action_to_torque,
-                                    self.torque_to_action, self.n_joints)
+        torque_model, static_model = (nominal_model if isinstance(nominal_model, tuple)
+                                      else (nominal_model, None))
+        self.nominal = NominalModel(torque_model, self.dt, self.action_to_torque,
+                                    self.torque_to_action, self.n_joints, static_model)
         self.limit_hits = 0
         self.last_torque = np.zeros(self.n_joints)
         self.reset(0)

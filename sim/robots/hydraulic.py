@@ -81,29 +81,37 @@ def _body(j: int, cfg: HydraulicConfig, true_plant: bool) -> str:
                   f'range="{fmt([-cfg.backlash_rad, cfg.backlash_rad])}" '
                   f'damping="{fmt(cfg.slack_damping[j])}" solreflimit="{fmt(tc)} 1"/>')
     else:
-        joints = f'<joint name="j{j + 1}" axis="0 -1 0" range="{rng}"/>'
+        joints = f'<joint name="j{j + 1}" axis="0 -1 0"/>'  # rigid model: no limits
     return (f'<body name="link{j + 1}" pos="{pos}">{joints}'
             + inertial(mass, [length / 2, 0, 0], i_ax, i_rod, i_rod)
             + f'<geom type="capsule" size="0.06" fromto="0 0 0 {fmt(length)} 0 0" mass="0"/>')
 
 
-def build_mjcf(cfg: HydraulicConfig, true_plant: bool) -> str:
-    """MJCF text of the hydraulic plant or of the nominal torque-driven model."""
-    xml = header("hydraulic" if true_plant else "hydraulic_nominal", cfg.timestep,
-                 "implicitfast" if true_plant else "Euler")
-    xml += "".join(_body(j, cfg, true_plant) for j in range(3))
+def _valve(j: int, cfg: HydraulicConfig, dynamic: bool) -> str:
+    k, w = cfg.stall_torque[j], cfg.no_load_speed[j]
+    joint = f"j{j + 1}_motor" if dynamic else f"j{j + 1}"
+    dyn = f'dyntype="filterexact" dynprm="{fmt(cfg.valve_s)}" ' if dynamic else ""
+    return (f'<general name="valve{j + 1}" joint="{joint}" {dyn}gainprm="{fmt(k)}" '
+            f'biastype="affine" biasprm="0 0 {fmt(-k / w)}" ctrlrange="-1 1"/>')
+
+
+def build_mjcf(cfg: HydraulicConfig, kind: str) -> str:
+    """MJCF text: ``"plant"`` (valve lag, backlash, friction; the deadzone is applied in
+    Python), ``"static"`` (nominal: rigid arm, static valve map) or ``"torque"`` (nominal: one
+    torque motor per joint)."""
+    plant = kind == "plant"
+    xml = header(f"hydraulic_{kind}", cfg.timestep,
+                 "Euler" if kind == "torque" else "implicitfast")
+    xml += "".join(_body(j, cfg, plant) for j in range(3))
     xml += f'<site name="ee" pos="{fmt(cfg.link_length[2])} 0 0" size="0.02"/>'
-    if true_plant:
+    if plant:
         xml += point_mass("payload", cfg.payload_kg, [cfg.link_length[2], 0, 0], 0.1)
     xml += "</body>" * 3 + "</worldbody><actuator>"
     for j in range(3):
-        k, w = cfg.stall_torque[j], cfg.no_load_speed[j]
-        if true_plant:
-            xml += (f'<general name="valve{j + 1}" joint="j{j + 1}_motor" dyntype="filterexact" '
-                    f'dynprm="{fmt(cfg.valve_s)}" gainprm="{fmt(k)}" biastype="affine" '
-                    f'biasprm="0 0 {fmt(-k / w)}" ctrlrange="-1 1"/>')
-        else:
+        if kind == "torque":
             xml += f'<motor name="tau{j + 1}" joint="j{j + 1}" gear="1"/>'
+        else:
+            xml += _valve(j, cfg, dynamic=plant)
     return xml + "</actuator></mujoco>"
 
 
@@ -112,8 +120,8 @@ class Hydraulic(MujocoRobot):
 
     ee_site = "ee"
 
-    def __init__(self, spec: RobotSpec, model: mujoco.MjModel, nominal: mujoco.MjModel,
-                 cfg: HydraulicConfig):
+    def __init__(self, spec: RobotSpec, model: mujoco.MjModel,
+                 nominal: tuple[mujoco.MjModel, mujoco.MjModel], cfg: HydraulicConfig):
         self._k = np.array(cfg.stall_torque)
         self._w = np.array(cfg.no_load_speed)
         self._dz = float(cfg.deadzone)
@@ -139,9 +147,10 @@ class Hydraulic(MujocoRobot):
 
 def make_hydraulic(cfg: HydraulicConfig) -> Hydraulic:
     """Build the hydraulic arm plant and its nominal model."""
-    model = mujoco.MjModel.from_xml_string(build_mjcf(cfg, true_plant=True))
+    model = mujoco.MjModel.from_xml_string(build_mjcf(cfg, "plant"))
     nominal_cfg = HydraulicConfig(dt=cfg.dt, timestep=cfg.timestep)
-    nominal = mujoco.MjModel.from_xml_string(build_mjcf(nominal_cfg, true_plant=False))
+    torque = mujoco.MjModel.from_xml_string(build_mjcf(nominal_cfg, "torque"))
+    static = mujoco.MjModel.from_xml_string(build_mjcf(nominal_cfg, "static"))
     spec = RobotSpec(
         name="hydraulic", dt=cfg.dt, home=np.array(cfg.home),
         joint_low=np.array(cfg.joint_low), joint_high=np.array(cfg.joint_high),
@@ -155,4 +164,4 @@ def make_hydraulic(cfg: HydraulicConfig) -> Hydraulic:
         parameters={k: (list(v) if isinstance(v, tuple) else v)
                     for k, v in cfg.__dict__.items()} | {"integrator": "implicitfast"},
     )
-    return Hydraulic(spec, model, nominal, cfg)
+    return Hydraulic(spec, model, (torque, static), cfg)

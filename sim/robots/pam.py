@@ -68,8 +68,9 @@ def _body(j: int, cfg: PamConfig, true_plant: bool) -> str:
     pos = "0 0 0.1" if j == 0 else f"0 0 {fmt(cfg.link_length[j - 1])}"
     i_rod = mass * length**2 / 12.0
     i_ax = 0.5 * mass * 0.02**2
-    joint = f'<joint name="j{j + 1}" axis="{AXES[j]}" range="{fmt([cfg.joint_low[j], cfg.joint_high[j]])}"'
-    if true_plant:
+    joint = f'<joint name="j{j + 1}" axis="{AXES[j]}"'
+    if true_plant:  # limits and unmodelled joint effects only in the plant
+        joint += f' range="{fmt([cfg.joint_low[j], cfg.joint_high[j]])}"'
         s = cfg.stiffness_scale * cfg.stiffness[j]
         f = cfg.friction_scale
         joint += (f' stiffness="{fmt(s)}" springref="{fmt(cfg.home[j])}" '
@@ -79,24 +80,35 @@ def _body(j: int, cfg: PamConfig, true_plant: bool) -> str:
             + f'<geom type="capsule" size="0.025" fromto="0 0 0 0 0 {fmt(length)}" mass="0"/>')
 
 
-def build_mjcf(cfg: PamConfig, true_plant: bool) -> str:
-    """MJCF text of the muscle plant (``true_plant=True``) or the nominal torque-driven model."""
-    xml = header("pam" if true_plant else "pam_nominal", cfg.timestep,
-                 "implicitfast" if true_plant else "Euler")
-    xml += "".join(_body(j, cfg, true_plant) for j in range(4))
+def _muscle(j: int, sign: float, tag: str, cfg: PamConfig, static: bool) -> str:
+    lr = sorted(sign * cfg.moment_arm[j] * np.array([cfg.joint_low[j], cfg.joint_high[j]]))
+    common = (f'name="m{j + 1}_{tag}" joint="j{j + 1}" lengthrange="{fmt(lr)}" '
+              f'gear="{fmt(sign * cfg.moment_arm[j])}" ctrlrange="0 1"')
+    if not static:
+        return f'<muscle {common} force="{fmt(cfg.peak_force[j])}" timeconst="{fmt(cfg.activation_s)}"/>'
+    # MuJoCo's muscle defaults (range, scale, lmin, lmax, vmax, fpmax, fvmax), no dynamics.
+    prm = fmt([0.75, 1.05, cfg.peak_force[j], 200.0, 0.5, 1.6, 1.5, 1.3, 1.2])
+    return (f'<general {common} dyntype="none" gaintype="muscle" biastype="muscle" '
+            f'gainprm="{prm}" biasprm="{prm}"/>')
+
+
+def build_mjcf(cfg: PamConfig, kind: str) -> str:
+    """MJCF text: ``"plant"`` (muscles with activation dynamics and the unmodelled joint
+    effects), ``"static"`` (nominal: same muscles, activation = command) or ``"torque"``
+    (nominal: one torque motor per joint)."""
+    plant = kind == "plant"
+    xml = header(f"pam_{kind}", cfg.timestep, "Euler" if kind == "torque" else "implicitfast")
+    xml += "".join(_body(j, cfg, plant) for j in range(4))
     xml += f'<site name="ee" pos="0 0 {fmt(cfg.link_length[3])}" size="0.01"/>'
-    if true_plant:
+    if plant:
         xml += point_mass("payload", cfg.payload_kg, [0, 0, cfg.link_length[3]])
     xml += "</body>" * 4 + "</worldbody><actuator>"
     for j in range(4):
-        for sign, tag in ((-1.0, "pos"), (1.0, "neg")):
-            lr = sorted(sign * cfg.moment_arm[j] * np.array([cfg.joint_low[j], cfg.joint_high[j]]))
-            if true_plant:
-                xml += (f'<muscle name="m{j + 1}_{tag}" joint="j{j + 1}" lengthrange="{fmt(lr)}" '
-                        f'gear="{fmt(sign * cfg.moment_arm[j])}" force="{fmt(cfg.peak_force[j])}" '
-                        f'timeconst="{fmt(cfg.activation_s)}" ctrlrange="0 1"/>')
-        if not true_plant:
+        if kind == "torque":
             xml += f'<motor name="tau{j + 1}" joint="j{j + 1}" gear="1"/>'
+            continue
+        for sign, tag in ((-1.0, "pos"), (1.0, "neg")):
+            xml += _muscle(j, sign, tag, cfg, static=not plant)
     return xml + "</actuator></mujoco>"
 
 
@@ -105,8 +117,8 @@ class Pam(MujocoRobot):
 
     ee_site = "ee"
 
-    def __init__(self, spec: RobotSpec, model: mujoco.MjModel, nominal: mujoco.MjModel,
-                 co_contraction: float):
+    def __init__(self, spec: RobotSpec, model: mujoco.MjModel,
+                 nominal: tuple[mujoco.MjModel, mujoco.MjModel], co_contraction: float):
         self._gear = model.actuator_gear[:, 0].copy()
         self._lrange = model.actuator_lengthrange.copy()
         self._acc0 = model.actuator_acc0.copy()
@@ -154,9 +166,10 @@ class Pam(MujocoRobot):
 
 def make_pam(cfg: PamConfig) -> Pam:
     """Build the muscle arm plant and its nominal model."""
-    model = mujoco.MjModel.from_xml_string(build_mjcf(cfg, true_plant=True))
+    model = mujoco.MjModel.from_xml_string(build_mjcf(cfg, "plant"))
     nominal_cfg = PamConfig(dt=cfg.dt, timestep=cfg.timestep)
-    nominal = mujoco.MjModel.from_xml_string(build_mjcf(nominal_cfg, true_plant=False))
+    torque = mujoco.MjModel.from_xml_string(build_mjcf(nominal_cfg, "torque"))
+    static = mujoco.MjModel.from_xml_string(build_mjcf(nominal_cfg, "static"))
     spec = RobotSpec(
         name="pam", dt=cfg.dt, home=np.array(cfg.home),
         joint_low=np.array(cfg.joint_low), joint_high=np.array(cfg.joint_high),
@@ -168,4 +181,4 @@ def make_pam(cfg: PamConfig) -> Pam:
         parameters={k: (list(v) if isinstance(v, tuple) else v)
                     for k, v in cfg.__dict__.items()} | {"integrator": "implicitfast"},
     )
-    return Pam(spec, model, nominal, cfg.co_contraction)
+    return Pam(spec, model, (torque, static), cfg.co_contraction)

@@ -84,7 +84,7 @@ class PandaConfig:
 def _joint_xml(i: int, cfg: PandaConfig, lim: dict, flexible: bool) -> str:
     rng = fmt([lim["lower"], lim["upper"]])
     if not flexible:
-        return f'<joint name="j{i}" axis="0 0 1" range="{rng}"/>'
+        return f'<joint name="j{i}" axis="0 0 1"/>'  # the rigid-body model has no limits
     k = cfg.stiffness[i - 1] * cfg.stiffness_scale
     return (f'<joint name="j{i}_motor" axis="0 0 1" range="{rng}" solreflimit="0.004 1" '
             f'solimplimit="0.95 0.99 0.001" '

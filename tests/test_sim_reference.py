@@ -1,0 +1,69 @@
+"""Ruckig references: limits, shapes, windows."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import sim
+from sim import Reference, make_reference, make_robot, reference_from_waypoints
+
+NAMES = sorted(sim.ROBOTS)
+# Jerk by finite differences of the sampled acceleration: Ruckig's acceleration is continuous
+# and piecewise linear, so |qdd[k+1] - qdd[k]| / dt <= j_max exactly; tolerance 1e-6 relative.
+JERK_TOL = 1e-6
+
+
+@pytest.mark.mujoco
+@pytest.mark.parametrize("name", NAMES)
+@pytest.mark.parametrize("speed", [0.3, 0.8])
+def test_reference_respects_limits(name, speed):
+    robot = make_robot(name)
+    ref = make_reference(robot, n_waypoints=3, seed=5, speed=speed)
+    tol = 1e-9
+    assert np.all(ref.q >= robot.joint_low - tol) and np.all(ref.q <= robot.joint_high + tol)
+    assert np.all(np.abs(ref.qd) <= speed * robot.velocity_limit * (1 + 1e-9) + tol)
+    assert np.all(np.abs(ref.qdd) <= speed * robot.acceleration_limit * (1 + 1e-9) + tol)
+    jerk = np.diff(ref.qdd, axis=0) / ref.dt
+    assert np.all(np.abs(jerk) <= speed * robot.jerk_limit * (1 + JERK_TOL))
+    # the reference is really moving near its limits, so the bounds above are not vacuous
+    assert np.max(np.abs(ref.qd) / (speed * robot.velocity_limit)) > 0.9
+
+
+@pytest.mark.mujoco
+def test_reference_starts_at_home_at_rest_and_is_consistent():
+    robot = make_robot("panda")
+    ref = make_reference(robot, n_waypoints=2, seed=0)
+    assert isinstance(ref, Reference) and ref.dt == robot.dt
+    assert np.allclose(ref.q[0], robot.home) and np.all(ref.qd[0] == 0)
+    assert np.allclose(np.diff(ref.t), robot.dt)
+    # velocity integrates to position (trapezoid), within the sampling error
+    q_int = ref.q[0] + np.concatenate([[np.zeros(7)], np.cumsum(
+        0.5 * (ref.qd[1:] + ref.qd[:-1]) * ref.dt, axis=0)])
+    assert np.abs(q_int - ref.q).max() < 1e-3
+    assert np.allclose(ref.q[-1], ref.q[-1]) and np.all(np.abs(ref.qd[-1]) < 1e-9)
+    assert not np.array_equal(ref.q, make_reference(robot, n_waypoints=2, seed=1).q)
+
+
+class _Limits:
+    dt = 0.01
+    velocity_limit = np.array([1.0, 2.0])
+    acceleration_limit = np.array([4.0, 4.0])
+    jerk_limit = np.array([40.0, 40.0])
+
+
+def test_reference_from_waypoints_visits_them():
+    wp = np.array([[0.0, 0.0], [0.5, -0.3], [0.1, 0.4]])
+    ref = reference_from_waypoints(_Limits(), wp, speed=0.5, hold_s=0.1)
+    for point in wp:
+        assert np.min(np.linalg.norm(ref.q - point, axis=1)) < 1e-6
+    assert np.allclose(ref.q[-1], wp[-1])
+
+
+def test_window_pads_with_the_last_sample():
+    ref = reference_from_waypoints(_Limits(), np.array([[0.0, 0.0], [0.2, 0.1]]), speed=0.5)
+    w = ref.window(3, lookahead=4)
+    assert w.q.shape == w.qd.shape == w.qdd.shape == (5, 2)
+    assert np.array_equal(w.q, ref.q[3:8])
+    end = ref.window(len(ref) - 2, lookahead=3)
+    assert np.array_equal(end.q, ref.q[[-2, -1, -1, -1]])

@@ -1,0 +1,161 @@
+"""The plants: determinism, state round trip, bad input, clipping, registry and overrides."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import sim
+from sim import ActionError, OverrideError, SimulationError, UnknownRobotError, make_robot
+
+pytestmark = pytest.mark.mujoco
+NAMES = sorted(sim.ROBOTS)
+
+
+def _random_run(robot, seed: int, steps: int = 60) -> np.ndarray:
+    robot.reset(seed)
+    rng = np.random.default_rng(seed)
+    return np.array([robot.step(rng.uniform(robot.action_low, robot.action_high))
+                     for _ in range(steps)])
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_contract_attributes(name):
+    r = make_robot(name)
+    n = r.n_joints
+    assert r.obs_dim == 2 * n and len(r.obs_names) == r.obs_dim
+    assert r.action_low.shape == r.action_high.shape == (r.act_dim,) == (len(r.action_names),)
+    for key in ("joint_low", "joint_high", "velocity_limit", "pd_kp", "pd_kd"):
+        assert getattr(r, key).shape == (n,), key
+    assert np.all(r.joint_low < r.joint_high) and np.all(r.action_low < r.action_high)
+    obs = r.reset(0)
+    assert obs.shape == (r.obs_dim,)
+    assert np.array_equal(obs[r.position_slice], r.observation()[:n])
+    meta = r.metadata()
+    assert meta["robot"] == name and meta["dt"] == r.dt and meta["obs_names"] == list(r.obs_names)
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_same_seed_same_trajectory_bit_for_bit(name):
+    a = _random_run(make_robot(name), seed=3)
+    b = _random_run(make_robot(name), seed=3)
+    c = _random_run(make_robot(name), seed=4)
+    assert np.array_equal(a, b)
+    assert not np.array_equal(a, c)
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_set_state_get_state_round_trip(name):
+    r = make_robot(name)
+    _random_run(r, seed=1, steps=30)
+    state = r.get_state()
+    u = 0.5 * (r.action_low + r.action_high) + 0.3 * (r.action_high - r.action_low)
+    first = np.array([r.step(u) for _ in range(20)])
+    r.set_state(state)
+    assert np.array_equal(r.get_state(), state)
+    second = np.array([r.step(u) for _ in range(20)])
+    assert np.array_equal(first, second)
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_bad_actions_raise_action_error(name):
+    r = make_robot(name)
+    good = 0.5 * (r.action_low + r.action_high)
+    with pytest.raises(ActionError, match="shape"):
+        r.step(np.zeros(r.act_dim + 1))
+    bad = good.copy()
+    bad[0] = np.nan
+    with pytest.raises(ValueError, match="finite"):
+        r.step(bad)
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_out_of_range_actions_are_clipped_and_counted(name):
+    r = make_robot(name)
+    r.reset(0)
+    u = 0.5 * (r.action_low + r.action_high)
+    u[0] = r.action_high[0] + 10.0
+    u[-1] = r.action_low[-1] - 10.0
+    r.step(u)
+    assert r.limit_hits == 2
+    clipped = np.clip(u, r.action_low, r.action_high)
+    after_clip = r.get_state()
+    r.reset(0)
+    r.step(clipped)
+    assert r.limit_hits == 0
+    assert np.array_equal(r.get_state()[:-1], after_clip[:-1])  # same physics as clipped
+
+
+def test_unknown_robot_lists_known_ones():
+    with pytest.raises(UnknownRobotError) as err:
+        make_robot("kuka")
+    assert isinstance(err.value, KeyError)
+    for name in NAMES:
+        assert name in str(err.value)
+
+
+def test_unknown_override_lists_known_ones():
+    with pytest.raises(OverrideError) as err:
+        make_robot("panda", payload=1.0)
+    assert isinstance(err.value, TypeError)
+    for key in ("payload_kg", "friction_scale", "stiffness_scale", "dt"):
+        assert key in str(err.value)
+    with pytest.raises(OverrideError, match="number"):
+        make_robot("pam", payload_kg="heavy")
+    with pytest.raises(OverrideError, match="dt"):
+        make_robot("panda", dt=0.0025)
+
+
+def test_overrides_change_the_physics():
+    base = make_robot("panda")
+    heavy = make_robot("panda", payload_kg=2.0, dt=0.002)
+    assert heavy.dt == 0.002 and heavy.n_substeps == 2
+    assert heavy.model.body_mass.sum() == pytest.approx(base.model.body_mass.sum() + 2.0)
+    # the nominal model stays the nominal one: a payload is an unmodelled mismatch
+    assert heavy.nominal.model.body_mass.sum() == pytest.approx(base.nominal.model.body_mass.sum())
+    soft = make_robot("panda", stiffness_scale=0.5, friction_scale=2.0)
+    assert soft.model.jnt_stiffness[1] == pytest.approx(0.5 * base.model.jnt_stiffness[1])
+    assert soft.model.dof_frictionloss[0] == pytest.approx(2.0 * base.model.dof_frictionloss[0])
+
+
+def test_divergence_raises_simulation_error_with_time_and_state():
+    r = make_robot("pam")
+    r.reset(0)
+    r.data.qvel[:] = 1e12  # force an unstable state
+    with pytest.raises(SimulationError, match=r"t=.*state="):
+        r.step(np.zeros(r.act_dim))
+
+
+def test_panda_torque_limits_and_physics_rate():
+    r = make_robot("panda")
+    assert np.allclose(r.action_high, [87, 87, 87, 87, 12, 12, 12])
+    assert r.model.opt.timestep == 0.001 and r.dt == 0.005
+    assert make_robot("pam").dt == 0.01 and make_robot("hydraulic").dt == 0.01
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_static_map_round_trip(name):
+    r = make_robot(name)
+    obs = r.reset(0)
+    tau = 0.3 * r.nominal.gravity(obs[: r.n_joints]) + 0.01 * r.pd_kp
+    assert np.allclose(r.action_to_torque(r.torque_to_action(tau, obs), obs), tau, atol=1e-8)
+
+
+def test_pam_split_keeps_co_contraction():
+    r = make_robot("pam")
+    obs = r.reset(0)
+    u = r.torque_to_action(np.zeros(4), obs).reshape(4, 2)
+    assert np.allclose(u.sum(axis=1), 2 * r.co_contraction, atol=1e-9)
+    assert np.all(u > 0.05)
+
+
+def test_hydraulic_deadzone_stops_small_commands():
+    r = make_robot("hydraulic")
+    r.reset(q0=r.home)
+    r.set_state(r.get_state())
+    u = np.array([0.05, 0.0, 0.0])  # inside the deadzone (0.08)
+    x = r.sim_state()
+    x_small = r.step_sim_state(x, u)
+    x_zero = r.step_sim_state(x, np.zeros(3))
+    assert np.array_equal(x_small, x_zero)
+    assert not np.array_equal(r.step_sim_state(x, np.array([0.2, 0, 0])), x_zero)
