@@ -13,9 +13,9 @@ pytestmark = pytest.mark.mujoco
 NAMES = sorted(sim.ROBOTS)
 
 # Measured once (see docs/sim.md): position RMSE (rad) between the full plant and the nominal
-# model over the fixed 20-step open-loop scenario below: panda 0.0219, pam 0.0089,
+# model over the fixed 20-step open-loop scenario below: panda 0.0207, pam 0.0103,
 # hydraulic 0.0155. The tests assert half of that.
-UNMODELLED_LOWER_BOUND = {"panda": 0.011, "pam": 0.0044, "hydraulic": 0.0077}
+UNMODELLED_LOWER_BOUND = {"panda": 0.010, "pam": 0.005, "hydraulic": 0.0077}
 
 
 def _open_loop_scenario(robot, steps: int = 20) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

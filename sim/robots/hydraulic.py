@@ -66,7 +66,7 @@ class HydraulicConfig:
     pd_kd: tuple[float, ...] = (3000.0, 800.0, 60.0)
 
 
-def _body(j: int, cfg: HydraulicConfig, true_plant: bool) -> str:
+def _body(j: int, cfg: HydraulicConfig, true_plant: bool, limited: bool) -> str:
     length, mass = cfg.link_length[j], cfg.link_mass[j]
     pos = "0 0 0.5" if j == 0 else f"{fmt(cfg.link_length[j - 1])} 0 0"
     rng = fmt([cfg.joint_low[j], cfg.joint_high[j]])
@@ -81,7 +81,8 @@ def _body(j: int, cfg: HydraulicConfig, true_plant: bool) -> str:
                   f'range="{fmt([-cfg.backlash_rad, cfg.backlash_rad])}" '
                   f'damping="{fmt(cfg.slack_damping[j])}" solreflimit="{fmt(tc)} 1"/>')
     else:
-        joints = f'<joint name="j{j + 1}" axis="0 -1 0"/>'  # rigid model: no limits
+        lim = f' range="{rng}"' if limited else ""
+        joints = f'<joint name="j{j + 1}" axis="0 -1 0"{lim}/>'
     return (f'<body name="link{j + 1}" pos="{pos}">{joints}'
             + inertial(mass, [length / 2, 0, 0], i_ax, i_rod, i_rod)
             + f'<geom type="capsule" size="0.06" fromto="0 0 0 {fmt(length)} 0 0" mass="0"/>')
@@ -101,8 +102,9 @@ def build_mjcf(cfg: HydraulicConfig, kind: str) -> str:
     torque motor per joint)."""
     plant = kind == "plant"
     xml = header(f"hydraulic_{kind}", cfg.timestep,
-                 "Euler" if kind == "torque" else "implicitfast")
-    xml += "".join(_body(j, cfg, plant) for j in range(3))
+                 "Euler" if kind == "torque" else "implicitfast", view=3.0)
+    xml += '<geom type="box" size="0.3 0.3 0.25" pos="0 0 0.25" mass="0"/>'
+    xml += "".join(_body(j, cfg, plant, kind != "torque") for j in range(3))
     xml += f'<site name="ee" pos="{fmt(cfg.link_length[2])} 0 0" size="0.02"/>'
     if plant:
         xml += point_mass("payload", cfg.payload_kg, [cfg.link_length[2], 0, 0], 0.1)

@@ -51,8 +51,9 @@ def point_mass(name: str, mass: float, pos: Iterable[float], radius: float = 0.0
             f'<geom type="sphere" size="{radius}" rgba="0.9 0.6 0.1 1" mass="0"/></body>')
 
 
-def header(name: str, timestep: float, integrator: str = "implicitfast") -> str:
-    """Opening of an MJCF model: options, no contacts, a floor light."""
+def header(name: str, timestep: float, integrator: str = "implicitfast",
+           view: float = 1.5) -> str:
+    """Opening of an MJCF model: options, no contacts, light, floor and a camera ``view`` m away."""
     return (f'<mujoco model="{name}"><compiler angle="radian" autolimits="true">'
             '<lengthrange mode="muscle" uselimit="true"/></compiler>'
             f'<option timestep="{timestep}" integrator="{integrator}" gravity="0 0 -9.81">'
@@ -61,4 +62,5 @@ def header(name: str, timestep: float, integrator: str = "implicitfast") -> str:
             '<default><geom contype="0" conaffinity="0" rgba="0.8 0.8 0.85 1"/></default>'
             '<worldbody><light pos="0 -2 3" dir="0 1 -1"/>'
             '<geom type="plane" size="2 2 0.01" rgba="0.3 0.3 0.3 1"/>'
-            '<camera name="side" pos="2.2 -2.2 1.4" xyaxes="1 1 0 -0.3 0.3 1"/>')
+            f'<camera name="side" pos="{view} {-view} {0.4 + 0.5 * view}" '
+            'xyaxes="1 1 0 -0.3 0.3 1"/>')

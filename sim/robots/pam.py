@@ -63,13 +63,13 @@ class PamConfig:
     pd_kd: tuple[float, ...] = (2.0, 2.0, 1.0, 0.25)
 
 
-def _body(j: int, cfg: PamConfig, true_plant: bool) -> str:
+def _body(j: int, cfg: PamConfig, true_plant: bool, limited: bool) -> str:
     length, mass = cfg.link_length[j], cfg.link_mass[j]
     pos = "0 0 0.1" if j == 0 else f"0 0 {fmt(cfg.link_length[j - 1])}"
     i_rod = mass * length**2 / 12.0
     i_ax = 0.5 * mass * 0.02**2
     joint = f'<joint name="j{j + 1}" axis="{AXES[j]}"'
-    if true_plant:  # limits and unmodelled joint effects only in the plant
+    if limited:
         joint += f' range="{fmt([cfg.joint_low[j], cfg.joint_high[j]])}"'
         s = cfg.stiffness_scale * cfg.stiffness[j]
         f = cfg.friction_scale
@@ -97,8 +97,10 @@ def build_mjcf(cfg: PamConfig, kind: str) -> str:
     effects), ``"static"`` (nominal: same muscles, activation = command) or ``"torque"``
     (nominal: one torque motor per joint)."""
     plant = kind == "plant"
-    xml = header(f"pam_{kind}", cfg.timestep, "Euler" if kind == "torque" else "implicitfast")
-    xml += "".join(_body(j, cfg, plant) for j in range(4))
+    xml = header(f"pam_{kind}", cfg.timestep, "Euler" if kind == "torque" else "implicitfast",
+                 view=1.0)
+    xml += '<geom type="cylinder" size="0.05 0.05" pos="0 0 0.05" mass="0"/>'
+    xml += "".join(_body(j, cfg, plant, kind != "torque") for j in range(4))
     xml += f'<site name="ee" pos="0 0 {fmt(cfg.link_length[3])}" size="0.01"/>'
     if plant:
         xml += point_mass("payload", cfg.payload_kg, [0, 0, cfg.link_length[3]])

@@ -71,7 +71,7 @@ class PandaConfig:
     friction_scale: float = 1.0
     stiffness_scale: float = 1.0
     lag_s: float = 0.005
-    armature: tuple[float, ...] = (0.2, 0.2, 0.2, 0.2, 0.05, 0.05, 0.05)
+    armature: tuple[float, ...] = (0.1, 0.1, 0.1, 0.1, 0.02, 0.02, 0.02)
     stiffness: tuple[float, ...] = (3000.0, 3000.0, 3000.0, 3000.0, 800.0, 800.0, 800.0)
     spring_damping: tuple[float, ...] = (5.0, 5.0, 5.0, 5.0, 1.0, 1.0, 1.0)
     coulomb: tuple[float, ...] = (0.8, 0.8, 0.8, 0.8, 0.4, 0.4, 0.4)
@@ -81,10 +81,12 @@ class PandaConfig:
     parameters_file: str = field(default_factory=lambda: str(find_parameters()))
 
 
-def _joint_xml(i: int, cfg: PandaConfig, lim: dict, flexible: bool) -> str:
+def _joint_xml(i: int, cfg: PandaConfig, lim: dict, kind: str) -> str:
     rng = fmt([lim["lower"], lim["upper"]])
-    if not flexible:
-        return f'<joint name="j{i}" axis="0 0 1"/>'  # the rigid-body model has no limits
+    if kind == "torque":
+        return f'<joint name="j{i}" axis="0 0 1"/>'
+    if kind == "static":
+        return f'<joint name="j{i}" axis="0 0 1" range="{rng}"/>'
     k = cfg.stiffness[i - 1] * cfg.stiffness_scale
     return (f'<joint name="j{i}_motor" axis="0 0 1" range="{rng}" solreflimit="0.004 1" '
             f'solimplimit="0.95 0.99 0.001" '
@@ -99,19 +101,22 @@ def _link_xml(name: str, link: dict) -> str:
     return inertial(link["mass"], link["com_xyz"], **link["inertia"])
 
 
-def build_mjcf(cfg: PandaConfig, params: dict, flexible: bool) -> str:
-    """MJCF text of the true plant (``flexible=True``) or of the nominal rigid model."""
+def build_mjcf(cfg: PandaConfig, params: dict, kind: str) -> str:
+    """MJCF text: ``"plant"`` (flexible joints, friction, lag), ``"static"`` (nominal rigid
+    model with the joint limits, used for prediction) or ``"torque"`` (nominal rigid model
+    without limits, for inverse dynamics)."""
+    flexible = kind == "plant"
     links, joints = params["links"], {j["name"]: j for j in params["joints"]}
-    xml = header("panda" if flexible else "panda_nominal", cfg.timestep,
+    xml = header(f"panda_{kind}", cfg.timestep,
                  "implicitfast" if flexible else "Euler")
     xml += '<body name="panda_link0">' + _link_xml("panda_link0", links["panda_link0"])
-    xml += '<geom type="cylinder" size="0.06 0.05" pos="0 0 0.05" mass="0"/>'
+    xml += '<geom type="capsule" size="0.06" fromto="0 0 0 0 0 0.333" mass="0"/>'
     for i in range(1, 8):
         j = joints[f"panda_joint{i}"]
         quat = quat_from_rpy(j["origin_rpy"])
         xml += f'<body name="panda_link{i}" pos="{fmt(j["origin_xyz"])}" quat="{fmt(quat)}">'
         xml += _link_xml(f"panda_link{i}", links[f"panda_link{i}"])
-        xml += _joint_xml(i, cfg, j["limit"], flexible)
+        xml += _joint_xml(i, cfg, j["limit"], kind)
         nxt = joints.get(f"panda_joint{i + 1}", joints["panda_joint8"])["origin_xyz"]
         if np.linalg.norm(nxt) > 1e-6:
             xml += f'<geom type="capsule" size="0.05" fromto="0 0 0 {fmt(nxt)}" mass="0"/>'
@@ -152,8 +157,9 @@ def make_panda(cfg: PandaConfig) -> Panda:
     params = json.loads(Path(cfg.parameters_file).read_text())
     nominal_cfg = PandaConfig(dt=cfg.dt, timestep=cfg.timestep,
                               parameters_file=cfg.parameters_file)
-    model = mujoco.MjModel.from_xml_string(build_mjcf(cfg, params, flexible=True))
-    nominal = mujoco.MjModel.from_xml_string(build_mjcf(nominal_cfg, params, flexible=False))
+    model = mujoco.MjModel.from_xml_string(build_mjcf(cfg, params, "plant"))
+    nominal = tuple(mujoco.MjModel.from_xml_string(build_mjcf(nominal_cfg, params, kind))
+                    for kind in ("torque", "static"))
     lims = [j["limit"] for j in params["joints"][:7]]
     spec = RobotSpec(
         name="panda", dt=cfg.dt, home=np.array(HOME),
