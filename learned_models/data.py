@@ -160,3 +160,10 @@ def make_windows(episodes: Episodes, length: int, stride: int | None = None) -> 
     if not obs_w:
         raise DataError(f"no episode is at least {length} steps long")
     return np.stack(obs_w).astype(np.float32), np.stack(act_w).astype(np.float32)
+
+
+def load_dataset(source: str, action_input: str = "pressure", pam_file: str | Path | None = None) -> Episodes:
+    """``"pam"`` (the real PAM recordings, see :func:`load_pam`) or the path of an episode file."""
+    if source == "pam":
+        return load_pam(pam_file, action_input=action_input)
+    return load_episodes(source)

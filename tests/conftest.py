@@ -17,3 +17,11 @@ def pam_path() -> Path:
     if not PAM_PATH.exists():
         pytest.skip(f"PAM data not found at {PAM_PATH} (set ACRKN_PAM_DATA to point at a copy)")
     return PAM_PATH
+
+
+def pytest_configure(config):
+    # The models' recurrences are many small ops: one thread is fastest, and on a shared 2-core
+    # machine more threads oversubscribe the cores (measured: 5x slower training steps).
+    import torch
+
+    torch.set_num_threads(1)

@@ -1,0 +1,75 @@
+"""``acrkn-mpc train``: train a learned dynamics model on PAM data or an episode file."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+from learned_models.data import PAM_ACTION_INPUTS, load_dataset, make_windows, split_episodes
+from learned_models.evaluate import k_step_rmse
+from learned_models.registry import MODEL_NAMES, ModelSizes, build_model
+from learned_models.train import TrainConfig, train_model
+
+
+def add_data_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--data", default="pam", help="'pam' (real pneumatic arm) or an episode file (.npz)")
+    p.add_argument("--pam-file", default=None, help="PAM recordings (default: $ACRKN_PAM_DATA or ../shared/data/pam)")
+    p.add_argument("--action-input", default="pressure", choices=PAM_ACTION_INPUTS, help="PAM only")
+    p.add_argument("--window", type=int, default=40, help="window length (steps)")
+    p.add_argument("--split-seed", type=int, default=0, help="seed of the by-episode 70/10/20 split")
+    p.add_argument("--ks", type=int, nargs="+", default=[1, 3, 5, 10], help="k-step horizons to score")
+    p.add_argument("--threads", type=int, default=1, help="torch threads (1 is fastest for these models)")
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--model", default="acrkn", choices=MODEL_NAMES)
+    add_data_arguments(p)
+    p.add_argument("--lod", type=int, default=30)
+    p.add_argument("--num-basis", type=int, default=15)
+    p.add_argument("--encoder", type=int, nargs="+", default=[120], help="encoder hidden layers")
+    p.add_argument("--decoder", type=int, nargs="+", default=[120], help="decoder hidden layers")
+    p.add_argument("--control-hidden", type=int, nargs="+", default=[120, 120, 120])
+    p.add_argument("--epochs", type=int, default=40)
+    p.add_argument("--batch-size", type=int, default=64)
+    p.add_argument("--lr", type=float, default=3.1e-3)
+    p.add_argument("--imputation", type=float, default=0.75)
+    p.add_argument("--max-minutes", type=float, default=5.0)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", type=Path, default=Path("runs/model.pt"), help="checkpoint to write")
+
+
+def run(args: argparse.Namespace) -> int:
+    torch.set_num_threads(args.threads)
+    torch.manual_seed(args.seed)
+    episodes = load_dataset(args.data, args.action_input, args.pam_file)
+    split = split_episodes(episodes, seed=args.split_seed)
+    train, val, test = (make_windows(part, args.window) for part in (split.train, split.val, split.test))
+    print(f"data {args.data}: {len(episodes)} episodes; windows train/val/test {len(train[0])}/{len(val[0])}/{len(test[0])}")
+    sizes = ModelSizes(lod=args.lod, num_basis=args.num_basis, encoder_hidden=tuple(args.encoder),
+                       decoder_hidden=tuple(args.decoder), control_hidden=tuple(args.control_hidden))
+    model = build_model(args.model, episodes.obs_dim, episodes.act_dim, sizes)
+    cfg = TrainConfig(epochs=args.epochs, batch_size=args.batch_size, lr=args.lr, imputation=args.imputation,
+                      max_minutes=args.max_minutes, seed=args.seed)
+    t0 = time.perf_counter()
+    result = train_model(model, train, val, cfg)
+    print(f"trained {args.model}: best validation loss {result.best_val:.4f} at epoch {result.best_epoch} "
+          f"({result.epochs_run} epochs, stopped by {result.stopped_by}, {time.perf_counter() - t0:.0f} s)")
+    score = k_step_rmse(model, *test, ks=tuple(args.ks))
+    print("test k-step RMSE: " + ", ".join(f"k={k}: {v:.4f}" for k, v in score.rmse.items()))
+    meta = {
+        "data": args.data, "action_input": args.action_input if args.data == "pam" else None,
+        "window": args.window, "split_seed": args.split_seed, "model_name": args.model, "seed": args.seed,
+        "train": {"best_val": result.best_val, "best_epoch": result.best_epoch, "epochs_run": result.epochs_run,
+                  "stopped_by": result.stopped_by, "seconds": result.seconds},
+        "test_rmse": {str(k): v for k, v in score.rmse.items()},
+        "command": "acrkn-mpc train " + " ".join(sys.argv[2:]),
+        **{k: v for k, v in episodes.metadata.items() if isinstance(v, (str, int, float, list, dict))},
+    }
+    path = model.save(args.out, **json.loads(json.dumps(meta)))
+    print(f"wrote {path}")
+    return 0
