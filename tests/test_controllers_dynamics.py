@@ -1,0 +1,109 @@
+"""TorchDynamics / NumpyDynamics linearisation against central finite differences (float64)."""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from controllers import NumpyDynamics, TorchDynamics, finite_difference_linearize, linearize
+
+DT = 0.02
+
+
+def cartpole_step(x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+    """Cart-pole, semi-implicit Euler. x = [p, th, pd, thd] (B, 4), u = force (B, 1)."""
+    p, th, pd, thd = x.unbind(-1)
+    f = u[..., 0]
+    mc, mp, ell, g = 1.0, 0.3, 0.5, 9.81
+    s, c = torch.sin(th), torch.cos(th)
+    den = mc + mp * s**2
+    pdd = (f + mp * s * (ell * thd**2 + g * c)) / den
+    thdd = (-f * c - mp * ell * thd**2 * c * s - (mc + mp) * g * s) / (ell * den)
+    pd2, thd2 = pd + DT * pdd, thd + DT * thdd
+    return torch.stack([p + DT * pd2, th + DT * thd2, pd2, thd2], dim=-1)
+
+
+def cartpole_output(x: torch.Tensor) -> torch.Tensor:
+    """y = [p, sin th, cos th] (B, 3): a nonlinear output map."""
+    return torch.stack([x[..., 0], torch.sin(x[..., 1]), torch.cos(x[..., 1])], dim=-1)
+
+
+def _trajectory(T: int = 12, seed: int = 0):
+    rng = np.random.default_rng(seed)
+    return rng.normal(size=(T + 1, 4)), rng.normal(size=(T, 1))
+
+
+def _np(fn):
+    return lambda *a: fn(*(torch.from_numpy(np.ascontiguousarray(v)) for v in a)).numpy()
+
+
+def test_torch_jacobians_match_central_differences():
+    xs, us = _trajectory()
+    calls = []
+
+    def counted_step(x, u):
+        calls.append(x.shape)
+        return cartpole_step(x, u)
+
+    dyn = TorchDynamics(counted_step, cartpole_output, 4, 1, 3)
+    lin = dyn.linearize(xs, us)
+    assert len(calls) == 1, "the whole horizon must be linearised in one (vmapped) call"
+    ref = finite_difference_linearize(_np(cartpole_step), _np(cartpole_output), xs, us, eps=1e-6)
+    # central differences in float64: truncation ~eps^2, rounding ~1e-16/eps -> ~1e-9
+    for name in ("A", "B", "C"):
+        np.testing.assert_allclose(getattr(lin, name), getattr(ref, name), atol=1e-8, rtol=0)
+    np.testing.assert_allclose(lin.f, _np(cartpole_step)(xs[:-1], us), atol=1e-14)
+    # affine terms reproduce the nominal values at the linearisation point
+    affine = np.einsum("tij,tj->ti", lin.A, xs[:-1]) + np.einsum("tij,tj->ti", lin.B, us)
+    np.testing.assert_allclose(affine + lin.c, lin.f, atol=1e-12)
+    np.testing.assert_allclose(np.einsum("tij,tj->ti", lin.C, xs[1:]) + lin.d, lin.y, atol=1e-12)
+
+
+def test_forward_and_reverse_mode_agree():
+    xs, us = _trajectory(T=5, seed=1)
+    rev = TorchDynamics(cartpole_step, cartpole_output, 4, 1, 3, jacobian="rev").linearize(xs, us)
+    fwd = TorchDynamics(cartpole_step, cartpole_output, 4, 1, 3, jacobian="fwd").linearize(xs, us)
+    for name in ("A", "B", "C", "c", "d"):
+        np.testing.assert_allclose(getattr(rev, name), getattr(fwd, name), atol=1e-13)
+
+
+def test_numpy_dynamics_finite_differences_and_supplied_jacobians():
+    xs, us = _trajectory(T=6, seed=2)
+    step, out = _np(cartpole_step), _np(cartpole_output)
+    exact = TorchDynamics(cartpole_step, cartpole_output, 4, 1, 3).linearize(xs, us)
+    fd = linearize(NumpyDynamics(step, out, 4, 1, 3), xs, us)
+    np.testing.assert_allclose(fd.A, exact.A, atol=1e-7)
+    np.testing.assert_allclose(fd.C, exact.C, atol=1e-7)
+
+    def jac(x, u):  # a "simulator" with its own Jacobians (here: the exact ones)
+        lin = TorchDynamics(cartpole_step, cartpole_output, 4, 1, 3).linearize(
+            np.vstack([x, x[-1:]]), u
+        )
+        return lin.A, lin.B
+
+    supplied = NumpyDynamics(step, out, 4, 1, 3, jacobian_fn=jac).linearize(xs, us)
+    np.testing.assert_allclose(supplied.A, exact.A, atol=1e-14)
+    np.testing.assert_allclose(supplied.c, exact.c, atol=1e-12)
+    # the numpy adapter also satisfies the torch-facing step of the protocol
+    x_t = torch.from_numpy(xs[:3])
+    u_t = torch.from_numpy(us[:3])
+    np.testing.assert_allclose(
+        NumpyDynamics(step, out, 4, 1, 3).step(x_t, u_t).numpy(), step(xs[:3], us[:3])
+    )
+
+
+def test_controllers_imports_no_other_layer():
+    forbidden = {"learned_models", "sim", "acrkn_mpc"}
+    root = Path(__file__).resolve().parents[1] / "controllers"
+    for path in root.glob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text())):
+            names = []
+            if isinstance(node, ast.Import):
+                names = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom) and node.module:
+                names = [node.module]
+            for name in names:
+                assert name.split(".")[0] not in forbidden, f"{path.name} imports {name}"
