@@ -20,6 +20,8 @@ ROBOTS: dict[str, tuple[type, Callable[[Any], MujocoRobot]]] = {
 }
 
 _NON_NEGATIVE = ("payload_kg", "friction_scale", "stiffness_scale")
+#: control period range (s) per robot; the physics step is 1 ms for all
+DT_RANGE = {"panda": (0.001, 0.010), "pam": (0.001, 0.02), "hydraulic": (0.001, 0.02)}
 
 
 def robot_config(name: str, **overrides: Any) -> Any:
@@ -61,9 +63,10 @@ def _check(name: str, cfg: Any) -> None:
         if getattr(cfg, key) < 0:
             raise OverrideError(f"{name}: {key} must be >= 0, got {getattr(cfg, key)}")
     n = cfg.dt / cfg.timestep
-    if not (0.001 - 1e-12 <= cfg.dt <= 0.02 + 1e-12) or abs(n - round(n)) > 1e-9 or n < 1:
+    low, high = DT_RANGE[name]
+    if not (low - 1e-12 <= cfg.dt <= high + 1e-12) or abs(n - round(n)) > 1e-9 or n < 1:
         raise OverrideError(f"{name}: dt must be a multiple of the physics step {cfg.timestep} s "
-                            f"between 0.001 and 0.02 s, got {cfg.dt}")
+                            f"between {low} and {high} s, got {cfg.dt}")
 
 
 def make_robot(name: str, **overrides: Any) -> MujocoRobot:

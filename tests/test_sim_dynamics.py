@@ -13,17 +13,18 @@ pytestmark = pytest.mark.mujoco
 NAMES = sorted(sim.ROBOTS)
 
 # Measured once (see docs/sim.md): position RMSE (rad) between the full plant and the nominal
-# model over the fixed 20-step open-loop scenario below: panda 0.0207, pam 0.0103,
-# hydraulic 0.0155. The tests assert half of that.
-UNMODELLED_LOWER_BOUND = {"panda": 0.010, "pam": 0.005, "hydraulic": 0.0077}
+# model over the fixed 50-step open-loop scenario below (from static equilibrium at home):
+# panda 0.380, pam 0.0367, hydraulic 0.0153. The tests assert half of that.
+UNMODELLED_LOWER_BOUND = {"panda": 0.19, "pam": 0.018, "hydraulic": 0.0077}
 
 
-def _open_loop_scenario(robot, steps: int = 20) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Gravity hold plus a 1 Hz sinusoid of 1 % of the PD gain (in Nm), fixed in advance."""
+def _open_loop_scenario(robot, steps: int = 50) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """From rest at home: gravity hold plus a 1 Hz sinusoid of amplitude 5 % of the PD gain
+    (in Nm, i.e. the PD torque of a 0.05 rad error), fixed in advance, through the static map."""
     obs0 = robot.reset(q0=robot.home)
     n = robot.n_joints
     k = np.arange(steps)[:, None]
-    tau = robot.nominal.gravity(robot.home) + 0.01 * robot.pd_kp * np.sin(
+    tau = robot.nominal.gravity(robot.home) + 0.05 * robot.pd_kp * np.sin(
         2 * np.pi * k * robot.dt + np.arange(n))
     actions = np.array([robot.torque_to_action(t, obs0) for t in tau])
     return obs0, actions, np.array([robot.step(u) for u in actions])
@@ -80,6 +81,8 @@ def test_control_period_jacobians_match_finite_differences(name):
         tau = robot.pd_kp * (robot.home + 0.2 - obs[:n]) - robot.pd_kd * obs[n:]
         obs = robot.step(robot.torque_to_action(tau + robot.nominal.gravity(obs[:n]), obs))
     x = robot.sim_state()
+    if name == "hydraulic":  # centre the backlash: FD across the end-stop contact is not smooth
+        x[1 : 2 * n : 2] = 0.0
     u = robot.torque_to_action(robot.nominal.gravity(obs[:n]), obs) + 0.15
     u = np.clip(u, robot.action_low + 0.01, robot.action_high - 0.01)
     a_mat, b_mat = robot.linearize(x, u)

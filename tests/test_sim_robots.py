@@ -159,3 +159,37 @@ def test_hydraulic_deadzone_stops_small_commands():
     x_zero = r.step_sim_state(x, np.zeros(3))
     assert np.array_equal(x_small, x_zero)
     assert not np.array_equal(r.step_sim_state(x, np.array([0.2, 0, 0])), x_zero)
+
+
+def test_panda_control_period_range():
+    assert make_robot("panda", dt=0.001).n_substeps == 1
+    assert make_robot("panda", dt=0.01).n_substeps == 10
+    with pytest.raises(OverrideError, match="between 0.001 and 0.01"):
+        make_robot("panda", dt=0.02)
+
+
+def test_panda_parameter_file_from_env_var(monkeypatch, tmp_path):
+    import json
+
+    from sim.robots import panda
+
+    params = json.loads(panda.ASSET.read_text())
+    params["links"]["panda_link7"]["mass"] += 1.0
+    path = tmp_path / "p.json"
+    path.write_text(json.dumps(params))
+    monkeypatch.setenv(panda.ENV_VAR, str(path))
+    heavier = make_robot("panda")
+    monkeypatch.delenv(panda.ENV_VAR)
+    assert heavier.model.body_mass.sum() == pytest.approx(make_robot("panda").model.body_mass.sum()
+                                                          + 1.0)
+
+
+def test_sim_imports_no_other_layer():
+    import subprocess
+    import sys
+
+    code = ("import sys, sim, sim.gym_env, sim.plots; bad = [m for m in sys.modules if "
+            "m.split('.')[0] in ('learned_models', 'controllers', 'acrkn_mpc', 'torch')]; "
+            "print(bad); sys.exit(1 if bad else 0)")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert done.returncode == 0, done.stdout + done.stderr

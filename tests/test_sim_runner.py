@@ -11,7 +11,7 @@ from sim.reference import Reference
 
 NAMES = sorted(sim.ROBOTS)
 # Measured PD tracking RMSE (rad) on make_reference(robot, 2, seed=1) with the stated gains:
-# panda 0.0527, pam 0.0374, hydraulic 0.0518; bound = 1.5 x measured.
+# panda 0.0526, pam 0.0368, hydraulic 0.0513; bound = 1.5 x measured.
 PD_RMSE_BOUND = {"panda": 0.079, "pam": 0.056, "hydraulic": 0.078}
 
 
@@ -148,7 +148,7 @@ def test_pd_survives_dropped_observations_on_the_pam():
     robot = make_robot("pam")
     ref = make_reference(robot, n_waypoints=1, seed=2)
     res = run_closed_loop(robot, PD(robot), ref, drop_rate=0.3, seed=1)
-    assert res.metrics["finite"] and res.metrics["rmse"] < 0.08  # measured 0.042
+    assert res.metrics["finite"] and res.metrics["rmse"] < 0.08  # measured 0.044
 
 
 @pytest.mark.mujoco

@@ -133,11 +133,16 @@ class MujocoRobot:
         return int(self.model.nq + self.model.nv + self.model.na)
 
     def reset(self, seed: int | None = None, q0: np.ndarray | None = None) -> np.ndarray:
-        """Reset to rest at ``q0`` (default: the home pose plus seeded noise of ``init_noise``).
+        """Reset to static equilibrium at ``q0`` (default: home plus seeded noise).
+
+        The links rest at ``q0`` with zero velocity; joint springs are preloaded (deflection
+        ``-g(q0) / K``), a backlash rests on the stop that gravity loads, and the actuator
+        states hold the nominal gravity command, so a controller that holds gravity starts
+        without a transient.
 
         Args:
-            seed: seed of the reset-pose perturbation (ignored when ``q0`` is given).
-            q0: link joint positions (rad), (n_joints,); deflections and actuators start at 0.
+            seed: seed of the reset-pose perturbation (``init_noise``; unused when ``q0`` given).
+            q0: link joint positions (rad), (n_joints,).
 
         Returns:
             The observation ``[q, qd]``, (obs_dim,).
@@ -150,12 +155,34 @@ class MujocoRobot:
         q0 = np.asarray(q0, dtype=np.float64)
         if q0.shape != (self.n_joints,) or not np.all(np.isfinite(q0)):
             raise ActionError(f"q0 must be finite with shape ({self.n_joints},), got {q0!r}")
+        self._last_seed = seed
+        gravity = self.nominal.gravity(q0)
         for j, idx in enumerate(self.spec.link_qpos):
-            self.data.qpos[idx[0]] = q0[j]
+            deflection = self._rest_deflection(idx, gravity[j])
+            self.data.qpos[idx[0]] = q0[j] - deflection
+            if len(idx) > 1:
+                self.data.qpos[idx[1]] = deflection
+        if self.model.na == self.act_dim:
+            obs0 = np.concatenate([q0, np.zeros(self.n_joints)])
+            self.data.act[:] = np.clip(self.torque_to_action(gravity, obs0), self.action_low,
+                                       self.action_high)
         mujoco.mj_forward(self.model, self.data)
         self.limit_hits = 0
         self.last_torque = np.zeros(self.n_joints)
         return self.observation()
+
+    def _rest_deflection(self, idx: tuple[int, ...], gravity: float) -> float:
+        """Static deflection (rad) of a series hinge under the gravity torque ``gravity``."""
+        if len(idx) < 2:
+            return 0.0
+        joint = idx[1]  # every joint is a hinge: qpos index == joint id
+        stiffness = float(self.model.jnt_stiffness[joint])
+        if stiffness > 0:
+            return -gravity / stiffness
+        if self.model.jnt_limited[joint]:
+            low, high = self.model.jnt_range[joint]
+            return float(low if gravity > 0 else high)
+        return 0.0
 
     def observation(self) -> np.ndarray:
         """Link-side ``[q (n_joints), qd (n_joints)]`` (rad, rad/s)."""
@@ -231,7 +258,7 @@ class MujocoRobot:
             "action_low": self.action_low.tolist(), "action_high": self.action_high.tolist(),
             "joint_low": self.joint_low.tolist(), "joint_high": self.joint_high.tolist(),
             "velocity_limit": self.velocity_limit.tolist(),
-            "parameters": dict(self.spec.parameters),
+            "parameters": dict(self.spec.parameters), "seed": self._last_seed,
         }
 
     def ee_position(self, q: np.ndarray) -> np.ndarray | None:
