@@ -118,7 +118,8 @@ def test_overrides_change_the_physics():
     assert soft.model.dof_frictionloss[0] == pytest.approx(2.0 * base.model.dof_frictionloss[0])
 
 
-def test_divergence_raises_simulation_error_with_time_and_state():
+def test_divergence_raises_simulation_error_with_time_and_state(monkeypatch, tmp_path):
+    monkeypatch.chdir(tmp_path)  # MuJoCo writes its warning to ./MUJOCO_LOG.TXT
     r = make_robot("pam")
     r.reset(0)
     r.data.qvel[:] = 1e12  # force an unstable state
