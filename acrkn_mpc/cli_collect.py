@@ -14,8 +14,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=0, help="master seed")
     parser.add_argument("--out", default="data", help="output directory (or a .npz file)")
     parser.add_argument("--workers", type=int, default=1, help="parallel processes")
-    parser.add_argument("--override", action="append", default=[], metavar="KEY=VALUE",
-                        help="physical override, e.g. payload_kg=1.0 (repeatable)")
+    parser.add_argument(
+        "--override",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="physical override, e.g. payload_kg=1.0 (repeatable)",
+    )
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
 
 
@@ -33,8 +38,15 @@ def run(args: argparse.Namespace) -> int:
     """Collect and print the written path."""
     from sim import collect_episodes
 
-    path = collect_episodes(args.robot, args.episodes, args.steps, args.seed, args.out,
-                            overrides=_overrides(args.override), workers=args.workers,
-                            progress=not args.no_progress)
+    path = collect_episodes(
+        args.robot,
+        args.episodes,
+        args.steps,
+        args.seed,
+        args.out,
+        overrides=_overrides(args.override),
+        workers=args.workers,
+        progress=not args.no_progress,
+    )
     print(path)
     return 0

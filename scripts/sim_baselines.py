@@ -56,17 +56,14 @@ class PD:
 
 def _machine() -> str:
     cpu = platform.processor() or platform.machine()
-    return f"{platform.node()} ({platform.system()} {platform.release()}, {cpu}, " \
-           f"{os.cpu_count()} CPUs)"
+    return f"{platform.node()} ({platform.system()} {platform.release()}, {cpu}, {os.cpu_count()} CPUs)"
 
 
 def _robot_baselines(name: str, tmp: Path) -> dict:
     robot = sim.make_robot(name)
-    path = sim.collect_episodes(name, N_EPISODES, STEPS, DATA_SEED, tmp / f"{name}.npz",
-                                progress=False)
+    path = sim.collect_episodes(name, N_EPISODES, STEPS, DATA_SEED, tmp / f"{name}.npz", progress=False)
     arrays, _ = sim.read_episodes(path)
-    args = (arrays["obs"], arrays["action"], arrays["episode_offsets"], KS, STRIDE,
-            robot.position_slice)
+    args = (arrays["obs"], arrays["action"], arrays["episode_offsets"], KS, STRIDE, robot.position_slice)
     nominal = kstep_rmse(robot.nominal.predict, *args)
     copy_last = kstep_rmse(lambda o, u: np.tile(o, (len(u), 1)), *args)
     pd, ct, rtf = [], [], []
@@ -101,19 +98,26 @@ def _markdown(out: dict) -> str:
         f"copying the last observation; PD and computed-torque (PD + nominal inverse dynamics) "
         f"tracking RMSE (rad) on three Ruckig references (3 waypoints, speed 0.3).",
         "",
-        "| robot | dt (s) | " + " | ".join(f"nominal k={k}" for k in ks)
-        + " | " + " | ".join(f"copy k={k}" for k in ks)
+        "| robot | dt (s) | "
+        + " | ".join(f"nominal k={k}" for k in ks)
+        + " | "
+        + " | ".join(f"copy k={k}" for k in ks)
         + " | PD RMSE (3 refs) | computed torque RMSE | real-time factor |",
         "|" + "---|" * (5 + 2 * len(ks)),
     ]
     for name, r in out["robots"].items():
         lines.append(
             f"| {name} | {r['dt']} | "
-            + " | ".join(f"{r['nominal_rmse'][k]:.4g}" for k in ks) + " | "
-            + " | ".join(f"{r['copy_last_rmse'][k]:.4g}" for k in ks) + " | "
-            + ", ".join(f"{v:.4f}" for v in r["pd_tracking_rmse"]) + " | "
-            + ", ".join(f"{v:.4f}" for v in r["computed_torque_tracking_rmse"]) + " | "
-            + f"{r['pd_realtime_factor']:.0f}x |")
+            + " | ".join(f"{r['nominal_rmse'][k]:.4g}" for k in ks)
+            + " | "
+            + " | ".join(f"{r['copy_last_rmse'][k]:.4g}" for k in ks)
+            + " | "
+            + ", ".join(f"{v:.4f}" for v in r["pd_tracking_rmse"])
+            + " | "
+            + ", ".join(f"{v:.4f}" for v in r["computed_torque_tracking_rmse"])
+            + " | "
+            + f"{r['pd_realtime_factor']:.0f}x |"
+        )
     return "\n".join(lines) + "\n"
 
 
@@ -121,27 +125,35 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", default=str(ROOT / "docs" / "results"))
     args = parser.parse_args(argv)
-    versions = {"python": platform.python_version(), "numpy": np.__version__,
-                "mujoco": mujoco.__version__, "ruckig": getattr(ruckig, "__version__", "?"),
-                "gymnasium": gymnasium.__version__}
+    versions = {
+        "python": platform.python_version(),
+        "numpy": np.__version__,
+        "mujoco": mujoco.__version__,
+        "ruckig": getattr(ruckig, "__version__", "?"),
+        "gymnasium": gymnasium.__version__,
+    }
     command = "python scripts/sim_baselines.py"
-    print(f"machine: {_machine()}\nversions: {versions}\nseeds: data {DATA_SEED}, "
-          f"references {list(REF_SEEDS)}")
+    print(f"machine: {_machine()}\nversions: {versions}\nseeds: data {DATA_SEED}, references {list(REF_SEEDS)}")
     t0 = time.perf_counter()
     robots = {}
     with tempfile.TemporaryDirectory() as tmp:
         for name in ("panda", "pam", "hydraulic"):
             robots[name] = _robot_baselines(name, Path(tmp))
             print(name, json.dumps(robots[name]))
-    out = {"robots": robots, "machine": _machine(), "versions": versions,
-           "seeds": [DATA_SEED, *REF_SEEDS], "command": command,
-           "ks": list(KS), "wall_s": round(time.perf_counter() - t0, 1)}
+    out = {
+        "robots": robots,
+        "machine": _machine(),
+        "versions": versions,
+        "seeds": [DATA_SEED, *REF_SEEDS],
+        "command": command,
+        "ks": list(KS),
+        "wall_s": round(time.perf_counter() - t0, 1),
+    }
     dest = Path(args.out)
     dest.mkdir(parents=True, exist_ok=True)
     (dest / "sim_baselines.json").write_text(json.dumps(out, indent=1) + "\n")
     (dest / "sim_baselines.md").write_text(_markdown(out))
-    print(f"wrote {dest / 'sim_baselines.json'} and {dest / 'sim_baselines.md'} "
-          f"in {out['wall_s']} s")
+    print(f"wrote {dest / 'sim_baselines.json'} and {dest / 'sim_baselines.md'} in {out['wall_s']} s")
     return 0
 
 

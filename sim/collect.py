@@ -41,8 +41,7 @@ def _episode_seed(seed: int, index: int) -> np.random.SeedSequence:
     return np.random.SeedSequence([int(seed), int(index)])
 
 
-def _long_reference(robot: Any, q0: np.ndarray, steps: int, speed: float,
-                    rng: np.random.Generator) -> Reference:
+def _long_reference(robot: Any, q0: np.ndarray, steps: int, speed: float, rng: np.random.Generator) -> Reference:
     """A random reference from ``q0`` with at least ``steps`` samples."""
     waypoints = random_waypoints(robot, 3, rng, start=q0)
     ref = reference_from_waypoints(robot, waypoints, speed=speed)
@@ -52,8 +51,7 @@ def _long_reference(robot: Any, q0: np.ndarray, steps: int, speed: float,
     return ref
 
 
-def _band_limited(rng: np.random.Generator, steps: int, std: np.ndarray, dt: float,
-                  cutoff_hz: float) -> np.ndarray:
+def _band_limited(rng: np.random.Generator, steps: int, std: np.ndarray, dt: float, cutoff_hz: float) -> np.ndarray:
     alpha = float(np.exp(-2.0 * np.pi * cutoff_hz * dt))
     white = rng.standard_normal((steps, len(std))) * std * np.sqrt(1.0 - alpha**2)
     out = np.empty_like(white)
@@ -64,8 +62,7 @@ def _band_limited(rng: np.random.Generator, steps: int, std: np.ndarray, dt: flo
     return out
 
 
-def _open_loop_mask(rng: np.random.Generator, steps: int, dt: float, cfg: CollectConfig
-                    ) -> np.ndarray:
+def _open_loop_mask(rng: np.random.Generator, steps: int, dt: float, cfg: CollectConfig) -> np.ndarray:
     mask, k = np.zeros(steps, dtype=bool), int(rng.uniform(*cfg.segment_s) / dt)
     while k < steps:
         n = max(int(rng.uniform(*cfg.segment_s) / dt), 1)
@@ -74,8 +71,9 @@ def _open_loop_mask(rng: np.random.Generator, steps: int, dt: float, cfg: Collec
     return mask
 
 
-def collect_episode(robot: Any, steps: int, ss: np.random.SeedSequence,
-                    cfg: CollectConfig = CollectConfig()) -> dict[str, np.ndarray]:
+def collect_episode(
+    robot: Any, steps: int, ss: np.random.SeedSequence, cfg: CollectConfig = CollectConfig()
+) -> dict[str, np.ndarray]:
     """One episode of ``steps`` control steps: ``obs``, ``action``, ``qacc``, ``torque``."""
     rng = np.random.default_rng(ss)
     obs = robot.reset(int(ss.generate_state(1)[0]))
@@ -84,8 +82,10 @@ def collect_episode(robot: Any, steps: int, ss: np.random.SeedSequence,
     half = 0.5 * (robot.action_high - robot.action_low)
     noise = _band_limited(rng, steps, cfg.noise_frac * half, dt, cfg.noise_cutoff_hz)
     open_loop = _open_loop_mask(rng, steps, dt, cfg)
-    out = {k: np.empty((steps, d)) for k, d in
-           (("obs", robot.obs_dim), ("action", robot.act_dim), ("qacc", n), ("torque", n))}
+    out = {
+        k: np.empty((steps, d))
+        for k, d in (("obs", robot.obs_dim), ("action", robot.act_dim), ("qacc", n), ("torque", n))
+    }
     hold = None
     for k in range(steps):
         q, qd = obs[:n], obs[n:]
@@ -95,8 +95,7 @@ def collect_episode(robot: Any, steps: int, ss: np.random.SeedSequence,
             action = hold + 2.0 * noise[k]
         else:
             hold = None
-            tau = (robot.pd_kp * (ref.q[k] - q) + robot.pd_kd * (ref.qd[k] - qd)
-                   + robot.nominal.gravity(q))
+            tau = robot.pd_kp * (ref.q[k] - q) + robot.pd_kd * (ref.qd[k] - qd) + robot.nominal.gravity(q)
             action = robot.torque_to_action(tau, obs) + noise[k]
         action = np.clip(action, robot.action_low, robot.action_high)
         out["obs"][k], out["action"][k] = obs, action
@@ -117,10 +116,17 @@ def _job(args: tuple) -> tuple[int, dict[str, np.ndarray]]:
     return index, collect_episode(_ROBOTS[key], steps, _episode_seed(seed, index), cfg)
 
 
-def collect_episodes(robot_name: str, n_episodes: int, steps_per_episode: int, seed: int,
-                     out_path: str | Path, overrides: dict[str, Any] | None = None,
-                     workers: int = 1, progress: bool = True,
-                     config: CollectConfig = CollectConfig()) -> Path:
+def collect_episodes(
+    robot_name: str,
+    n_episodes: int,
+    steps_per_episode: int,
+    seed: int,
+    out_path: str | Path,
+    overrides: dict[str, Any] | None = None,
+    workers: int = 1,
+    progress: bool = True,
+    config: CollectConfig = CollectConfig(),
+) -> Path:
     """Collect ``n_episodes`` episodes and write them as one episode file.
 
     Args:
@@ -156,8 +162,17 @@ def collect_episodes(robot_name: str, n_episodes: int, steps_per_episode: int, s
             episodes[i] = ep
             bar.update()
     bar.close()
-    meta = robot.metadata() | {"seed": int(seed), "n_episodes": n_episodes,
-                               "steps_per_episode": steps_per_episode, "overrides": overrides,
-                               "collection": asdict(config)}
-    return write_episodes(path, [e["obs"] for e in episodes], [e["action"] for e in episodes],
-                          meta, {k: [e[k] for e in episodes] for k in ("qacc", "torque")})
+    meta = robot.metadata() | {
+        "seed": int(seed),
+        "n_episodes": n_episodes,
+        "steps_per_episode": steps_per_episode,
+        "overrides": overrides,
+        "collection": asdict(config),
+    }
+    return write_episodes(
+        path,
+        [e["obs"] for e in episodes],
+        [e["action"] for e in episodes],
+        meta,
+        {k: [e[k] for e in episodes] for k in ("qacc", "torque")},
+    )

@@ -12,9 +12,13 @@ import numpy as np
 FORMAT, VERSION = "acrkn-episodes", 1
 
 
-def write_episodes(path: str | Path, obs: Sequence[np.ndarray], actions: Sequence[np.ndarray],
-                   metadata: dict[str, Any],
-                   extras: dict[str, Sequence[np.ndarray]] | None = None) -> Path:
+def write_episodes(
+    path: str | Path,
+    obs: Sequence[np.ndarray],
+    actions: Sequence[np.ndarray],
+    metadata: dict[str, Any],
+    extras: dict[str, Sequence[np.ndarray]] | None = None,
+) -> Path:
     """Write episodes to one compressed ``.npz``.
 
     Args:
@@ -27,8 +31,9 @@ def write_episodes(path: str | Path, obs: Sequence[np.ndarray], actions: Sequenc
         extras: optional per-step arrays, per episode (T_e, ...), e.g. ``qacc``, ``torque``.
     """
     if len(obs) != len(actions) or not len(obs):
-        raise ValueError(f"need the same, non-zero number of obs and action episodes, got "
-                         f"{len(obs)} and {len(actions)}")
+        raise ValueError(
+            f"need the same, non-zero number of obs and action episodes, got {len(obs)} and {len(actions)}"
+        )
     lengths = [len(o) for o in obs]
     for e, (o, a) in enumerate(zip(obs, actions, strict=True)):
         if len(a) != len(o):

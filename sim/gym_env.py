@@ -31,15 +31,16 @@ class RobotEnv(gym.Env):
 
     metadata = {"render_modes": []}
 
-    def __init__(self, robot: str = "panda", n_waypoints: int = 2, speed: float = 0.3,
-                 max_steps: int = 1000, **overrides: Any):
+    def __init__(
+        self, robot: str = "panda", n_waypoints: int = 2, speed: float = 0.3, max_steps: int = 1000, **overrides: Any
+    ):
         self.robot = make_robot(robot, **overrides)
         self.n_waypoints, self.speed, self.max_steps = n_waypoints, speed, max_steps
         n, d_o = self.robot.n_joints, self.robot.obs_dim
         self.observation_space = gym.spaces.Box(-np.inf, np.inf, (d_o + 2 * n,), np.float64)
-        self.action_space = gym.spaces.Box(self.robot.action_low.astype(np.float32),
-                                           self.robot.action_high.astype(np.float32),
-                                           dtype=np.float32)
+        self.action_space = gym.spaces.Box(
+            self.robot.action_low.astype(np.float32), self.robot.action_high.astype(np.float32), dtype=np.float32
+        )
         self._ref = None
         self._k = 0
         self._obs = np.zeros(d_o)
@@ -64,8 +65,7 @@ class RobotEnv(gym.Env):
         self._k += 1
         err = self._obs[self.robot.position_slice] - self._ref.q[min(self._k, len(self._ref) - 1)]
         truncated = self._k >= min(self.max_steps, len(self._ref) - 1)
-        return self._observe(), float(-np.sum(err**2)), False, truncated, {
-            "limit_hits": self.robot.limit_hits}
+        return self._observe(), float(-np.sum(err**2)), False, truncated, {"limit_hits": self.robot.limit_hits}
 
 
 for _name in ROBOTS:

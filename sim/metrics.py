@@ -7,10 +7,18 @@ from collections.abc import Callable, Sequence
 import numpy as np
 
 
-def tracking_metrics(q: np.ndarray, q_ref: np.ndarray, joint_low: np.ndarray,
-                     joint_high: np.ndarray, solve_s: np.ndarray, dt: float,
-                     limit_hits: int, finite: bool, ee: np.ndarray | None = None,
-                     ee_ref: np.ndarray | None = None) -> dict[str, float | int | bool]:
+def tracking_metrics(
+    q: np.ndarray,
+    q_ref: np.ndarray,
+    joint_low: np.ndarray,
+    joint_high: np.ndarray,
+    solve_s: np.ndarray,
+    dt: float,
+    limit_hits: int,
+    finite: bool,
+    ee: np.ndarray | None = None,
+    ee_ref: np.ndarray | None = None,
+) -> dict[str, float | int | bool]:
     """Metrics of one closed-loop run.
 
     Args:
@@ -35,8 +43,7 @@ def tracking_metrics(q: np.ndarray, q_ref: np.ndarray, joint_low: np.ndarray,
         "max_error": float(np.max(np.abs(e))) if e.size else float("nan"),
         "ee_rmse_mm": float("nan"),
         "limit_hits": int(limit_hits),
-        "joint_limit_violations": int(np.count_nonzero(
-            (q[ok] < joint_low) | (q[ok] > joint_high))),
+        "joint_limit_violations": int(np.count_nonzero((q[ok] < joint_low) | (q[ok] > joint_high))),
         "finite": bool(finite and ok.all()),
         "solve_ms_p50": float("nan"),
         "solve_ms_p99": float("nan"),
@@ -54,9 +61,15 @@ def tracking_metrics(q: np.ndarray, q_ref: np.ndarray, joint_low: np.ndarray,
     return out
 
 
-def kstep_rmse(predict: Callable[[np.ndarray, np.ndarray], np.ndarray], obs: np.ndarray,
-               actions: np.ndarray, offsets: np.ndarray, ks: Sequence[int], stride: int = 10,
-               columns: slice = slice(None)) -> dict[int, float]:
+def kstep_rmse(
+    predict: Callable[[np.ndarray, np.ndarray], np.ndarray],
+    obs: np.ndarray,
+    actions: np.ndarray,
+    offsets: np.ndarray,
+    ks: Sequence[int],
+    stride: int = 10,
+    columns: slice = slice(None),
+) -> dict[int, float]:
     """k-step-ahead open-loop prediction RMSE of a model against recorded episodes.
 
     For every episode and every start ``t`` (every ``stride`` steps, while ``t + k`` stays in

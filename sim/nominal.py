@@ -33,9 +33,15 @@ class NominalModel:
             implicitly), else holds ``action_to_torque`` at the start of each period.
     """
 
-    def __init__(self, model: mujoco.MjModel, dt: float, action_to_torque: StaticMap,
-                 torque_to_action: StaticMap, n_joints: int,
-                 static_model: mujoco.MjModel | None = None):
+    def __init__(
+        self,
+        model: mujoco.MjModel,
+        dt: float,
+        action_to_torque: StaticMap,
+        torque_to_action: StaticMap,
+        n_joints: int,
+        static_model: mujoco.MjModel | None = None,
+    ):
         self.model = model
         self.static_model = static_model
         self._static_data = None if static_model is None else mujoco.MjData(static_model)
@@ -82,8 +88,7 @@ class NominalModel:
         mujoco.mj_forward(self.model, self.data)
         return self.data.qacc.copy()
 
-    def step_torque(self, obs: np.ndarray, tau: np.ndarray, n_substeps: int | None = None
-                    ) -> np.ndarray:
+    def step_torque(self, obs: np.ndarray, tau: np.ndarray, n_substeps: int | None = None) -> np.ndarray:
         """Integrate ``n_substeps`` physics steps (default: one control period) under ``tau``."""
         n = self.n_joints
         self._set(obs[:n], obs[n:])
@@ -105,8 +110,9 @@ class NominalModel:
         obs = np.asarray(obs, dtype=np.float64)
         actions = np.asarray(actions, dtype=np.float64)
         if obs.shape != (2 * self.n_joints,) or actions.ndim != 2:
-            raise ActionError(f"predict expects obs ({2 * self.n_joints},) and actions (T, d_a), "
-                              f"got {obs.shape} and {actions.shape}")
+            raise ActionError(
+                f"predict expects obs ({2 * self.n_joints},) and actions (T, d_a), got {obs.shape} and {actions.shape}"
+            )
         out = np.empty((len(actions), obs.size))
         if self.static_model is not None:
             return self._predict_static(obs, actions, out)
@@ -115,8 +121,7 @@ class NominalModel:
             out[t] = obs
         return out
 
-    def _predict_static(self, obs: np.ndarray, actions: np.ndarray, out: np.ndarray
-                        ) -> np.ndarray:
+    def _predict_static(self, obs: np.ndarray, actions: np.ndarray, out: np.ndarray) -> np.ndarray:
         m, d, n = self.static_model, self._static_data, self.n_joints
         mujoco.mj_resetData(m, d)
         d.qpos[:], d.qvel[:] = obs[:n], obs[n:]

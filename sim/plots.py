@@ -21,7 +21,7 @@ def plot_result(result: Any, path: Path) -> Path:
     q_ref = result.reference.q[:n]
     fig, axes = plt.subplots(3, 1, figsize=(9, 9), sharex=True)
     for j in range(q.shape[1]):
-        line, = axes[0].plot(result.t, q[:, j], label=f"q{j + 1}")
+        (line,) = axes[0].plot(result.t, q[:, j], label=f"q{j + 1}")
         axes[0].plot(result.t, q_ref[:, j], "--", color=line.get_color(), lw=0.8)
         axes[1].plot(result.t, q[:, j] - q_ref[:, j], color=line.get_color())
     if len(result.actions):
@@ -32,8 +32,10 @@ def plot_result(result: Any, path: Path) -> Path:
     axes[2].set_ylabel("command")
     axes[2].set_xlabel("t (s)")
     m = result.metrics
-    axes[0].set_title(f"{result.robot}: RMSE {m['rmse']:.4f} rad, max {m['max_error']:.4f} rad"
-                      + ("" if result.error is None else " (diverged)"))
+    axes[0].set_title(
+        f"{result.robot}: RMSE {m['rmse']:.4f} rad, max {m['max_error']:.4f} rad"
+        + ("" if result.error is None else " (diverged)")
+    )
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=100)
@@ -41,8 +43,7 @@ def plot_result(result: Any, path: Path) -> Path:
     return path
 
 
-def save_video(result: Any, path: Path, fps: int = 30, width: int = 480,
-               height: int = 360) -> bool:
+def save_video(result: Any, path: Path, fps: int = 30, width: int = 480, height: int = 360) -> bool:
     """Render recorded states to an animated GIF. Returns False when rendering is impossible.
 
     Set ``MUJOCO_GL=egl`` (or ``osmesa``) before importing mujoco on a headless machine.
@@ -55,8 +56,11 @@ def save_video(result: Any, path: Path, fps: int = 30, width: int = 480,
     try:
         renderer = mujoco.Renderer(result.model, height=height, width=width)
     except Exception as exc:  # noqa: BLE001 - any GL failure means "no video here"
-        print(f"save_video: no OpenGL backend available ({exc}); skipping the video "
-              "(try MUJOCO_GL=egl or MUJOCO_GL=osmesa)", file=sys.stderr)
+        print(
+            f"save_video: no OpenGL backend available ({exc}); skipping the video "
+            "(try MUJOCO_GL=egl or MUJOCO_GL=osmesa)",
+            file=sys.stderr,
+        )
         return False
     from PIL import Image
 
@@ -70,6 +74,5 @@ def save_video(result: Any, path: Path, fps: int = 30, width: int = 480,
         frames.append(Image.fromarray(np.asarray(renderer.render())))
     renderer.close()
     path.parent.mkdir(parents=True, exist_ok=True)
-    frames[0].save(path, save_all=True, append_images=frames[1:], duration=int(1000 / fps),
-                   loop=0)
+    frames[0].save(path, save_all=True, append_images=frames[1:], duration=int(1000 / fps), loop=0)
     return True

@@ -55,8 +55,11 @@ class Reference:
 def _limits(robot: Any, speed: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     if not 0.0 < speed <= 1.0:
         raise SimError(f"speed must be a fraction in (0, 1], got {speed}")
-    return (speed * np.asarray(robot.velocity_limit), speed * np.asarray(robot.acceleration_limit),
-            speed * np.asarray(robot.jerk_limit))
+    return (
+        speed * np.asarray(robot.velocity_limit),
+        speed * np.asarray(robot.acceleration_limit),
+        speed * np.asarray(robot.jerk_limit),
+    )
 
 
 def _segment(start: np.ndarray, goal: np.ndarray, limits: tuple) -> ruckig.Trajectory:
@@ -72,8 +75,7 @@ def _segment(start: np.ndarray, goal: np.ndarray, limits: tuple) -> ruckig.Traje
     return traj
 
 
-def reference_from_waypoints(robot: Any, waypoints: np.ndarray, speed: float = 0.3,
-                             hold_s: float = 0.2) -> Reference:
+def reference_from_waypoints(robot: Any, waypoints: np.ndarray, speed: float = 0.3, hold_s: float = 0.2) -> Reference:
     """A reference through ``waypoints`` (rad), (W, n_joints); the first row is the start.
 
     Args:
@@ -84,8 +86,7 @@ def reference_from_waypoints(robot: Any, waypoints: np.ndarray, speed: float = 0
     """
     wp = np.asarray(waypoints, dtype=np.float64)
     if wp.ndim != 2 or wp.shape[1] != len(robot.velocity_limit) or not np.all(np.isfinite(wp)):
-        raise SimError(f"waypoints must be finite (W, {len(robot.velocity_limit)}), "
-                       f"got {wp.shape}")
+        raise SimError(f"waypoints must be finite (W, {len(robot.velocity_limit)}), got {wp.shape}")
     limits = _limits(robot, speed)
     segments, starts, t0 = [], [], hold_s
     for a, b in zip(wp[:-1], wp[1:], strict=True):
@@ -105,8 +106,9 @@ def reference_from_waypoints(robot: Any, waypoints: np.ndarray, speed: float = 0
     return Reference(t=t, q=q, qd=qd, qdd=qdd, dt=float(robot.dt))
 
 
-def random_waypoints(robot: Any, n_waypoints: int, rng: np.random.Generator,
-                     margin: float = 0.15, start: np.ndarray | None = None) -> np.ndarray:
+def random_waypoints(
+    robot: Any, n_waypoints: int, rng: np.random.Generator, margin: float = 0.15, start: np.ndarray | None = None
+) -> np.ndarray:
     """``n_waypoints`` uniform points inside the joint limits shrunk by ``margin`` of the range,
     preceded by ``start`` (default: the robot's home pose); (n_waypoints + 1, n_joints)."""
     low, high = np.asarray(robot.joint_low), np.asarray(robot.joint_high)
@@ -116,8 +118,9 @@ def random_waypoints(robot: Any, n_waypoints: int, rng: np.random.Generator,
     return np.vstack([first, pts])
 
 
-def make_reference(robot: Any, n_waypoints: int = 4, seed: int = 0, speed: float = 0.3,
-                   margin: float = 0.15, hold_s: float = 0.2) -> Reference:
+def make_reference(
+    robot: Any, n_waypoints: int = 4, seed: int = 0, speed: float = 0.3, margin: float = 0.15, hold_s: float = 0.2
+) -> Reference:
     """A Ruckig reference from the robot's home pose through random waypoints.
 
     Args:
@@ -129,5 +132,6 @@ def make_reference(robot: Any, n_waypoints: int = 4, seed: int = 0, speed: float
         hold_s: rest at each waypoint (s).
     """
     rng = np.random.default_rng(seed)
-    return reference_from_waypoints(robot, random_waypoints(robot, n_waypoints, rng, margin),
-                                    speed=speed, hold_s=hold_s)
+    return reference_from_waypoints(
+        robot, random_waypoints(robot, n_waypoints, rng, margin), speed=speed, hold_s=hold_s
+    )

@@ -32,8 +32,7 @@ def robot_config(name: str, **overrides: Any) -> Any:
     fields = {f.name: f for f in dataclasses.fields(cls)}
     unknown = sorted(set(overrides) - set(fields))
     if unknown:
-        raise OverrideError(f"unknown override(s) {unknown} for robot {name!r}; "
-                            f"known overrides: {sorted(fields)}")
+        raise OverrideError(f"unknown override(s) {unknown} for robot {name!r}; known overrides: {sorted(fields)}")
     clean = {k: _coerce(k, v, getattr(cls(), k)) for k, v in overrides.items()}
     cfg = cls(**clean)
     _check(name, cfg)
@@ -45,11 +44,11 @@ def _coerce(key: str, value: Any, default: Any) -> Any:
         try:
             out = tuple(float(v) for v in value)
         except TypeError as exc:
-            raise OverrideError(f"override {key!r} expects a sequence of {len(default)} "
-                                f"numbers, got {value!r}") from exc
+            raise OverrideError(
+                f"override {key!r} expects a sequence of {len(default)} numbers, got {value!r}"
+            ) from exc
         if len(out) != len(default):
-            raise OverrideError(f"override {key!r} expects {len(default)} numbers, "
-                                f"got {len(out)}")
+            raise OverrideError(f"override {key!r} expects {len(default)} numbers, got {len(out)}")
         return out
     if isinstance(default, str):
         return str(value)
@@ -65,8 +64,10 @@ def _check(name: str, cfg: Any) -> None:
     n = cfg.dt / cfg.timestep
     low, high = DT_RANGE[name]
     if not (low - 1e-12 <= cfg.dt <= high + 1e-12) or abs(n - round(n)) > 1e-9 or n < 1:
-        raise OverrideError(f"{name}: dt must be a multiple of the physics step {cfg.timestep} s "
-                            f"between {low} and {high} s, got {cfg.dt}")
+        raise OverrideError(
+            f"{name}: dt must be a multiple of the physics step {cfg.timestep} s "
+            f"between {low} and {high} s, got {cfg.dt}"
+        )
 
 
 def make_robot(name: str, **overrides: Any) -> MujocoRobot:

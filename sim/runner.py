@@ -70,9 +70,16 @@ def _solve_time(controller: Any, wall: float) -> float:
     return wall
 
 
-def run_closed_loop(robot: Any, controller: Any, reference: Reference, seed: int = 0,
-                    drop_rate: float = 0.0, obs_noise_std: float = 0.0,
-                    n_steps: int | None = None, record_states: bool = True) -> ClosedLoopResult:
+def run_closed_loop(
+    robot: Any,
+    controller: Any,
+    reference: Reference,
+    seed: int = 0,
+    drop_rate: float = 0.0,
+    obs_noise_std: float = 0.0,
+    n_steps: int | None = None,
+    record_states: bool = True,
+) -> ClosedLoopResult:
     """Run ``controller`` on ``robot`` along ``reference`` and measure the tracking.
 
     The robot is reset at rest on the reference's first sample; at step k the controller gets
@@ -108,8 +115,7 @@ def run_closed_loop(robot: Any, controller: Any, reference: Reference, seed: int
     error, k_done = None, 0
     for k in range(n_act):
         valid[k] = rng.random() >= drop_rate
-        meas = obs + obs_noise_std * rng.standard_normal(obs.shape) if valid[k] else (
-            np.full(obs.shape, np.nan))
+        meas = obs + obs_noise_std * rng.standard_normal(obs.shape) if valid[k] else (np.full(obs.shape, np.nan))
         measured[k] = meas
         t0 = time.perf_counter()
         action = controller.act(meas, reference.window(k, lookahead), valid=bool(valid[k]))
@@ -117,8 +123,10 @@ def run_closed_loop(robot: Any, controller: Any, reference: Reference, seed: int
         action = np.asarray(action, dtype=np.float64).reshape(-1)
         actions[k, : action.size] = action[: robot.act_dim]
         if action.shape != (robot.act_dim,) or not np.all(np.isfinite(action)):
-            error = (f"controller returned an invalid action at step {k}: expected a finite "
-                     f"({robot.act_dim},) array, got {action!r}")
+            error = (
+                f"controller returned an invalid action at step {k}: expected a finite "
+                f"({robot.act_dim},) array, got {action!r}"
+            )
             break
         try:
             obs = robot.step(action)
@@ -129,13 +137,30 @@ def run_closed_loop(robot: Any, controller: Any, reference: Reference, seed: int
         obs_log[k_done] = obs
         if states is not None:
             states.append(robot.sim_state())
-    return _result(robot, reference, obs_log[: k_done + 1], measured[:k_done], actions[:k_done],
-                   valid[:k_done], solve[:k_done], error, states)
+    return _result(
+        robot,
+        reference,
+        obs_log[: k_done + 1],
+        measured[:k_done],
+        actions[:k_done],
+        valid[:k_done],
+        solve[:k_done],
+        error,
+        states,
+    )
 
 
-def _result(robot: Any, reference: Reference, obs: np.ndarray, measured: np.ndarray,
-            actions: np.ndarray, valid: np.ndarray, solve: np.ndarray, error: str | None,
-            states: list | None) -> ClosedLoopResult:
+def _result(
+    robot: Any,
+    reference: Reference,
+    obs: np.ndarray,
+    measured: np.ndarray,
+    actions: np.ndarray,
+    valid: np.ndarray,
+    solve: np.ndarray,
+    error: str | None,
+    states: list | None,
+) -> ClosedLoopResult:
     n = len(obs)
     q = obs[:, robot.position_slice]
     q_ref = reference.q[:n]
@@ -144,12 +169,23 @@ def _result(robot: Any, reference: Reference, obs: np.ndarray, measured: np.ndar
     if ee_fn is not None and ee_fn(q_ref[0]) is not None:
         ee = np.array([ee_fn(row) for row in q])
         ee_ref = np.array([ee_fn(row) for row in q_ref])
-    metrics = tracking_metrics(q, q_ref, robot.joint_low, robot.joint_high, solve, robot.dt,
-                               int(robot.limit_hits), error is None, ee, ee_ref)
+    metrics = tracking_metrics(
+        q, q_ref, robot.joint_low, robot.joint_high, solve, robot.dt, int(robot.limit_hits), error is None, ee, ee_ref
+    )
     metrics["error"] = error
     return ClosedLoopResult(
-        robot=str(getattr(robot, "name", "robot")), dt=float(robot.dt), t=reference.t[:n],
-        obs=obs, measured=measured, actions=actions, valid=valid, solve_time_s=solve,
-        reference=reference, metrics=metrics, error=error,
+        robot=str(getattr(robot, "name", "robot")),
+        dt=float(robot.dt),
+        t=reference.t[:n],
+        obs=obs,
+        measured=measured,
+        actions=actions,
+        valid=valid,
+        solve_time_s=solve,
+        reference=reference,
+        metrics=metrics,
+        error=error,
         sim_states=None if states is None else np.array(states[:n]),
-        model=getattr(robot, "model", None), position_slice=robot.position_slice)
+        model=getattr(robot, "model", None),
+        position_slice=robot.position_slice,
+    )

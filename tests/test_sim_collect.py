@@ -54,8 +54,7 @@ def test_rows_follow_the_format(panda_file):
 
 def test_workers_do_not_change_the_data(tmp_path):
     one = collect_episodes("pam", 2, 60, seed=4, out_path=tmp_path / "a.npz", progress=False)
-    two = collect_episodes("pam", 2, 60, seed=4, out_path=tmp_path / "b.npz", progress=False,
-                           workers=2)
+    two = collect_episodes("pam", 2, 60, seed=4, out_path=tmp_path / "b.npz", progress=False, workers=2)
     other = collect_episodes("pam", 2, 60, seed=5, out_path=tmp_path / "c.npz", progress=False)
     with np.load(one) as a, np.load(two) as b, np.load(other) as c:
         assert np.array_equal(a["obs"], b["obs"]) and np.array_equal(a["action"], b["action"])
@@ -63,8 +62,9 @@ def test_workers_do_not_change_the_data(tmp_path):
 
 
 def test_overrides_reach_the_metadata(tmp_path):
-    path = collect_episodes("hydraulic", 1, 40, seed=0, out_path=tmp_path, progress=False,
-                            overrides={"payload_kg": 5.0})
+    path = collect_episodes(
+        "hydraulic", 1, 40, seed=0, out_path=tmp_path, progress=False, overrides={"payload_kg": 5.0}
+    )
     with np.load(path) as data:
         meta = json.loads(str(data["metadata"]))
     assert path.name == "hydraulic_seed0.npz"
@@ -74,8 +74,22 @@ def test_overrides_reach_the_metadata(tmp_path):
 def test_cli_collect(tmp_path, capsys):
     from acrkn_mpc import cli
 
-    rc = cli.main(["collect", "--robot", "pam", "--episodes", "2", "--steps", "30", "--seed",
-                   "1", "--out", str(tmp_path), "--no-progress"])
+    rc = cli.main(
+        [
+            "collect",
+            "--robot",
+            "pam",
+            "--episodes",
+            "2",
+            "--steps",
+            "30",
+            "--seed",
+            "1",
+            "--out",
+            str(tmp_path),
+            "--no-progress",
+        ]
+    )
     assert rc == 0
     path = tmp_path / "pam_seed1.npz"
     assert str(path) in capsys.readouterr().out

@@ -24,8 +24,7 @@ def _open_loop_scenario(robot, steps: int = 50) -> tuple[np.ndarray, np.ndarray,
     obs0 = robot.reset(q0=robot.home)
     n = robot.n_joints
     k = np.arange(steps)[:, None]
-    tau = robot.nominal.gravity(robot.home) + 0.05 * robot.pd_kp * np.sin(
-        2 * np.pi * k * robot.dt + np.arange(n))
+    tau = robot.nominal.gravity(robot.home) + 0.05 * robot.pd_kp * np.sin(2 * np.pi * k * robot.dt + np.arange(n))
     actions = np.array([robot.torque_to_action(t, obs0) for t in tau])
     return obs0, actions, np.array([robot.step(u) for u in actions])
 
@@ -56,8 +55,7 @@ def test_nominal_inverse_dynamics_reproduces_commanded_torques(name):
         tau = scale * rng.uniform(-1, 1, n)
         nxt = nom.step_torque(obs, tau, n_substeps=1)
         qdd = (nxt[n:] - obs[n:]) / h
-        assert np.allclose(nom.inverse_torque(obs[:n], obs[n:], qdd), tau, rtol=1e-6,
-                           atol=1e-6 * scale.max())
+        assert np.allclose(nom.inverse_torque(obs[:n], obs[n:], qdd), tau, rtol=1e-6, atol=1e-6 * scale.max())
         action = nom.inverse_dynamics(obs[:n], obs[n:], qdd)
         tau_back = robot.action_to_torque(action, obs)
         feasible = np.allclose(robot.torque_to_action(tau, obs), action)
@@ -87,10 +85,12 @@ def test_control_period_jacobians_match_finite_differences(name):
     u = np.clip(u, robot.action_low + 0.01, robot.action_high - 0.01)
     a_mat, b_mat = robot.linearize(x, u)
     eps = 1e-6
-    a_fd = np.column_stack([(robot.step_sim_state(x + e, u) - robot.step_sim_state(x - e, u))
-                            / (2 * eps) for e in eps * np.eye(len(x))])
-    b_fd = np.column_stack([(robot.step_sim_state(x, u + e) - robot.step_sim_state(x, u - e))
-                            / (2 * eps) for e in eps * np.eye(len(u))])
+    a_fd = np.column_stack(
+        [(robot.step_sim_state(x + e, u) - robot.step_sim_state(x - e, u)) / (2 * eps) for e in eps * np.eye(len(x))]
+    )
+    b_fd = np.column_stack(
+        [(robot.step_sim_state(x, u + e) - robot.step_sim_state(x, u - e)) / (2 * eps) for e in eps * np.eye(len(u))]
+    )
     assert a_mat.shape == (robot.state_dim, robot.state_dim)
     assert b_mat.shape == (robot.state_dim, robot.act_dim)
     assert np.abs(a_mat - a_fd).max() <= 1e-5 * max(np.abs(a_fd).max(), 1.0)

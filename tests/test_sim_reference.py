@@ -38,8 +38,7 @@ def test_reference_starts_at_home_at_rest_and_is_consistent():
     assert np.allclose(ref.q[0], robot.home) and np.all(ref.qd[0] == 0)
     assert np.allclose(np.diff(ref.t), robot.dt)
     # velocity integrates to position (trapezoid), within the sampling error
-    q_int = ref.q[0] + np.concatenate([[np.zeros(7)], np.cumsum(
-        0.5 * (ref.qd[1:] + ref.qd[:-1]) * ref.dt, axis=0)])
+    q_int = ref.q[0] + np.concatenate([[np.zeros(7)], np.cumsum(0.5 * (ref.qd[1:] + ref.qd[:-1]) * ref.dt, axis=0)])
     assert np.abs(q_int - ref.q).max() < 1e-3
     assert np.allclose(ref.q[-1], ref.q[-1]) and np.all(np.abs(ref.qd[-1]) < 1e-9)
     assert not np.array_equal(ref.q, make_reference(robot, n_waypoints=2, seed=1).q)

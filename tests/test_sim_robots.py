@@ -15,8 +15,7 @@ NAMES = sorted(sim.ROBOTS)
 def _random_run(robot, seed: int, steps: int = 60) -> np.ndarray:
     robot.reset(seed)
     rng = np.random.default_rng(seed)
-    return np.array([robot.step(rng.uniform(robot.action_low, robot.action_high))
-                     for _ in range(steps)])
+    return np.array([robot.step(rng.uniform(robot.action_low, robot.action_high)) for _ in range(steps)])
 
 
 @pytest.mark.parametrize("name", NAMES)
@@ -181,16 +180,17 @@ def test_panda_parameter_file_from_env_var(monkeypatch, tmp_path):
     monkeypatch.setenv(panda.ENV_VAR, str(path))
     heavier = make_robot("panda")
     monkeypatch.delenv(panda.ENV_VAR)
-    assert heavier.model.body_mass.sum() == pytest.approx(make_robot("panda").model.body_mass.sum()
-                                                          + 1.0)
+    assert heavier.model.body_mass.sum() == pytest.approx(make_robot("panda").model.body_mass.sum() + 1.0)
 
 
 def test_sim_imports_no_other_layer():
     import subprocess
     import sys
 
-    code = ("import sys, sim, sim.gym_env, sim.plots; bad = [m for m in sys.modules if "
-            "m.split('.')[0] in ('learned_models', 'controllers', 'acrkn_mpc', 'torch')]; "
-            "print(bad); sys.exit(1 if bad else 0)")
+    code = (
+        "import sys, sim, sim.gym_env, sim.plots; bad = [m for m in sys.modules if "
+        "m.split('.')[0] in ('learned_models', 'controllers', 'acrkn_mpc', 'torch')]; "
+        "print(bad); sys.exit(1 if bad else 0)"
+    )
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert done.returncode == 0, done.stdout + done.stderr

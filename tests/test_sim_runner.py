@@ -138,8 +138,7 @@ def test_dropped_and_noisy_observations():
     seen = np.array([c[0] for c in ctrl.calls if c[1]])
     true = res.obs[:-1][valid]
     assert 0.005 < np.std(seen - true) < 0.015
-    again = run_closed_loop(_FakeRobot(), _Offset(np.zeros(2)), ref, seed=3, drop_rate=0.3,
-                            obs_noise_std=0.01)
+    again = run_closed_loop(_FakeRobot(), _Offset(np.zeros(2)), ref, seed=3, drop_rate=0.3, obs_noise_std=0.01)
     assert np.array_equal(again.valid, res.valid)
 
 

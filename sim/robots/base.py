@@ -19,8 +19,7 @@ import numpy as np
 from sim.errors import ActionError, SimulationError
 from sim.nominal import NominalModel
 
-_UNSTABLE = (mujoco.mjtWarning.mjWARN_BADQACC, mujoco.mjtWarning.mjWARN_BADQVEL,
-             mujoco.mjtWarning.mjWARN_BADQPOS)
+_UNSTABLE = (mujoco.mjtWarning.mjWARN_BADQACC, mujoco.mjtWarning.mjWARN_BADQVEL, mujoco.mjtWarning.mjWARN_BADQPOS)
 
 
 @dataclass(frozen=True)
@@ -73,8 +72,12 @@ class MujocoRobot:
 
     ee_site: str | None = None
 
-    def __init__(self, spec: RobotSpec, model: mujoco.MjModel,
-                 nominal_model: mujoco.MjModel | tuple[mujoco.MjModel, mujoco.MjModel]):
+    def __init__(
+        self,
+        spec: RobotSpec,
+        model: mujoco.MjModel,
+        nominal_model: mujoco.MjModel | tuple[mujoco.MjModel, mujoco.MjModel],
+    ):
         self.spec = spec
         self.name = spec.name
         self.model = model
@@ -88,10 +91,21 @@ class MujocoRobot:
         self.position_slice = slice(0, self.n_joints)
         self.velocity_slice = slice(self.n_joints, 2 * self.n_joints)
         self.obs_names = tuple(f"q{i + 1}" for i in range(self.n_joints)) + tuple(
-            f"qd{i + 1}" for i in range(self.n_joints))
+            f"qd{i + 1}" for i in range(self.n_joints)
+        )
         self.action_names = spec.action_names
-        for key in ("action_low", "action_high", "joint_low", "joint_high", "velocity_limit",
-                    "acceleration_limit", "jerk_limit", "pd_kp", "pd_kd", "home"):
+        for key in (
+            "action_low",
+            "action_high",
+            "joint_low",
+            "joint_high",
+            "velocity_limit",
+            "acceleration_limit",
+            "jerk_limit",
+            "pd_kp",
+            "pd_kd",
+            "home",
+        ):
             setattr(self, key, np.asarray(getattr(spec, key), dtype=np.float64).copy())
         self._S = np.zeros((self.n_joints, model.nq))
         for j, idx in enumerate(spec.link_qpos):
@@ -101,10 +115,10 @@ class MujocoRobot:
         self._C[self.velocity_slice, model.nq : model.nq + model.nv] = self._S
         self._motor = np.asarray(spec.motor_dofs, dtype=np.int64)
         self._state_spec = mujoco.mjtState.mjSTATE_INTEGRATION
-        torque_model, static_model = (nominal_model if isinstance(nominal_model, tuple)
-                                      else (nominal_model, None))
-        self.nominal = NominalModel(torque_model, self.dt, self.action_to_torque,
-                                    self.torque_to_action, self.n_joints, static_model)
+        torque_model, static_model = nominal_model if isinstance(nominal_model, tuple) else (nominal_model, None)
+        self.nominal = NominalModel(
+            torque_model, self.dt, self.action_to_torque, self.torque_to_action, self.n_joints, static_model
+        )
         self.limit_hits = 0
         self.last_torque = np.zeros(self.n_joints)
         self.reset(0)
@@ -164,8 +178,7 @@ class MujocoRobot:
                 self.data.qpos[idx[1]] = deflection
         if self.model.na == self.act_dim:
             obs0 = np.concatenate([q0, np.zeros(self.n_joints)])
-            self.data.act[:] = np.clip(self.torque_to_action(gravity, obs0), self.action_low,
-                                       self.action_high)
+            self.data.act[:] = np.clip(self.torque_to_action(gravity, obs0), self.action_low, self.action_high)
         mujoco.mj_forward(self.model, self.data)
         self.limit_hits = 0
         self.last_torque = np.zeros(self.n_joints)
@@ -196,8 +209,7 @@ class MujocoRobot:
         """Validate shape and finiteness; return a float64 copy (unclipped)."""
         a = np.asarray(action, dtype=np.float64)
         if a.shape != (self.act_dim,):
-            raise ActionError(f"{self.name}: action must have shape ({self.act_dim},), "
-                              f"got {a.shape}")
+            raise ActionError(f"{self.name}: action must have shape ({self.act_dim},), got {a.shape}")
         if not np.all(np.isfinite(a)):
             raise ActionError(f"{self.name}: action must be finite, got {a}")
         return a.copy()
@@ -229,8 +241,9 @@ class MujocoRobot:
         bad = any(d.warning[w].number > 0 for w in _UNSTABLE)
         if bad or not (np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qvel))):
             state = np.concatenate([d.qpos, d.qvel, d.act])
-            raise SimulationError(f"{self.name}: simulation diverged at t={d.time:.4f} s "
-                                  f"(expected a finite, stable state), state={state}")
+            raise SimulationError(
+                f"{self.name}: simulation diverged at t={d.time:.4f} s (expected a finite, stable state), state={state}"
+            )
 
     def get_state(self) -> np.ndarray:
         """Full physics state (time, qpos, qvel, act, warm start, ...), exact round trip."""
@@ -244,8 +257,7 @@ class MujocoRobot:
         state = np.asarray(state, dtype=np.float64)
         size = mujoco.mj_stateSize(self.model, self._state_spec)
         if state.shape != (size + 1,):
-            raise ActionError(f"{self.name}: state must have shape ({size + 1},), "
-                              f"got {state.shape}")
+            raise ActionError(f"{self.name}: state must have shape ({size + 1},), got {state.shape}")
         mujoco.mj_setState(self.model, self.data, state[:size], self._state_spec)
         self.limit_hits = int(state[size])
         mujoco.mj_forward(self.model, self.data)
@@ -253,12 +265,19 @@ class MujocoRobot:
     def metadata(self) -> dict[str, Any]:
         """The JSON metadata of the episode format (without ``seed``)."""
         return {
-            "format": "acrkn-episodes", "version": 1, "robot": self.name, "dt": self.dt,
-            "obs_names": list(self.obs_names), "action_names": list(self.action_names),
-            "action_low": self.action_low.tolist(), "action_high": self.action_high.tolist(),
-            "joint_low": self.joint_low.tolist(), "joint_high": self.joint_high.tolist(),
+            "format": "acrkn-episodes",
+            "version": 1,
+            "robot": self.name,
+            "dt": self.dt,
+            "obs_names": list(self.obs_names),
+            "action_names": list(self.action_names),
+            "action_low": self.action_low.tolist(),
+            "action_high": self.action_high.tolist(),
+            "joint_low": self.joint_low.tolist(),
+            "joint_high": self.joint_high.tolist(),
             "velocity_limit": self.velocity_limit.tolist(),
-            "parameters": dict(self.spec.parameters), "seed": self._last_seed,
+            "parameters": dict(self.spec.parameters),
+            "seed": self._last_seed,
         }
 
     def ee_position(self, q: np.ndarray) -> np.ndarray | None:
@@ -294,8 +313,7 @@ class MujocoRobot:
         mujoco.mj_step(self.model, d, nstep=self.n_substeps)
         return np.concatenate([d.qpos, d.qvel, d.act])
 
-    def linearize(self, x: np.ndarray, u: np.ndarray, eps: float = 1e-6
-                  ) -> tuple[np.ndarray, np.ndarray]:
+    def linearize(self, x: np.ndarray, u: np.ndarray, eps: float = 1e-6) -> tuple[np.ndarray, np.ndarray]:
         """Jacobians of :meth:`step_sim_state` over one control period.
 
         Chains MuJoCo's per-physics-step ``mjd_transitionFD`` (centred) across the substeps:

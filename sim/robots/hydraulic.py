@@ -74,26 +74,32 @@ def _body(j: int, cfg: HydraulicConfig, true_plant: bool, limited: bool) -> str:
     if true_plant:
         f = cfg.friction_scale
         tc = cfg.stop_timeconst_s / np.sqrt(cfg.stiffness_scale)
-        joints = (f'<joint name="j{j + 1}_motor" axis="0 -1 0" range="{rng}" '
-                  f'armature="{fmt(cfg.armature[j])}" damping="{fmt(f * cfg.viscous[j])}" '
-                  f'frictionloss="{fmt(f * cfg.coulomb[j])}"/>'
-                  f'<joint name="j{j + 1}" axis="0 -1 0" '
-                  f'range="{fmt([-cfg.backlash_rad, cfg.backlash_rad])}" '
-                  f'damping="{fmt(cfg.slack_damping[j])}" solreflimit="{fmt(tc)} 1"/>')
+        joints = (
+            f'<joint name="j{j + 1}_motor" axis="0 -1 0" range="{rng}" '
+            f'armature="{fmt(cfg.armature[j])}" damping="{fmt(f * cfg.viscous[j])}" '
+            f'frictionloss="{fmt(f * cfg.coulomb[j])}"/>'
+            f'<joint name="j{j + 1}" axis="0 -1 0" '
+            f'range="{fmt([-cfg.backlash_rad, cfg.backlash_rad])}" '
+            f'damping="{fmt(cfg.slack_damping[j])}" solreflimit="{fmt(tc)} 1"/>'
+        )
     else:
         lim = f' range="{rng}"' if limited else ""
         joints = f'<joint name="j{j + 1}" axis="0 -1 0"{lim}/>'
-    return (f'<body name="link{j + 1}" pos="{pos}">{joints}'
-            + inertial(mass, [length / 2, 0, 0], i_ax, i_rod, i_rod)
-            + f'<geom type="capsule" size="0.06" fromto="0 0 0 {fmt(length)} 0 0" mass="0"/>')
+    return (
+        f'<body name="link{j + 1}" pos="{pos}">{joints}'
+        + inertial(mass, [length / 2, 0, 0], i_ax, i_rod, i_rod)
+        + f'<geom type="capsule" size="0.06" fromto="0 0 0 {fmt(length)} 0 0" mass="0"/>'
+    )
 
 
 def _valve(j: int, cfg: HydraulicConfig, dynamic: bool) -> str:
     k, w = cfg.stall_torque[j], cfg.no_load_speed[j]
     joint = f"j{j + 1}_motor" if dynamic else f"j{j + 1}"
     dyn = f'dyntype="filterexact" dynprm="{fmt(cfg.valve_s)}" ' if dynamic else ""
-    return (f'<general name="valve{j + 1}" joint="{joint}" {dyn}gainprm="{fmt(k)}" '
-            f'biastype="affine" biasprm="0 0 {fmt(-k / w)}" ctrlrange="-1 1"/>')
+    return (
+        f'<general name="valve{j + 1}" joint="{joint}" {dyn}gainprm="{fmt(k)}" '
+        f'biastype="affine" biasprm="0 0 {fmt(-k / w)}" ctrlrange="-1 1"/>'
+    )
 
 
 def build_mjcf(cfg: HydraulicConfig, kind: str) -> str:
@@ -101,8 +107,7 @@ def build_mjcf(cfg: HydraulicConfig, kind: str) -> str:
     Python), ``"static"`` (nominal: rigid arm, static valve map) or ``"torque"`` (nominal: one
     torque motor per joint)."""
     plant = kind == "plant"
-    xml = header(f"hydraulic_{kind}", cfg.timestep,
-                 "Euler" if kind == "torque" else "implicitfast", view=3.0)
+    xml = header(f"hydraulic_{kind}", cfg.timestep, "Euler" if kind == "torque" else "implicitfast", view=3.0)
     xml += '<geom type="box" size="0.3 0.3 0.25" pos="0 0 0.25" mass="0"/>'
     xml += "".join(_body(j, cfg, plant, kind != "torque") for j in range(3))
     xml += f'<site name="ee" pos="{fmt(cfg.link_length[2])} 0 0" size="0.02"/>'
@@ -122,8 +127,13 @@ class Hydraulic(MujocoRobot):
 
     ee_site = "ee"
 
-    def __init__(self, spec: RobotSpec, model: mujoco.MjModel,
-                 nominal: tuple[mujoco.MjModel, mujoco.MjModel], cfg: HydraulicConfig):
+    def __init__(
+        self,
+        spec: RobotSpec,
+        model: mujoco.MjModel,
+        nominal: tuple[mujoco.MjModel, mujoco.MjModel],
+        cfg: HydraulicConfig,
+    ):
         self._k = np.array(cfg.stall_torque)
         self._w = np.array(cfg.no_load_speed)
         self._dz = float(cfg.deadzone)
@@ -154,16 +164,22 @@ def make_hydraulic(cfg: HydraulicConfig) -> Hydraulic:
     torque = mujoco.MjModel.from_xml_string(build_mjcf(nominal_cfg, "torque"))
     static = mujoco.MjModel.from_xml_string(build_mjcf(nominal_cfg, "static"))
     spec = RobotSpec(
-        name="hydraulic", dt=cfg.dt, home=np.array(cfg.home),
-        joint_low=np.array(cfg.joint_low), joint_high=np.array(cfg.joint_high),
+        name="hydraulic",
+        dt=cfg.dt,
+        home=np.array(cfg.home),
+        joint_low=np.array(cfg.joint_low),
+        joint_high=np.array(cfg.joint_high),
         velocity_limit=0.8 * np.array(cfg.no_load_speed),
-        acceleration_limit=np.array([1.5, 2.0, 3.0]), jerk_limit=np.array([10.0, 15.0, 20.0]),
-        pd_kp=np.array(cfg.pd_kp), pd_kd=np.array(cfg.pd_kd),
-        action_low=-np.ones(3), action_high=np.ones(3),
+        acceleration_limit=np.array([1.5, 2.0, 3.0]),
+        jerk_limit=np.array([10.0, 15.0, 20.0]),
+        pd_kp=np.array(cfg.pd_kp),
+        pd_kd=np.array(cfg.pd_kd),
+        action_low=-np.ones(3),
+        action_high=np.ones(3),
         action_names=tuple(f"valve{j}" for j in range(1, 4)),
         link_qpos=tuple((2 * j, 2 * j + 1) for j in range(3)),
         motor_dofs=tuple(2 * j for j in range(3)),
-        parameters={k: (list(v) if isinstance(v, tuple) else v)
-                    for k, v in cfg.__dict__.items()} | {"integrator": "implicitfast"},
+        parameters={k: (list(v) if isinstance(v, tuple) else v) for k, v in cfg.__dict__.items()}
+        | {"integrator": "implicitfast"},
     )
     return Hydraulic(spec, model, (torque, static), cfg)

@@ -26,19 +26,28 @@ def quat_from_rpy(rpy: Iterable[float]) -> np.ndarray:
 def _qmul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     w1, x1, y1, z1 = a
     w2, x2, y2, z2 = b
-    return np.array([
-        w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
-        w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-        w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
-        w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
-    ])
+    return np.array(
+        [
+            w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
+            w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+            w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+            w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
+        ]
+    )
 
 
-def inertial(mass: float, com: Iterable[float], ixx: float, iyy: float, izz: float,
-             ixy: float = 0.0, ixz: float = 0.0, iyz: float = 0.0) -> str:
+def inertial(
+    mass: float,
+    com: Iterable[float],
+    ixx: float,
+    iyy: float,
+    izz: float,
+    ixy: float = 0.0,
+    ixz: float = 0.0,
+    iyz: float = 0.0,
+) -> str:
     """An ``<inertial>`` element with a full inertia tensor (kg m^2) about the COM."""
-    return (f'<inertial pos="{fmt(com)}" mass="{fmt(mass)}" '
-            f'fullinertia="{fmt([ixx, iyy, izz, ixy, ixz, iyz])}"/>')
+    return f'<inertial pos="{fmt(com)}" mass="{fmt(mass)}" fullinertia="{fmt([ixx, iyy, izz, ixy, ixz, iyz])}"/>'
 
 
 def point_mass(name: str, mass: float, pos: Iterable[float], radius: float = 0.03) -> str:
@@ -46,21 +55,24 @@ def point_mass(name: str, mass: float, pos: Iterable[float], radius: float = 0.0
     if mass <= 0.0:
         return ""
     i = 0.4 * mass * radius**2
-    return (f'<body name="{name}" pos="{fmt(pos)}">'
-            f'<inertial pos="0 0 0" mass="{fmt(mass)}" diaginertia="{fmt([i, i, i])}"/>'
-            f'<geom type="sphere" size="{radius}" rgba="0.9 0.6 0.1 1" mass="0"/></body>')
+    return (
+        f'<body name="{name}" pos="{fmt(pos)}">'
+        f'<inertial pos="0 0 0" mass="{fmt(mass)}" diaginertia="{fmt([i, i, i])}"/>'
+        f'<geom type="sphere" size="{radius}" rgba="0.9 0.6 0.1 1" mass="0"/></body>'
+    )
 
 
-def header(name: str, timestep: float, integrator: str = "implicitfast",
-           view: float = 1.5) -> str:
+def header(name: str, timestep: float, integrator: str = "implicitfast", view: float = 1.5) -> str:
     """Opening of an MJCF model: options, no contacts, light, floor and a camera ``view`` m away."""
-    return (f'<mujoco model="{name}"><compiler angle="radian" autolimits="true">'
-            '<lengthrange mode="muscle" uselimit="true"/></compiler>'
-            f'<option timestep="{timestep}" integrator="{integrator}" gravity="0 0 -9.81">'
-            '<flag contact="disable"/></option>'
-            '<visual><global offwidth="640" offheight="480"/></visual>'
-            '<default><geom contype="0" conaffinity="0" rgba="0.8 0.8 0.85 1"/></default>'
-            '<worldbody><light pos="0 -2 3" dir="0 1 -1"/>'
-            '<geom type="plane" size="2 2 0.01" rgba="0.3 0.3 0.3 1"/>'
-            f'<camera name="side" pos="{view} {-view} {0.4 + 0.5 * view}" '
-            'xyaxes="1 1 0 -0.3 0.3 1"/>')
+    return (
+        f'<mujoco model="{name}"><compiler angle="radian" autolimits="true">'
+        '<lengthrange mode="muscle" uselimit="true"/></compiler>'
+        f'<option timestep="{timestep}" integrator="{integrator}" gravity="0 0 -9.81">'
+        '<flag contact="disable"/></option>'
+        '<visual><global offwidth="640" offheight="480"/></visual>'
+        '<default><geom contype="0" conaffinity="0" rgba="0.8 0.8 0.85 1"/></default>'
+        '<worldbody><light pos="0 -2 3" dir="0 1 -1"/>'
+        '<geom type="plane" size="2 2 0.01" rgba="0.3 0.3 0.3 1"/>'
+        f'<camera name="side" pos="{view} {-view} {0.4 + 0.5 * view}" '
+        'xyaxes="1 1 0 -0.3 0.3 1"/>'
+    )

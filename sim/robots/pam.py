@@ -73,23 +73,28 @@ def _body(j: int, cfg: PamConfig, true_plant: bool, limited: bool) -> str:
         joint += f' range="{fmt([cfg.joint_low[j], cfg.joint_high[j]])}"'
         s = cfg.stiffness_scale * cfg.stiffness[j]
         f = cfg.friction_scale
-        joint += (f' stiffness="{fmt(s)}" springref="{fmt(cfg.home[j])}" '
-                  f'damping="{fmt(f * cfg.viscous[j])}" frictionloss="{fmt(f * cfg.coulomb[j])}"')
-    return (f'<body name="link{j + 1}" pos="{pos}">{joint}/>'
-            + inertial(mass, [0, 0, length / 2], i_rod, i_rod, i_ax)
-            + f'<geom type="capsule" size="0.025" fromto="0 0 0 0 0 {fmt(length)}" mass="0"/>')
+        joint += (
+            f' stiffness="{fmt(s)}" springref="{fmt(cfg.home[j])}" '
+            f'damping="{fmt(f * cfg.viscous[j])}" frictionloss="{fmt(f * cfg.coulomb[j])}"'
+        )
+    return (
+        f'<body name="link{j + 1}" pos="{pos}">{joint}/>'
+        + inertial(mass, [0, 0, length / 2], i_rod, i_rod, i_ax)
+        + f'<geom type="capsule" size="0.025" fromto="0 0 0 0 0 {fmt(length)}" mass="0"/>'
+    )
 
 
 def _muscle(j: int, sign: float, tag: str, cfg: PamConfig, static: bool) -> str:
     lr = sorted(sign * cfg.moment_arm[j] * np.array([cfg.joint_low[j], cfg.joint_high[j]]))
-    common = (f'name="m{j + 1}_{tag}" joint="j{j + 1}" lengthrange="{fmt(lr)}" '
-              f'gear="{fmt(sign * cfg.moment_arm[j])}" ctrlrange="0 1"')
+    common = (
+        f'name="m{j + 1}_{tag}" joint="j{j + 1}" lengthrange="{fmt(lr)}" '
+        f'gear="{fmt(sign * cfg.moment_arm[j])}" ctrlrange="0 1"'
+    )
     if not static:
         return f'<muscle {common} force="{fmt(cfg.peak_force[j])}" timeconst="{fmt(cfg.activation_s)}"/>'
     # MuJoCo's muscle defaults (range, scale, lmin, lmax, vmax, fpmax, fvmax), no dynamics.
     prm = fmt([0.75, 1.05, cfg.peak_force[j], 200.0, 0.5, 1.6, 1.5, 1.3, 1.2])
-    return (f'<general {common} dyntype="none" gaintype="muscle" biastype="muscle" '
-            f'gainprm="{prm}" biasprm="{prm}"/>')
+    return f'<general {common} dyntype="none" gaintype="muscle" biastype="muscle" gainprm="{prm}" biasprm="{prm}"/>'
 
 
 def build_mjcf(cfg: PamConfig, kind: str) -> str:
@@ -97,8 +102,7 @@ def build_mjcf(cfg: PamConfig, kind: str) -> str:
     effects), ``"static"`` (nominal: same muscles, activation = command) or ``"torque"``
     (nominal: one torque motor per joint)."""
     plant = kind == "plant"
-    xml = header(f"pam_{kind}", cfg.timestep, "Euler" if kind == "torque" else "implicitfast",
-                 view=1.0)
+    xml = header(f"pam_{kind}", cfg.timestep, "Euler" if kind == "torque" else "implicitfast", view=1.0)
     xml += '<geom type="cylinder" size="0.05 0.05" pos="0 0 0.05" mass="0"/>'
     xml += "".join(_body(j, cfg, plant, kind != "torque") for j in range(4))
     xml += f'<site name="ee" pos="0 0 {fmt(cfg.link_length[3])}" size="0.01"/>'
@@ -119,8 +123,13 @@ class Pam(MujocoRobot):
 
     ee_site = "ee"
 
-    def __init__(self, spec: RobotSpec, model: mujoco.MjModel,
-                 nominal: tuple[mujoco.MjModel, mujoco.MjModel], co_contraction: float):
+    def __init__(
+        self,
+        spec: RobotSpec,
+        model: mujoco.MjModel,
+        nominal: tuple[mujoco.MjModel, mujoco.MjModel],
+        co_contraction: float,
+    ):
         self._gear = model.actuator_gear[:, 0].copy()
         self._lrange = model.actuator_lengthrange.copy()
         self._acc0 = model.actuator_acc0.copy()
@@ -173,14 +182,22 @@ def make_pam(cfg: PamConfig) -> Pam:
     torque = mujoco.MjModel.from_xml_string(build_mjcf(nominal_cfg, "torque"))
     static = mujoco.MjModel.from_xml_string(build_mjcf(nominal_cfg, "static"))
     spec = RobotSpec(
-        name="pam", dt=cfg.dt, home=np.array(cfg.home),
-        joint_low=np.array(cfg.joint_low), joint_high=np.array(cfg.joint_high),
-        velocity_limit=np.full(4, 3.0), acceleration_limit=np.full(4, 15.0),
-        jerk_limit=np.full(4, 150.0), pd_kp=np.array(cfg.pd_kp), pd_kd=np.array(cfg.pd_kd),
-        action_low=np.zeros(8), action_high=np.ones(8),
+        name="pam",
+        dt=cfg.dt,
+        home=np.array(cfg.home),
+        joint_low=np.array(cfg.joint_low),
+        joint_high=np.array(cfg.joint_high),
+        velocity_limit=np.full(4, 3.0),
+        acceleration_limit=np.full(4, 15.0),
+        jerk_limit=np.full(4, 150.0),
+        pd_kp=np.array(cfg.pd_kp),
+        pd_kd=np.array(cfg.pd_kd),
+        action_low=np.zeros(8),
+        action_high=np.ones(8),
         action_names=tuple(f"m{j}_{t}" for j in range(1, 5) for t in ("pos", "neg")),
-        link_qpos=tuple((j,) for j in range(4)), motor_dofs=tuple(range(4)),
-        parameters={k: (list(v) if isinstance(v, tuple) else v)
-                    for k, v in cfg.__dict__.items()} | {"integrator": "implicitfast"},
+        link_qpos=tuple((j,) for j in range(4)),
+        motor_dofs=tuple(range(4)),
+        parameters={k: (list(v) if isinstance(v, tuple) else v) for k, v in cfg.__dict__.items()}
+        | {"integrator": "implicitfast"},
     )
     return Pam(spec, model, (torque, static), cfg.co_contraction)

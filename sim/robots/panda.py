@@ -27,8 +27,7 @@ from sim.robots.base import MujocoRobot, RobotSpec
 from sim.robots.mjcf import fmt, header, inertial, point_mass, quat_from_rpy
 
 ASSET = Path(__file__).resolve().parents[1] / "assets" / "panda_parameters.json"
-SHARED = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "panda" / (
-    "panda_parameters.json")
+SHARED = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "panda" / ("panda_parameters.json")
 ENV_VAR = "ACRKN_PANDA_PARAMETERS"
 
 TORQUE_LIMIT = (87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0)
@@ -88,13 +87,15 @@ def _joint_xml(i: int, cfg: PandaConfig, lim: dict, kind: str) -> str:
     if kind == "static":
         return f'<joint name="j{i}" axis="0 0 1" range="{rng}"/>'
     k = cfg.stiffness[i - 1] * cfg.stiffness_scale
-    return (f'<joint name="j{i}_motor" axis="0 0 1" range="{rng}" solreflimit="0.004 1" '
-            f'solimplimit="0.95 0.99 0.001" '
-            f'armature="{fmt(cfg.armature[i - 1])}" '
-            f'damping="{fmt(cfg.viscous[i - 1] * cfg.friction_scale)}" '
-            f'frictionloss="{fmt(cfg.coulomb[i - 1] * cfg.friction_scale)}"/>'
-            f'<joint name="j{i}" axis="0 0 1" stiffness="{fmt(k)}" '
-            f'damping="{fmt(cfg.spring_damping[i - 1])}"/>')
+    return (
+        f'<joint name="j{i}_motor" axis="0 0 1" range="{rng}" solreflimit="0.004 1" '
+        f'solimplimit="0.95 0.99 0.001" '
+        f'armature="{fmt(cfg.armature[i - 1])}" '
+        f'damping="{fmt(cfg.viscous[i - 1] * cfg.friction_scale)}" '
+        f'frictionloss="{fmt(cfg.coulomb[i - 1] * cfg.friction_scale)}"/>'
+        f'<joint name="j{i}" axis="0 0 1" stiffness="{fmt(k)}" '
+        f'damping="{fmt(cfg.spring_damping[i - 1])}"/>'
+    )
 
 
 def _link_xml(name: str, link: dict) -> str:
@@ -107,8 +108,7 @@ def build_mjcf(cfg: PandaConfig, params: dict, kind: str) -> str:
     without limits, for inverse dynamics)."""
     flexible = kind == "plant"
     links, joints = params["links"], {j["name"]: j for j in params["joints"]}
-    xml = header(f"panda_{kind}", cfg.timestep,
-                 "implicitfast" if flexible else "Euler")
+    xml = header(f"panda_{kind}", cfg.timestep, "implicitfast" if flexible else "Euler")
     xml += '<body name="panda_link0">' + _link_xml("panda_link0", links["panda_link0"])
     xml += '<geom type="capsule" size="0.06" fromto="0 0 0 0 0 0.333" mass="0"/>'
     for i in range(1, 8):
@@ -124,12 +124,17 @@ def build_mjcf(cfg: PandaConfig, params: dict, kind: str) -> str:
             xml += '<geom type="sphere" size="0.06" mass="0"/>'
     hand, tcp = joints["panda_hand_joint"], joints["panda_hand_tcp_joint"]
     xml += f'<body name="panda_link8" pos="{fmt(joints["panda_joint8"]["origin_xyz"])}">'
-    xml += (f'<body name="panda_hand" quat="{fmt(quat_from_rpy(hand["origin_rpy"]))}">'
-            + _link_xml("panda_hand", links["panda_hand"])
-            + '<geom type="box" size="0.02 0.1 0.03" pos="0 0 0.03" mass="0"/>')
+    xml += (
+        f'<body name="panda_hand" quat="{fmt(quat_from_rpy(hand["origin_rpy"]))}">'
+        + _link_xml("panda_hand", links["panda_hand"])
+        + '<geom type="box" size="0.02 0.1 0.03" pos="0 0 0.03" mass="0"/>'
+    )
     for side, finger in (("left", "panda_finger_joint1"), ("right", "panda_finger_joint2")):
-        xml += (f'<body name="panda_{side}finger" pos="{fmt(joints[finger]["origin_xyz"])}">'
-                + _link_xml("", links[f"panda_{side}finger"]) + "</body>")
+        xml += (
+            f'<body name="panda_{side}finger" pos="{fmt(joints[finger]["origin_xyz"])}">'
+            + _link_xml("", links[f"panda_{side}finger"])
+            + "</body>"
+        )
     xml += f'<site name="ee" pos="{fmt(tcp["origin_xyz"])}" size="0.01"/>'
     if flexible:
         xml += point_mass("payload", cfg.payload_kg, tcp["origin_xyz"])
@@ -137,8 +142,10 @@ def build_mjcf(cfg: PandaConfig, params: dict, kind: str) -> str:
     for i in range(1, 8):
         lim = fmt([-TORQUE_LIMIT[i - 1], TORQUE_LIMIT[i - 1]])
         if flexible:
-            xml += (f'<general name="tau{i}" joint="j{i}_motor" dyntype="filterexact" '
-                    f'dynprm="{fmt(cfg.lag_s)}" gainprm="1" ctrlrange="{lim}"/>')
+            xml += (
+                f'<general name="tau{i}" joint="j{i}_motor" dyntype="filterexact" '
+                f'dynprm="{fmt(cfg.lag_s)}" gainprm="1" ctrlrange="{lim}"/>'
+            )
         else:
             xml += f'<motor name="tau{i}" joint="j{i}" gear="1"/>'
     return xml + "</actuator></mujoco>"
@@ -155,20 +162,25 @@ def make_panda(cfg: PandaConfig) -> Panda:
     import mujoco
 
     params = json.loads(Path(cfg.parameters_file).read_text())
-    nominal_cfg = PandaConfig(dt=cfg.dt, timestep=cfg.timestep,
-                              parameters_file=cfg.parameters_file)
+    nominal_cfg = PandaConfig(dt=cfg.dt, timestep=cfg.timestep, parameters_file=cfg.parameters_file)
     model = mujoco.MjModel.from_xml_string(build_mjcf(cfg, params, "plant"))
-    nominal = tuple(mujoco.MjModel.from_xml_string(build_mjcf(nominal_cfg, params, kind))
-                    for kind in ("torque", "static"))
+    nominal = tuple(
+        mujoco.MjModel.from_xml_string(build_mjcf(nominal_cfg, params, kind)) for kind in ("torque", "static")
+    )
     lims = [j["limit"] for j in params["joints"][:7]]
     spec = RobotSpec(
-        name="panda", dt=cfg.dt, home=np.array(HOME),
+        name="panda",
+        dt=cfg.dt,
+        home=np.array(HOME),
         joint_low=np.array([lim["lower"] for lim in lims]),
         joint_high=np.array([lim["upper"] for lim in lims]),
         velocity_limit=np.array([lim["velocity"] for lim in lims]),
-        acceleration_limit=np.array(ACC_LIMIT), jerk_limit=np.array(JERK_LIMIT),
-        pd_kp=np.array(cfg.pd_kp), pd_kd=np.array(cfg.pd_kd),
-        action_low=-np.array(TORQUE_LIMIT), action_high=np.array(TORQUE_LIMIT),
+        acceleration_limit=np.array(ACC_LIMIT),
+        jerk_limit=np.array(JERK_LIMIT),
+        pd_kp=np.array(cfg.pd_kp),
+        pd_kd=np.array(cfg.pd_kd),
+        action_low=-np.array(TORQUE_LIMIT),
+        action_high=np.array(TORQUE_LIMIT),
         action_names=tuple(f"tau{i}" for i in range(1, 8)),
         link_qpos=tuple((2 * i, 2 * i + 1) for i in range(7)),
         motor_dofs=tuple(2 * i for i in range(7)),
