@@ -122,3 +122,32 @@ def test_panda_flexible_joint_lag_and_friction_present():
     assert np.all(m.dof_armature[motor] > 0) and np.all(m.jnt_stiffness[link] > 0)
     assert np.all(m.dof_frictionloss[motor] > 0) and np.all(m.dof_damping[motor] > 0)
     assert m.na == 7 and np.allclose(m.actuator_dynprm[:, 0], 0.005)
+
+
+def test_panda_actuator_lag_is_first_order():
+    r = make_robot("panda")
+    r.reset(q0=r.home)
+    hold = r.nominal.gravity(r.home)
+    r.step(hold + np.array([5.0, 0, 0, 0, 0, 0, 0]))
+    # filterexact: act(t) = hold + 5 (1 - exp(-t / tau)) after one 5 ms period with tau = 5 ms
+    assert r.data.act[0] == pytest.approx(hold[0] + 5.0 * (1 - np.exp(-1.0)), abs=1e-9)
+
+
+def test_hydraulic_backlash_slack_is_bounded_and_used():
+    r = make_robot("hydraulic")
+    r.reset(q0=r.home)
+    slack = []
+    for k in range(200):
+        u = np.array([0.5, 0.0, 0.0]) * (1 if (k // 25) % 2 else -1) + r.torque_to_action(
+            r.nominal.gravity(r.observation()[:3]), r.observation()
+        )
+        r.step(u)
+        slack.append(r.data.qpos[[1, 3, 5]].copy())  # deflections (motors at qpos 0, 2, 4)
+    slack = np.array(slack)
+    b = r.spec.parameters["backlash_rad"]
+    # the soft end stops hold (measured penetration up to 24 % of the slack)
+    assert np.all(np.abs(slack) < 1.5 * b)
+    # joints 2 and 3 cross the slack when the command reverses; gravity keeps joint 1 on its
+    # lower stop (measured ranges: 0.0003, 0.0218, 0.0238 rad)
+    span = slack.max(axis=0) - slack.min(axis=0)
+    assert np.all(span[1:] > 1.5 * b) and span[0] < 0.1 * b
