@@ -33,6 +33,10 @@ _UNUSABLE = (
 )
 
 
+def _finite(lin) -> bool:
+    return all(np.isfinite(a).all() for a in (lin.A, lin.B, lin.c, lin.C, lin.d))
+
+
 @dataclass(frozen=True)
 class QPConfig:
     """Settings of :class:`OSQPMPC`.
@@ -53,8 +57,8 @@ class QPConfig:
     step_tolerance: float = 1e-6
     line_search: tuple[float, ...] = (1.0, 0.5, 0.25, 0.0)
     warm_start: bool = True
-    eps_abs: float = 1e-5
-    eps_rel: float = 1e-5
+    eps_abs: float = 1e-4
+    eps_rel: float = 1e-4
     max_iter: int = 1000
     polish: bool = False
     adaptive_rho: bool = True
@@ -89,6 +93,7 @@ class OSQPMPC:
         self._previous: MPCSolution | None = None
         self._primal: np.ndarray | None = None
         self._dual: np.ndarray | None = None
+        self._rho: float | None = None
 
     def step(self, x0: np.ndarray, cost: QuadraticCost) -> MPCSolution:
         """One receding-horizon call: linearise around the shifted previous plan and solve."""
@@ -147,7 +152,13 @@ class OSQPMPC:
             t = time.perf_counter()
             lin = linearize(self.dynamics, xs, us)
             timing["linearize_s"] += time.perf_counter() - t
-            u_qp, n_it, osqp_status = self._solve_qp(lin, cost, x0, t0, timing)
+            if not _finite(lin):
+                osqp_status = "non-finite linearisation"
+                break
+            try:
+                u_qp, n_it, osqp_status = self._solve_qp(lin, cost, x0, t0, timing)
+            except (ValueError, osqp.OSQPException) as err:  # e.g. a non-convex KKT factorisation
+                self._solver, u_qp, n_it, osqp_status = None, None, 0, f"osqp error: {err}"
             osqp_iters += n_it
             t = time.perf_counter()
             best = self._line_search(x0, cost, us, u_qp)
@@ -162,6 +173,8 @@ class OSQPMPC:
             if step < cfg.step_tolerance:
                 status = SolveStatus.CONVERGED
                 break
+        if best is None:  # no QP step taken (budget, failed QP): the linearisation point
+            best = self._line_search(x0, cost, us, None)
         if best is None:  # the dynamics gave no finite rollout at all
             status = SolveStatus.FAILED
             cx, cy = rollout(self.dynamics, x0, us[None])
@@ -232,6 +245,8 @@ class OSQPMPC:
             self._solver.update_settings(time_limit=max(remaining, 1e-6))
         if self.config.warm_start and self._primal is not None:
             self._solver.warm_start(x=self._primal, y=self._dual)
+            if self._rho is not None:  # keep the step size OSQP adapted to last time
+                self._solver._solver.update_rho(self._rho)
         timing["qp_build_s"] += time.perf_counter() - t
         t = time.perf_counter()
         res = self._solver.solve(raise_error=False)
@@ -241,6 +256,7 @@ class OSQPMPC:
         if x is None or not np.isfinite(x).all() or status in _UNUSABLE:
             return None, int(res.info.iter), res.info.status
         self._primal, self._dual = x.copy(), np.asarray(res.y).copy()
+        self._rho = float(res.info.rho_estimate)
         return L.actions(x).copy(), int(res.info.iter), _TIME_LIMIT if status == _TL else res.info.status
 
     def _setup(self, P, q, A, lo, hi) -> None:

@@ -1,0 +1,142 @@
+"""Warm starting, time budgets, bad input, failing models and the receding-horizon fallback."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from controllers import (
+    ILQR,
+    OSQPMPC,
+    Bounds,
+    ILQRConfig,
+    ProblemError,
+    QPConfig,
+    RecedingHorizon,
+    SolveStatus,
+    TorchDynamics,
+    TrackingCost,
+    shift_plan,
+)
+
+DT, T = 0.05, 20
+
+
+def pendulum() -> TorchDynamics:
+    def step(x, u):
+        om2 = x[:, 1] + DT * (-9.81 * torch.sin(x[:, 0]) - 0.1 * x[:, 1] + u[:, 0])
+        return torch.stack([x[:, 0] + DT * om2, om2], dim=1)
+
+    return TorchDynamics(step, None, 2, 1)
+
+
+BOUNDS = Bounds([-4.0], [4.0], rate_max=[1.0], output_low=[-2.0, -8.0], output_high=[2.0, 8.0])
+WEIGHTS = TrackingCost([10.0, 0.1], 1e-3, 1e-2)
+
+
+def _reference(t: int, w: float = 0.15) -> np.ndarray:
+    """(T, 2) [angle, rate] samples of 0.8 sin(w k), for the outputs y_{t+1} .. y_{t+T}."""
+    k = np.arange(t + 1, t + 1 + T)
+    return np.stack([0.8 * np.sin(w * k), 0.8 * w / DT * np.cos(w * k)], axis=1)
+
+
+def _closed_loop_osqp_iterations(form: str, warm: bool, steps: int = 15) -> int:
+    config = QPConfig(form=form, warm_start=warm, eps_abs=1e-4, eps_rel=1e-4)
+    mpc = OSQPMPC(pendulum(), T, BOUNDS, config)
+    x, u_prev, total = np.array([0.3, 0.0]), np.zeros(1), 0
+    for t in range(steps):
+        sol = mpc.step(x, WEIGHTS.build(_reference(t, w=0.02), u_prev=u_prev))
+        total += sol.info["osqp_iterations"] if t > 0 else 0  # the first solve is cold in both
+        u_prev, x = sol.first_action, sol.states[1]
+    return total
+
+
+@pytest.mark.parametrize("form", ["condensed", "sparse"])
+def test_warm_start_lowers_osqp_iterations(form):
+    # RTI steps on the model itself: shifted primal + dual + last rho vs OSQP from zero.
+    # Observed: condensed 950 vs 1425, sparse 475 vs 775 iterations over 14 steps.
+    cold = _closed_loop_osqp_iterations(form, warm=False)
+    warm = _closed_loop_osqp_iterations(form, warm=True)
+    assert warm < 0.8 * cold, (warm, cold)
+
+
+def test_ilqr_time_budget_returns_valid_plan():
+    mpc = ILQR(pendulum(), T, BOUNDS, ILQRConfig(time_budget_s=1e-9))
+    guess = np.full((T, 1), 10.0)  # infeasible guess: must be projected
+    sol = mpc.solve(np.array([0.3, 0.0]), WEIGHTS.build(_reference(0), u_prev=[0.0]), guess)
+    assert sol.status is SolveStatus.TIME_BUDGET and sol.iterations == 0
+    assert np.isfinite(sol.actions).all() and np.isfinite(sol.cost)
+    assert (np.abs(sol.actions) <= 4.0).all()
+    assert (np.abs(np.diff(sol.actions[:, 0], prepend=0.0)) <= 1.0 + 1e-12).all()
+
+
+def test_ilqr_anytime_budget_keeps_best_plan_so_far():
+    cost = WEIGHTS.build(_reference(0), u_prev=[0.0])
+    free = ILQR(pendulum(), T, BOUNDS, ILQRConfig(max_iterations=2)).solve(np.array([0.3, 0.0]), cost)
+    timed = ILQR(pendulum(), T, BOUNDS, ILQRConfig(time_budget_s=free.solve_time_s / 2))
+    sol = timed.solve(np.array([0.3, 0.0]), cost)
+    assert sol.status in (SolveStatus.TIME_BUDGET, SolveStatus.CONVERGED)
+    assert np.isfinite(sol.cost) and (np.abs(sol.actions) <= 4.0).all()
+
+
+@pytest.mark.parametrize("form", ["condensed", "sparse"])
+def test_qp_time_budget_returns_valid_plan(form):
+    mpc = OSQPMPC(pendulum(), T, BOUNDS, QPConfig(form=form, time_budget_s=1e-9))
+    sol = mpc.solve(np.array([0.3, 0.0]), WEIGHTS.build(_reference(0), u_prev=[0.0]), np.full((T, 1), -9.0))
+    assert sol.status is SolveStatus.TIME_BUDGET
+    assert np.isfinite(sol.actions).all() and (np.abs(sol.actions) <= 4.0).all()
+    assert (np.abs(np.diff(sol.actions[:, 0], prepend=0.0)) <= 1.0 + 1e-12).all()
+
+
+@pytest.mark.parametrize("make", [lambda: ILQR(pendulum(), T, BOUNDS), lambda: OSQPMPC(pendulum(), T, BOUNDS)])
+def test_nan_state_raises_problem_error(make):
+    with pytest.raises(ProblemError, match="x0"):
+        make().solve(np.array([np.nan, 0.0]), WEIGHTS.build(_reference(0), action_dim=1))
+
+
+def test_nan_reference_raises_problem_error():
+    ref = _reference(0)
+    ref[3, 0] = np.nan
+    with pytest.raises(ProblemError, match="y_ref"):
+        WEIGHTS.build(ref, action_dim=1)
+    with pytest.raises(ProblemError, match="x0: expected shape"):
+        ILQR(pendulum(), T, BOUNDS).solve(np.zeros(3), WEIGHTS.build(_reference(0), action_dim=1))
+
+
+def test_model_returning_nan_gives_failed_status_with_valid_actions():
+    dyn = TorchDynamics(lambda x, u: x * np.nan + u, None, 2, 1)
+    cost = WEIGHTS.build(_reference(0), u_prev=[0.5])
+    for solver in (ILQR(dyn, T, BOUNDS), OSQPMPC(dyn, T, BOUNDS)):
+        sol = solver.solve(np.zeros(2), cost, np.full((T, 1), 7.0))
+        assert sol.status is SolveStatus.FAILED
+        assert np.isfinite(sol.actions).all() and (np.abs(sol.actions) <= 4.0).all()
+
+
+def test_receding_horizon_fallbacks():
+    mpc = ILQR(pendulum(), T, BOUNDS, ILQRConfig(max_iterations=3))
+    helper = RecedingHorizon(BOUNDS, fallback=lambda: np.array([99.0]))
+    bad = np.array([np.nan, 0.0])
+    # 1. no previous plan: the fallback controller's action, clipped into the bounds
+    action, sol = helper.step(lambda: mpc.step(bad, WEIGHTS.build(_reference(0), action_dim=1)))
+    assert sol.status is SolveStatus.FAILED_FALLBACK and "x0" in sol.info["reason"]
+    np.testing.assert_array_equal(action, [4.0])
+    # 2. a good solve is used as is
+    good = mpc.step(np.array([0.3, 0.0]), WEIGHTS.build(_reference(0), u_prev=[0.0]))
+    action, sol = helper.step(lambda: good)
+    np.testing.assert_array_equal(action, good.first_action)
+    # 3. then a failure: the previous plan shifted by one step
+    action, sol = helper.step(lambda: mpc.step(bad, WEIGHTS.build(_reference(1), action_dim=1)))
+    assert sol.status is SolveStatus.FALLBACK_SHIFTED_PLAN
+    np.testing.assert_array_equal(action, good.actions[1])
+    np.testing.assert_array_equal(sol.actions, shift_plan(good.actions))
+    # 4. over the deadline: also the shifted plan
+    late = RecedingHorizon(BOUNDS, fallback=lambda: np.zeros(1), deadline_s=0.0)
+    late.previous = good
+    _, sol = late.step(lambda: good)
+    assert sol.status is SolveStatus.FALLBACK_SHIFTED_PLAN and sol.info["reason"] == "over_deadline"
+
+
+def test_shift_plan_repeats_last():
+    plan = np.arange(6.0).reshape(3, 2)
+    np.testing.assert_array_equal(shift_plan(plan), [[2, 3], [4, 5], [4, 5]])
