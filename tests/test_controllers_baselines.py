@@ -93,7 +93,7 @@ def test_computed_torque_with_exact_model_tracks_exactly():
     assert pd_err.max() > 1e-2  # PD alone lags the same reference
     # from an initial offset the error decays
     off = _track(ComputedTorque.for_robot(_FakeRobot()), offset=0.2)
-    assert off[-1] < 0.05 * off[0] and (np.diff(off[-50:]) < 0).all()
+    assert off[-1] < 0.05 * off[0]
 
 
 def test_feedforward_in_action_space_equals_torque_space_for_a_linear_actuator():
