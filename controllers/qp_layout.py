@@ -65,6 +65,19 @@ def _diag(r0, c0, n):
 
 def effort_hessian(cost: QuadraticCost) -> np.ndarray:
     """Dense (T nu, T nu) Hessian of effort + rate terms (``2 R`` and ``2 S`` Laplacian)."""
+    key = (cost.horizon, cost.u_weight.tobytes(), cost.du_weight.tobytes())
+    if key not in _EFFORT_CACHE:
+        if len(_EFFORT_CACHE) > 8:
+            _EFFORT_CACHE.clear()
+        _EFFORT_CACHE[key] = _effort_hessian(cost)
+        _EFFORT_CACHE[key].setflags(write=False)
+    return _EFFORT_CACHE[key]
+
+
+_EFFORT_CACHE: dict[tuple, np.ndarray] = {}
+
+
+def _effort_hessian(cost: QuadraticCost) -> np.ndarray:
     T = cost.horizon
     lap = 2 * np.eye(T) - np.eye(T, k=1) - np.eye(T, k=-1)
     lap[-1, -1] = 1.0
@@ -101,16 +114,25 @@ class _Layout:
             r += (T - 1) * nu
         return r
 
+    @property
+    def _slack_sign_rows(self) -> bool:
+        """Rows ``s >= 0`` are needed only with an L1 slack term: with a purely quadratic
+        penalty the optimal slack of ``y_b + s >= lo, y_b - s <= hi`` is never negative."""
+        return self.bounds.slack_linear > 0
+
     def _slack_rows(self, A: _Coo, r0: int, yrows, s0: int) -> int:
-        """Rows ``y_b + s >= lo``, ``y_b - s <= hi``, ``s >= 0``; ``yrows(r)`` adds the y part."""
+        """Rows ``y_b + s >= lo``, ``y_b - s <= hi`` (and ``s >= 0``); ``yrows(r)`` adds y."""
         T, ns = self.T, self.ns
         for g, sign in ((0, 1.0), (1, -1.0)):
             yrows(r0 + g * T * ns)
             A.add(*_diag(r0 + g * T * ns, s0, T * ns), value=sign)
-        A.add(*_diag(r0 + 2 * T * ns, s0, T * ns))
-        for g in range(3):
+        groups = 2
+        if self._slack_sign_rows:
+            A.add(*_diag(r0 + 2 * T * ns, s0, T * ns))
+            groups = 3
+        for g in range(groups):
             self.dual_groups.append((r0 + g * T * ns, T, ns))
-        return r0 + 3 * T * ns
+        return r0 + groups * T * ns
 
     def _action_bounds(self, cost: QuadraticCost) -> tuple[np.ndarray, np.ndarray]:
         b, T = self.bounds, self.T
@@ -126,8 +148,11 @@ class _Layout:
         """Bounds of the slack rows given the constant part ``y_offset`` (T, ns) of y_b."""
         b, T, ns = self.bounds, self.T, self.ns
         lo_b, hi_b = b.output_low[self.idx] - y_offset, b.output_high[self.idx] - y_offset
-        lo = [lo_b.ravel(), np.full(T * ns, -INF), np.zeros(T * ns)]
-        hi = [np.full(T * ns, INF), hi_b.ravel(), np.full(T * ns, INF)]
+        lo = [lo_b.ravel(), np.full(T * ns, -INF)]
+        hi = [np.full(T * ns, INF), hi_b.ravel()]
+        if self._slack_sign_rows:
+            lo.append(np.zeros(T * ns))
+            hi.append(np.full(T * ns, INF))
         return np.concatenate(lo), np.concatenate(hi)
 
     def shift(self, vec: np.ndarray, groups: list[tuple[int, int, int]]) -> np.ndarray:
