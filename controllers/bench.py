@@ -51,9 +51,7 @@ def make_problem(
     dyn = TorchDynamics(step, output, nx, nu, ny)
     joint = np.full(ny, np.inf)
     joint[:nu] = 0.5
-    bounds = Bounds(
-        -np.ones(nu), np.ones(nu), rate_max=np.full(nu, 0.3), output_low=-joint, output_high=joint
-    )
+    bounds = Bounds(-np.ones(nu), np.ones(nu), rate_max=np.full(nu, 0.3), output_low=-joint, output_high=joint)
     weights = TrackingCost(np.r_[np.full(nu, 100.0), np.full(ny - nu, 1.0)], 1e-2, 1e-1)
     return BenchProblem(dyn, bounds, weights, horizon, np.zeros(nx))
 

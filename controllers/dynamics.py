@@ -92,9 +92,7 @@ def linearize(dyn: Dynamics, xs: np.ndarray, us: np.ndarray) -> LinearizedDynami
     """
     if hasattr(dyn, "linearize"):
         return dyn.linearize(xs, us)
-    return finite_difference_linearize(
-        lambda x, u: step_numpy(dyn, x, u), lambda x: output_numpy(dyn, x), xs, us
-    )
+    return finite_difference_linearize(lambda x, u: step_numpy(dyn, x, u), lambda x: output_numpy(dyn, x), xs, us)
 
 
 def finite_difference_linearize(
@@ -125,9 +123,7 @@ def finite_difference_linearize(
     ypts = np.concatenate([xn[:, None] + Ex, xn[:, None] - Ex, xn[:, None]], axis=1)
     yv = output_fn(ypts.reshape(-1, nx)).reshape(T, 2 * nx + 1, -1)
     C = (yv[:, :nx] - yv[:, nx : 2 * nx]).transpose(0, 2, 1) / (2 * eps)  # (T, ny, nx)
-    return LinearizedDynamics.from_jacobians(
-        xs, us, J[:, :, :nx], J[:, :, nx:], fx[:, -1], C, yv[:, -1]
-    )
+    return LinearizedDynamics.from_jacobians(xs, us, J[:, :, :nx], J[:, :, nx:], fx[:, -1], C, yv[:, -1])
 
 
 class TorchDynamics:
@@ -201,9 +197,7 @@ class TorchDynamics:
         U = torch.from_numpy(np.ascontiguousarray(us, dtype=np.float64))
         (A, B), f = self._jac_f(X[:-1], U)  # (T, nx, nx), (T, nx, nu), (T, nx)
         C, y = self._jac_h(X[1:])  # (T, ny, nx), (T, ny)
-        return LinearizedDynamics.from_jacobians(
-            xs, us, A.numpy(), B.numpy(), f.numpy(), C.numpy(), y.numpy()
-        )
+        return LinearizedDynamics.from_jacobians(xs, us, A.numpy(), B.numpy(), f.numpy(), C.numpy(), y.numpy())
 
 
 class NumpyDynamics:

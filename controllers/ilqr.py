@@ -19,9 +19,9 @@ from controllers.dynamics import Dynamics, linearize, output_numpy, step_numpy
 from controllers.objective import (
     check_problem,
     evaluate_cost,
+    initial_guess,
     output_gradient_hessian,
     output_violation,
-    project_actions,
 )
 from controllers.problem import (
     Bounds,
@@ -75,9 +75,7 @@ class ILQR:
         config: The settings.
     """
 
-    def __init__(
-        self, dynamics: Dynamics, horizon: int, bounds: Bounds, config: ILQRConfig | None = None
-    ) -> None:
+    def __init__(self, dynamics: Dynamics, horizon: int, bounds: Bounds, config: ILQRConfig | None = None) -> None:
         self.dynamics, self.horizon, self.bounds = dynamics, horizon, bounds
         self.config = config or ILQRConfig()
         bounds.check_output_dim(dynamics.output_dim)
@@ -94,9 +92,7 @@ class ILQR:
         self._previous = sol
         return sol
 
-    def solve(
-        self, x0: np.ndarray, cost: QuadraticCost, warm_start: np.ndarray | None = None
-    ) -> MPCSolution:
+    def solve(self, x0: np.ndarray, cost: QuadraticCost, warm_start: np.ndarray | None = None) -> MPCSolution:
         """Minimise the cost from ``x0``.
 
         Args:
@@ -113,8 +109,7 @@ class ILQR:
         t0 = time.perf_counter()
         dyn, cfg, T = self.dynamics, self.config, self.horizon
         x0 = check_problem(x0, cost, self.bounds, dyn.state_dim, dyn.output_dim, T)
-        guess = cost.u_ref if warm_start is None else np.asarray(warm_start, dtype=np.float64)
-        us = project_actions(self.bounds, guess.reshape(T, -1), cost.u_prev)
+        us = initial_guess(cost, self.bounds, warm_start)
         xs, ys = self._rollout(x0, us[None], None)
         J = float(evaluate_cost(cost, self.bounds, ys, us[None])[0])
         xs, ys = xs[0], ys[0]

@@ -16,7 +16,7 @@ import casadi as ca
 import numpy as np
 
 from controllers.errors import ProblemError
-from controllers.objective import check_problem, evaluate_cost, output_violation, project_actions
+from controllers.objective import check_problem, evaluate_cost, initial_guess, output_violation, project_actions
 from controllers.problem import Bounds, MPCSolution, QuadraticCost, SolveStatus
 
 
@@ -120,9 +120,7 @@ class CasadiNLP:
         hi = [uhi.ravel(), np.full(T * nx, np.inf), np.full(T * self._ns, np.inf)]
         return np.concatenate(lo), np.concatenate(hi)
 
-    def solve(
-        self, x0: np.ndarray, cost: QuadraticCost, warm_start: np.ndarray | None = None
-    ) -> MPCSolution:
+    def solve(self, x0: np.ndarray, cost: QuadraticCost, warm_start: np.ndarray | None = None) -> MPCSolution:
         """Solve to IPOPT's tolerance.
 
         Args:
@@ -137,8 +135,7 @@ class CasadiNLP:
         t0 = time.perf_counter()
         T, nx, nu = self.horizon, self.nx, self.nu
         x0 = check_problem(x0, cost, self.bounds, nx, self.ny, T)
-        guess = cost.u_ref if warm_start is None else np.asarray(warm_start, dtype=np.float64)
-        us0 = project_actions(self.bounds, guess.reshape(T, nu), cost.u_prev)
+        us0 = initial_guess(cost, self.bounds, warm_start)
         xs0 = self._rollout(x0, us0)
         ys0 = np.array(self._output.map(T)(xs0[1:].T)).T
         s0 = output_violation(self.bounds, ys0) if self._ns else np.zeros((T, 0))

@@ -56,9 +56,7 @@ def evaluate_cost(cost: QuadraticCost, bounds: Bounds, ys: np.ndarray, us: np.nd
     return np.where(np.isfinite(total), total, np.inf)
 
 
-def output_gradient_hessian(
-    cost: QuadraticCost, bounds: Bounds, ys: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
+def output_gradient_hessian(cost: QuadraticCost, bounds: Bounds, ys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Gradient and diagonal Hessian of the output terms w.r.t. ``y`` (Gauss-Newton).
 
     The soft penalty ``rho1 v + rho2 v^2`` is piecewise quadratic; its curvature is counted only
@@ -132,3 +130,20 @@ def check_problem(x0: np.ndarray, cost: QuadraticCost, bounds: Bounds, nx: int, 
         )
     bounds.check_output_dim(ny)
     return x0
+
+
+def initial_guess(cost: QuadraticCost, bounds: Bounds, warm_start: np.ndarray | None) -> np.ndarray:
+    """Feasible (T, nu) starting actions: ``warm_start`` (or ``cost.u_ref``), projected.
+
+    Raises:
+        ProblemError: ``warm_start`` has the wrong shape or contains NaN.
+    """
+    if warm_start is None:
+        return project_actions(bounds, cost.u_ref, cost.u_prev)
+    guess = np.asarray(warm_start, dtype=np.float64)
+    shape = (cost.horizon, cost.action_dim)
+    if guess.shape != shape:
+        raise ProblemError(f"warm_start: expected shape {shape}, got {guess.shape}")
+    if np.isnan(guess).any():
+        raise ProblemError("warm_start: expected no NaN values")
+    return project_actions(bounds, guess, cost.u_prev)

@@ -135,8 +135,7 @@ class Bounds:
             object.__setattr__(self, "output_high", yhi)
         if self.slack_linear < 0 or self.slack_quadratic <= 0:
             raise ProblemError(
-                f"slack_linear >= 0 and slack_quadratic > 0 expected, got "
-                f"{self.slack_linear}, {self.slack_quadratic}"
+                f"slack_linear >= 0 and slack_quadratic > 0 expected, got {self.slack_linear}, {self.slack_quadratic}"
             )
 
     @property
@@ -198,9 +197,7 @@ class QuadraticCost:
         y_ref = np.asarray(self.y_ref, dtype=np.float64)
         u_ref = np.asarray(self.u_ref, dtype=np.float64)
         if y_ref.ndim != 2 or u_ref.ndim != 2 or y_ref.shape[0] != u_ref.shape[0]:
-            raise ProblemError(
-                f"y_ref (T, ny) and u_ref (T, nu) expected, got {y_ref.shape}, {u_ref.shape}"
-            )
+            raise ProblemError(f"y_ref (T, ny) and u_ref (T, nu) expected, got {y_ref.shape}, {u_ref.shape}")
         (T, ny), nu = y_ref.shape, u_ref.shape[1]
         for name, shape in (
             ("y_ref", (T, ny)),

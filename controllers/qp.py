@@ -18,7 +18,7 @@ import numpy as np
 import osqp
 
 from controllers.dynamics import Dynamics, linearize, rollout
-from controllers.objective import check_problem, evaluate_cost, output_violation, project_actions
+from controllers.objective import check_problem, evaluate_cost, initial_guess, output_violation, project_actions
 from controllers.problem import Bounds, MPCSolution, QuadraticCost, SolveStatus
 from controllers.qp_layout import CondensedLayout, SparseLayout
 from controllers.receding import shift_plan
@@ -75,9 +75,7 @@ class OSQPMPC:
         config: The settings.
     """
 
-    def __init__(
-        self, dynamics: Dynamics, horizon: int, bounds: Bounds, config: QPConfig | None = None
-    ) -> None:
+    def __init__(self, dynamics: Dynamics, horizon: int, bounds: Bounds, config: QPConfig | None = None) -> None:
         self.dynamics, self.horizon, self.bounds = dynamics, horizon, bounds
         self.config = config or QPConfig()
         bounds.check_output_dim(dynamics.output_dim)
@@ -110,9 +108,7 @@ class OSQPMPC:
             self._dual = L.shift(self._dual, L.dual_groups)
         return self._sqp(x0, cost, xs, us, t0)
 
-    def solve(
-        self, x0: np.ndarray, cost: QuadraticCost, warm_start: np.ndarray | None = None
-    ) -> MPCSolution:
+    def solve(self, x0: np.ndarray, cost: QuadraticCost, warm_start: np.ndarray | None = None) -> MPCSolution:
         """Solve from an action guess (rolled out for the linearisation point).
 
         Args:
@@ -127,8 +123,7 @@ class OSQPMPC:
         """
         t0 = time.perf_counter()
         x0 = check_problem(x0, cost, self.bounds, *self._dims())
-        guess = cost.u_ref if warm_start is None else np.asarray(warm_start, dtype=np.float64)
-        us = project_actions(self.bounds, guess.reshape(self.horizon, -1), cost.u_prev)
+        us = initial_guess(cost, self.bounds, warm_start)
         xs, ys = rollout(self.dynamics, x0, us[None])
         ss = output_violation(self.bounds, ys[0])
         self._primal = self.layout.primal_guess(us, xs[0], ys[0], ss)

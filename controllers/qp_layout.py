@@ -258,9 +258,7 @@ class CondensedLayout(_Layout):
         self._gidx: list[np.ndarray] = []
         if ns:
             # entry (k, j, m, a) of G_b (T, ns, T, nu), m <= k
-            k, j, m, a = np.meshgrid(
-                np.arange(T), np.arange(ns), np.arange(T), np.arange(nu), indexing="ij"
-            )
+            k, j, m, a = np.meshgrid(np.arange(T), np.arange(ns), np.arange(T), np.arange(nu), indexing="ij")
             keep = (m <= k).ravel()
             flat = np.flatnonzero(keep)
             rows_rel = (k * ns + j).ravel()[keep]

@@ -91,11 +91,7 @@ class RecedingHorizon:
 
     def _usable(self, actions: np.ndarray) -> bool:
         b = self.bounds
-        return bool(
-            np.isfinite(actions).all()
-            and (actions >= b.action_low).all()
-            and (actions <= b.action_high).all()
-        )
+        return bool(np.isfinite(actions).all() and (actions >= b.action_low).all() and (actions <= b.action_high).all())
 
     def _guard(self, action: np.ndarray) -> np.ndarray:
         action = np.where(np.isfinite(action), action, 0.0)

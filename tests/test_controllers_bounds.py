@@ -75,9 +75,7 @@ def test_random_problems_never_exceed_bounds(seed, high, rate, ref_scale):
     low = -high * rng.uniform(0.2, 1.0, 2)
     bounds = Bounds(low, np.full(2, high), rate_max=np.full(2, rate))
     u_prev = rng.uniform(-2, 2, 2)  # may lie outside the actuator range
-    cost = TrackingCost([1.0, 2.0], 1e-2, 1e-2).build(
-        ref_scale * rng.normal(size=(T, 2)), u_prev=u_prev
-    )
+    cost = TrackingCost([1.0, 2.0], 1e-2, 1e-2).build(ref_scale * rng.normal(size=(T, 2)), u_prev=u_prev)
     x0 = rng.normal(size=4)
     for solver in _solvers(dyn, T, bounds).values():
         us = solver.solve(x0, cost).actions

@@ -79,9 +79,7 @@ def test_numpy_dynamics_finite_differences_and_supplied_jacobians():
     np.testing.assert_allclose(fd.C, exact.C, atol=1e-7)
 
     def jac(x, u):  # a "simulator" with its own Jacobians (here: the exact ones)
-        lin = TorchDynamics(cartpole_step, cartpole_output, 4, 1, 3).linearize(
-            np.vstack([x, x[-1:]]), u
-        )
+        lin = TorchDynamics(cartpole_step, cartpole_output, 4, 1, 3).linearize(np.vstack([x, x[-1:]]), u)
         return lin.A, lin.B
 
     supplied = NumpyDynamics(step, out, 4, 1, 3, jacobian_fn=jac).linearize(xs, us)
@@ -90,9 +88,7 @@ def test_numpy_dynamics_finite_differences_and_supplied_jacobians():
     # the numpy adapter also satisfies the torch-facing step of the protocol
     x_t = torch.from_numpy(xs[:3])
     u_t = torch.from_numpy(us[:3])
-    np.testing.assert_allclose(
-        NumpyDynamics(step, out, 4, 1, 3).step(x_t, u_t).numpy(), step(xs[:3], us[:3])
-    )
+    np.testing.assert_allclose(NumpyDynamics(step, out, 4, 1, 3).step(x_t, u_t).numpy(), step(xs[:3], us[:3]))
 
 
 def test_controllers_imports_no_other_layer():

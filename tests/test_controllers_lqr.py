@@ -71,9 +71,7 @@ def _dense_least_squares(A, B, C, x0, cost):
     for k in range(T):  # y_{k+1} = C (A^{k+1} x0 + sum_{j<=k} A^{k-j} B u_j)
         off[k * NY : (k + 1) * NY] = C @ np.linalg.matrix_power(A, k + 1) @ x0
         for j in range(k + 1):
-            Gam[k * NY : (k + 1) * NY, j * NU : (j + 1) * NU] = (
-                C @ np.linalg.matrix_power(A, k - j) @ B
-            )
+            Gam[k * NY : (k + 1) * NY, j * NU : (j + 1) * NU] = C @ np.linalg.matrix_power(A, k - j) @ B
     D = np.eye(T * NU) - np.eye(T * NU, k=-NU)  # (D U)_k = u_k - u_{k-1}
     d0 = np.zeros(T * NU)
     d0[:NU] = cost.u_prev
@@ -81,9 +79,7 @@ def _dense_least_squares(A, B, C, x0, cost):
     su = np.sqrt(np.tile(cost.u_weight, T))
     sd = np.sqrt(np.tile(cost.du_weight, T))
     M = np.vstack([sw[:, None] * Gam, su[:, None] * np.eye(T * NU), sd[:, None] * D])
-    rhs = np.concatenate(
-        [sw * (cost.y_ref.ravel() - off), su * cost.u_ref.ravel(), sd * d0]
-    )
+    rhs = np.concatenate([sw * (cost.y_ref.ravel() - off), su * cost.u_ref.ravel(), sd * d0])
     return np.linalg.lstsq(M, rhs, rcond=None)[0].reshape(T, NU)
 
 

@@ -72,8 +72,7 @@ CASES = {
     # optimum must be a fixed point of the SQP (same problem), tol_qp None.
     "mlp_rate_soft": (
         _mlp,
-        Bounds([-1, -1], [1, 1], rate_max=[0.4, 0.4], output_low=[-0.6, -1], output_high=[0.6, 1],
-               slack_quadratic=1e3),
+        Bounds([-1, -1], [1, 1], rate_max=[0.4, 0.4], output_low=[-0.6, -1], output_high=[0.6, 1], slack_quadratic=1e3),
         [0.8, -0.6],
         [0.3, 0.0, -0.2],
         1e-6,
@@ -115,6 +114,4 @@ def test_ilqr_and_qp_reach_the_ipopt_optimum(name):
         assert sol.cost >= ref.cost * (1 - 1e-6)  # nobody beats a converged IPOPT
         # the reported cost is the cost of the reported plan
         _, ys = rollout(dyn, x0, sol.actions[None])
-        assert sol.cost == pytest.approx(
-            float(evaluate_cost(cost, bounds, ys, sol.actions[None])[0]), rel=1e-12
-        )
+        assert sol.cost == pytest.approx(float(evaluate_cost(cost, bounds, ys, sol.actions[None])[0]), rel=1e-12)
