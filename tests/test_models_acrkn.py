@@ -81,7 +81,7 @@ def test_covariances_stay_positive_over_1000_steps(observe_every):
             # each 2x2 block [[s_u, s_s], [s_s, s_l]] stays positive definite
             assert bool((lat.cov_u * lat.cov_l - lat.cov_s**2 > 0).all()), f"step {t}"
     assert torch.isfinite(belief.latent.mean).all()
-    assert bool((belief.latent.cov_u.max() > 1.0))  # the rollout really grew the uncertainty
+    assert bool(belief.latent.cov_u.max() > 1.0)  # the rollout really grew the uncertainty
 
 
 @pytest.mark.parametrize("name", [n for n in MODEL_NAMES if n != "copy_last"])

@@ -9,7 +9,6 @@ from learned_models.acrkn_cell import LatentBelief, Transition, kalman_update
 from learned_models.banded import band_to_dense
 
 
-
 @pytest.fixture(autouse=True)
 def _float64():
     old = torch.get_default_dtype()

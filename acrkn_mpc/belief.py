@@ -1,0 +1,88 @@
+"""Keeps an ac-RKN's belief in step with the real robot inside a control loop.
+
+At control step t: ``update(obs_t, valid)`` predicts the prior of step t from the posterior of
+step t-1 with the action that was applied (:meth:`applied`), then filters ``o_t`` in. A missing
+or non-finite observation leaves the prior (the model predicts through it, as the RKN allows).
+"""
+
+from __future__ import annotations
+
+import copy
+from collections.abc import Sequence
+
+import numpy as np
+import torch
+
+from learned_models.acrkn import ACRKN, Belief
+
+
+class BeliefTracker:
+    """The filtering side of a learned-model controller (float64, eval mode, no gradients).
+
+    Args:
+        model: a trained :class:`~learned_models.acrkn.ACRKN` (a float64 copy is used).
+        initial_action: ``(d_a,)`` the action assumed before the first step (e.g. mid-range).
+    """
+
+    def __init__(self, model: ACRKN, initial_action: Sequence[float]) -> None:
+        self.model = copy.deepcopy(model).double().eval()
+        for p in self.model.parameters():
+            p.requires_grad_(False)
+        self.initial_action = np.asarray(initial_action, dtype=np.float64)
+        self.reset()
+
+    def reset(self) -> None:
+        self.belief: Belief = self.model.initial_belief(1, torch.float64)
+        self.last_action = self.initial_action.copy()
+        self._started = False
+        self.missing_count = 0
+
+    @torch.no_grad()
+    def update(self, obs: np.ndarray, valid: bool = True) -> Belief:
+        """Filter the newest observation ``(d_o,)``; returns the posterior (batch 1)."""
+        obs = np.asarray(obs, dtype=np.float64).reshape(1, -1)
+        usable = bool(valid) and bool(np.isfinite(obs).all())
+        if self._started:
+            self.belief = self.model.predict(self.belief, torch.from_numpy(self.last_action[None]))
+        self.missing_count += not usable
+        o = torch.from_numpy(np.where(np.isfinite(obs), obs, 0.0))
+        self.belief = self.model.filter(self.belief, o, torch.tensor([usable]))
+        self._started = True
+        return self.belief
+
+    def applied(self, action: np.ndarray) -> None:
+        """Record the action actually sent (it drives the next predict step)."""
+        self.last_action = np.asarray(action, dtype=np.float64).copy()
+
+    @torch.no_grad()
+    def inverse_rollout(self, desired_obs: np.ndarray, low: np.ndarray, high: np.ndarray) -> np.ndarray:
+        """Feed-forward plan from the inverse head along a desired observation sequence.
+
+        Args:
+            desired_obs: ``(H, d_o)`` observations wanted at steps t+1 .. t+H.
+            low, high: ``(d_a,)`` actuator limits the actions are clipped to.
+
+        Returns:
+            ``(H, d_a)`` actions; each is predicted from the belief rolled forward with the
+            previous planned actions (no observations over the horizon).
+        """
+        b, last = self.belief, self.last_action
+        out = np.empty((len(desired_obs), self.model.act_dim))
+        for k, target in enumerate(np.asarray(desired_obs, dtype=np.float64)):
+            a = self.model.action(b, torch.from_numpy(target[None]), torch.from_numpy(last[None]))
+            a = np.clip(a[0].numpy(), low, high)
+            out[k] = a
+            b = self.model.predict(b, torch.from_numpy(a[None]))
+            last = a
+        return out
+
+
+def reference_obs(q: np.ndarray, qd: np.ndarray, obs_dim: int) -> np.ndarray:
+    """Observations ``(L, d_o)`` that a reference ``q, qd (L, n)`` asks for: ``[q, qd]`` when the
+    model observes positions and velocities (``d_o = 2n``), ``q`` when only positions."""
+    n = q.shape[-1]
+    if obs_dim == 2 * n:
+        return np.concatenate([q, qd], axis=-1)
+    if obs_dim == n:
+        return np.asarray(q)
+    raise ValueError(f"a model with {obs_dim} observations does not match a {n}-joint reference")

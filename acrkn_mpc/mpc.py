@@ -1,0 +1,190 @@
+"""``MPC``: model predictive control on a trained ac-RKN, as a ``Controller``.
+
+At every control step: filter the real observation into the belief (a missing or NaN one is
+predicted through), plan from the posterior state ``x0 = [z+ ; mem]`` with iLQR or the OSQP
+QP (RTI), warm-started from the shifted previous plan, or, on the first step and after a
+reference jump, from a rollout of the inverse head along the reference; send the first action.
+A failed or over-budget solve falls back to the shifted previous plan or the fallback action,
+with a status in :attr:`MPC.diagnostics`; the action is always finite and inside the limits.
+
+The model's step is the control period it was trained at (``model.metadata["dt"]``).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from acrkn_mpc.belief import BeliefTracker, reference_obs
+from acrkn_mpc.dynamics import ACRKNDynamics
+from controllers import ILQR, OSQPMPC, Bounds, ILQRConfig, MPCSolution, QPConfig, RecedingHorizon, TrackingCost
+from learned_models.acrkn import ACRKN
+
+WARM_STARTS = ("inverse", "shift", "none")
+
+
+@dataclass(frozen=True)
+class MPCConfig:
+    """Settings of :class:`MPC`. Weights are per unit of the observation (rad, rad/s) and of
+    the action normalised by half its range (so one config suits torques and muscle inputs).
+
+    Attributes:
+        horizon: planned steps (each one control period).
+        solver: "ilqr" or "qp" (OSQP, real-time iteration).
+        warm_start: "inverse" (inverse-head rollout on the first step and after a reference
+            jump, else the shifted plan), "shift" (shifted plan; zeros at first) or "none".
+        position_weight, velocity_weight: output weights (1/rad^2, 1/(rad/s)^2).
+        terminal_factor: terminal output weight = factor x stage weight.
+        effort_weight, rate_weight: on normalised ``u - u_ref`` and ``u_k - u_{k-1}``.
+        max_iterations: iLQR iterations per step (the QP does ``sqp_iterations``).
+        sqp_iterations: QP solves per step (1 = RTI).
+        time_budget_s: per-step solve budget (s); None = the model's control period.
+        jump_threshold: a reference step larger than this (rad) counts as a jump.
+    """
+
+    horizon: int = 20
+    solver: str = "ilqr"
+    warm_start: str = "inverse"
+    position_weight: float = 1e4
+    velocity_weight: float = 1e1
+    terminal_factor: float = 5.0
+    effort_weight: float = 1e-2
+    rate_weight: float = 1e-1
+    max_iterations: int = 3
+    sqp_iterations: int = 1
+    time_budget_s: float | None = None
+    jump_threshold: float = 0.2
+
+    def __post_init__(self) -> None:
+        if self.solver not in ("ilqr", "qp"):
+            raise ValueError(f"solver must be 'ilqr' or 'qp', got {self.solver!r}")
+        if self.warm_start not in WARM_STARTS:
+            raise ValueError(f"warm_start must be one of {WARM_STARTS}, got {self.warm_start!r}")
+        if self.horizon < 1:
+            raise ValueError(f"horizon must be >= 1, got {self.horizon}")
+
+
+def _limits(model: ACRKN, action_low, action_high) -> tuple[np.ndarray, np.ndarray]:
+    meta = model.metadata
+    low = action_low if action_low is not None else meta.get("action_low")
+    high = action_high if action_high is not None else meta.get("action_high")
+    if low is None or high is None:
+        raise ValueError("the model's metadata has no action_low/action_high; pass action_low= and action_high=")
+    low, high = np.asarray(low, dtype=np.float64), np.asarray(high, dtype=np.float64)
+    if low.shape != (model.act_dim,) or high.shape != (model.act_dim,) or (low > high).any():
+        raise ValueError(f"action limits must be ({model.act_dim},) with low <= high, got {low}, {high}")
+    return low, high
+
+
+class MPC:
+    """MPC on a trained ac-RKN (``from acrkn_mpc import MPC``).
+
+    Args:
+        model: a trained :class:`~learned_models.acrkn.ACRKN`; its metadata supplies the action
+            limits and control period unless given here.
+        horizon, solver, warm_start: shortcuts for the :class:`MPCConfig` fields.
+        config: full settings (``horizon``/``solver``/``warm_start`` override it when given).
+        action_low, action_high: ``(d_a,)`` actuator limits (default: ``model.metadata``).
+        fallback: optional controller used when a solve fails and no previous plan exists.
+    """
+
+    def __init__(
+        self,
+        model: ACRKN,
+        horizon: int | None = None,
+        solver: str | None = None,
+        warm_start: str | None = None,
+        config: MPCConfig | None = None,
+        action_low: Any = None,
+        action_high: Any = None,
+        fallback: Any = None,
+    ) -> None:
+        base = config or MPCConfig()
+        overrides = {k: v for k, v in (("horizon", horizon), ("solver", solver), ("warm_start", warm_start)) if v}
+        self.config = MPCConfig(**{**base.__dict__, **overrides})
+        if self.config.warm_start == "inverse" and not model.config.inverse:
+            raise ValueError("warm_start='inverse' needs a model with an inverse head (config.inverse=True)")
+        self.low, self.high = _limits(model, action_low, action_high)
+        self.dt = float(model.metadata.get("dt", 0.0)) or None
+        self.dynamics = ACRKNDynamics(model)
+        self.tracker = BeliefTracker(model, (self.low + self.high) / 2)
+        self.fallback = fallback
+        self.lookahead = self.config.horizon
+        self.bounds = Bounds(self.low, self.high)
+        self.solver = self._make_solver()
+        self.cost = self._make_cost()
+        self.receding = RecedingHorizon(self.bounds, self._fallback_action, deadline_s=None)
+        self.diagnostics: dict[str, Any] = {}
+        self.reset()
+
+    def _make_solver(self):
+        c = self.config
+        budget = c.time_budget_s if c.time_budget_s is not None else self.dt
+        if c.solver == "ilqr":
+            return ILQR(self.dynamics, c.horizon, self.bounds, ILQRConfig(max_iterations=c.max_iterations, time_budget_s=budget))
+        return OSQPMPC(self.dynamics, c.horizon, self.bounds, QPConfig(sqp_iterations=c.sqp_iterations, time_budget_s=budget))
+
+    def _make_cost(self) -> TrackingCost:
+        c, d_o = self.config, self.dynamics.obs_dim
+        n_pos = d_o // 2 if d_o % 2 == 0 else d_o
+        w = np.full(d_o, c.position_weight)
+        w[n_pos:] = c.velocity_weight
+        scale2 = ((self.high - self.low) / 2) ** 2
+        return TrackingCost(w, c.effort_weight / scale2, c.rate_weight / scale2, c.terminal_factor * w)
+
+    def reset(self) -> None:
+        self.tracker.reset()
+        self.solver.reset()
+        self.receding.reset()
+        self._plan: np.ndarray | None = None
+        self._last_ref: np.ndarray | None = None
+        self._obs, self._ref, self._valid = None, None, True
+        self.diagnostics = {}
+
+    def _fallback_action(self) -> np.ndarray:
+        if self.fallback is not None and self._obs is not None:
+            return np.asarray(self.fallback.act(self._obs, self._ref, self._valid), dtype=np.float64)
+        return self.tracker.last_action
+
+    def _guess(self, y_ref: np.ndarray, jump: bool) -> np.ndarray | None:
+        ws = self.config.warm_start
+        if ws == "inverse" and (self._plan is None or jump):
+            return self.tracker.inverse_rollout(y_ref, self.low, self.high)
+        if ws in ("inverse", "shift") and self._plan is not None:
+            return np.concatenate([self._plan[1:], self._plan[-1:]], axis=0)
+        return np.broadcast_to(self.tracker.last_action, (self.config.horizon, self.low.size)).copy()
+
+    def act(self, obs: np.ndarray, reference: Any, valid: bool = True) -> np.ndarray:
+        """The action ``(d_a,)`` for the observation ``(d_o,)`` and a reference window with
+        ``q, qd`` of shape ``(horizon + 1, n_joints)``."""
+        t0 = time.perf_counter()
+        self._obs, self._ref, self._valid = obs, reference, valid
+        belief = self.tracker.update(obs, valid)
+        x0 = self.dynamics.state(belief)
+        H = self.config.horizon
+        ref_obs = reference_obs(np.asarray(reference.q), np.asarray(reference.qd), self.dynamics.obs_dim)
+        ref_obs = np.concatenate([ref_obs, np.repeat(ref_obs[-1:], max(0, H + 1 - len(ref_obs)), 0)])[1 : H + 1]
+        jump = self._last_ref is not None and float(np.max(np.abs(ref_obs[0] - self._last_ref))) > self.config.jump_threshold
+        self._last_ref = ref_obs[1] if H > 1 else ref_obs[0]
+        guess = self._guess(ref_obs, jump)
+        cost = self.cost.build(ref_obs, u_prev=self.tracker.last_action)
+        action, sol = self.receding.step(lambda: self.solver.solve(x0, cost, warm_start=guess))
+        if sol is not None and sol.status.ok:
+            self._plan = sol.actions
+        self.tracker.applied(action)
+        self._record(sol, t0, jump)
+        return action
+
+    def _record(self, sol: MPCSolution | None, t0: float, jump: bool) -> None:
+        self.diagnostics = {
+            "solve_time_s": time.perf_counter() - t0,
+            "status": None if sol is None else sol.status.value,
+            "iterations": None if sol is None else sol.iterations,
+            "cost": None if sol is None else float(sol.cost),
+            "predicted_outputs": None if sol is None else sol.outputs,
+            "reference_jump": jump,
+            "missing_observations": self.tracker.missing_count,
+        }

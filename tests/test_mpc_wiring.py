@@ -1,0 +1,116 @@
+"""The ac-RKN -> Dynamics adapter and the MPC / inverse feed-forward controllers on it."""
+
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+import torch
+
+from acrkn_mpc import MPC, PD, InverseFeedForward
+from acrkn_mpc.dynamics import ACRKNDynamics
+from controllers import finite_difference_linearize
+from controllers.dynamics import output_numpy, step_numpy
+from learned_models.registry import ModelSizes, build_model
+
+SIZES = ModelSizes(lod=8, num_basis=4, encoder_hidden=(24,), decoder_hidden=(24,), control_hidden=(24, 24))
+N_J = 2  # joints; observation [q, qd]
+
+
+def _model(name: str = "acrkn_inverse", seed: int = 0):
+    torch.manual_seed(seed)
+    model = build_model(name, 2 * N_J, N_J, SIZES)
+    g = np.random.default_rng(seed)
+    obs = np.cumsum(g.normal(size=(16, 30, 2 * N_J)) * 0.05, 1).astype(np.float32)
+    act = g.uniform(-1, 1, size=(16, 30, N_J)).astype(np.float32)
+    model.normalizer.fit(obs, act)
+    with torch.no_grad():  # away from the structured initialisation
+        model.transition.basis.add_(torch.randn_like(model.transition.basis) * 0.05)
+    model.metadata.update(dt=0.01, action_low=[-1.0] * N_J, action_high=[1.0] * N_J)
+    return model.eval()
+
+
+@pytest.mark.parametrize("name", ["acrkn", "acrkn_linear", "acrkn_locally_linear", "acrkn_inverse_no_feedback"])
+def test_adapter_jacobians_match_central_finite_differences(name):
+    dyn = ACRKNDynamics(_model(name), output_index=[0, 1, 3])
+    g = np.random.default_rng(1)
+    T = 6
+    xs = g.normal(size=(T + 1, dyn.state_dim)) * 0.5
+    us = g.uniform(-1, 1, size=(T, dyn.action_dim))
+    lin = dyn.linearize(xs, us)
+    fd = finite_difference_linearize(lambda x, u: step_numpy(dyn, x, u), lambda x: output_numpy(dyn, x), xs, us, 1e-6)
+    auto = dyn.autograd_linearize(xs, us)
+    for key in ("A", "B", "C", "f", "y"):
+        np.testing.assert_allclose(getattr(lin, key), getattr(fd, key), atol=1e-7, rtol=1e-6, err_msg=key)
+        np.testing.assert_allclose(getattr(lin, key), getattr(auto, key), atol=1e-12, rtol=1e-10, err_msg=key)
+    if name == "acrkn_inverse_no_feedback":  # no control model: the action cannot move the state
+        assert np.all(lin.B == 0)
+
+
+def test_adapter_step_is_the_models_predict():
+    model = _model("acrkn")
+    dyn = ACRKNDynamics(model)
+    obs = torch.randn(3, 2 * N_J, dtype=torch.float64) * 0.1
+    act = torch.rand(3, N_J, dtype=torch.float64) * 2 - 1
+    m64 = dyn.model
+    post = m64.filter(m64.initial_belief(3, torch.float64), obs)
+    prior = m64.predict(post, act)
+    x = torch.cat([post.latent.mean, post.mem], -1)
+    x_next = dyn.step(x, act)
+    torch.testing.assert_close(x_next, torch.cat([prior.latent.mean, prior.mem], -1))
+    torch.testing.assert_close(dyn.output(x_next), prior.mem)
+
+
+def _reference(H: int, value: float = 0.3):
+    q = np.full((H + 1, N_J), value)
+    return SimpleNamespace(q=q, qd=np.zeros_like(q), qdd=np.zeros_like(q))
+
+
+@pytest.mark.parametrize("solver", ["ilqr", "qp"])
+def test_mpc_actions_are_finite_and_bounded_also_on_nan_observations(solver):
+    mpc = MPC(_model(), horizon=8, solver=solver)
+    obs = np.zeros(2 * N_J)
+    for k in range(6):
+        o = obs if k % 2 == 0 else np.full_like(obs, np.nan)  # every other observation is NaN
+        a = mpc.act(o, _reference(8, 2.0), valid=True)
+        assert a.shape == (N_J,) and np.isfinite(a).all()
+        assert np.all(a >= -1.0) and np.all(a <= 1.0)
+        assert mpc.diagnostics["status"] is not None
+    assert mpc.diagnostics["missing_observations"] == 3
+
+
+def test_mpc_over_budget_returns_a_valid_action_with_a_status():
+    from acrkn_mpc.mpc import MPCConfig
+
+    mpc = MPC(_model(), config=MPCConfig(horizon=8, max_iterations=50, time_budget_s=1e-9))
+    a = mpc.act(np.zeros(2 * N_J), _reference(8), valid=True)
+    assert np.isfinite(a).all() and np.all(np.abs(a) <= 1.0)
+    assert mpc.diagnostics["status"] in ("time_budget", "fallback_shifted_plan", "failed_fallback")
+
+
+def test_mpc_input_checks():
+    with pytest.raises(ValueError, match="inverse head"):
+        MPC(_model("acrkn"), horizon=5, warm_start="inverse")
+    with pytest.raises(ValueError, match="solver"):
+        MPC(_model(), horizon=5, solver="magic")
+    model = _model()
+    model.metadata.pop("action_low")
+    with pytest.raises(ValueError, match="action_low"):
+        MPC(model, horizon=5)
+
+
+def test_inverse_feedforward_adds_the_inverse_heads_action_to_pd():
+    model = _model()
+    pd = PD(np.ones(N_J), np.zeros(N_J), slice(0, N_J), slice(N_J, 2 * N_J), None, -np.ones(N_J) * 5, np.ones(N_J) * 5)
+    ff = InverseFeedForward(model, pd)
+    ref = _reference(1, 0.1)
+    obs = np.zeros(2 * N_J)
+    a = ff.act(obs, ref)
+    # by hand: filter the observation, ask the inverse head for the reference's next sample
+    m = ff.tracker.model
+    b = m.filter(m.initial_belief(1, torch.float64), torch.zeros(1, 2 * N_J, dtype=torch.float64))
+    desired = torch.tensor([[0.1] * N_J + [0.0] * N_J], dtype=torch.float64)
+    a_ff = m.action(b, desired, torch.zeros(1, N_J, dtype=torch.float64))[0].numpy()
+    np.testing.assert_allclose(a, np.clip(a_ff + 0.1, -5, 5), rtol=1e-10)
+    assert np.isfinite(ff.act(np.full(2 * N_J, np.nan), ref, valid=False)).all()
