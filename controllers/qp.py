@@ -48,7 +48,8 @@ class QPConfig:
         step_tolerance: SQP converged when ``max |u_new - u_old|`` is below this (action units).
         line_search: Step sizes towards the QP solution, tried in one batched rollout.
         warm_start: Warm-start OSQP with the shifted primal / dual solution.
-        eps_abs, eps_rel, max_iter, polish, adaptive_rho: OSQP settings.
+        eps_abs, eps_rel, max_iter, polish, adaptive_rho, check_termination: OSQP settings
+            (OSQP checks convergence every ``check_termination`` iterations).
         time_budget_s: Wall-time budget per call (s), None = unlimited; also OSQP's time limit.
     """
 
@@ -62,6 +63,7 @@ class QPConfig:
     max_iter: int = 1000
     polish: bool = False
     adaptive_rho: bool = True
+    check_termination: int = 25
     time_budget_s: float | None = None
 
 
@@ -125,8 +127,7 @@ class OSQPMPC:
         x0 = check_problem(x0, cost, self.bounds, *self._dims())
         us = initial_guess(cost, self.bounds, warm_start)
         xs, ys = rollout(self.dynamics, x0, us[None])
-        ss = output_violation(self.bounds, ys[0])
-        self._primal = self.layout.primal_guess(us, xs[0], ys[0], ss)
+        self._primal = self.layout.primal_guess(us, xs[0], ys[0])
         self._dual = np.zeros(self.layout.m)
         return self._sqp(x0, cost, xs[0], us, t0)
 
@@ -268,6 +269,7 @@ class OSQPMPC:
             max_iter=cfg.max_iter,
             polishing=cfg.polish,
             adaptive_rho=cfg.adaptive_rho,
+            check_termination=cfg.check_termination,
             warm_starting=cfg.warm_start,
             verbose=False,
         )

@@ -115,24 +115,49 @@ class _Layout:
         return r
 
     @property
-    def _slack_sign_rows(self) -> bool:
-        """Rows ``s >= 0`` are needed only with an L1 slack term: with a purely quadratic
-        penalty the optimal slack of ``y_b + s >= lo, y_b - s <= hi`` is never negative."""
+    def _split(self) -> bool:
+        """Soft bounds with an L1 term need ``s = s+ - s-`` with ``s+-, >= 0``; with the purely
+        quadratic penalty (default) one free signed slack per output is exact:
+        ``low <= y_b - s <= high`` at cost ``rho2 s^2`` gives ``s = y_b - clip(y_b)``."""
         return self.bounds.slack_linear > 0
 
-    def _slack_rows(self, A: _Coo, r0: int, yrows, s0: int) -> int:
-        """Rows ``y_b + s >= lo``, ``y_b - s <= hi`` (and ``s >= 0``); ``yrows(r)`` adds y."""
+    @property
+    def nslack(self) -> int:
+        return (2 if self._split else 1) * self.T * self.ns
+
+    def _slack_groups(self, s0: int) -> list[tuple[int, int, int]]:
         T, ns = self.T, self.ns
-        for g, sign in ((0, 1.0), (1, -1.0)):
-            yrows(r0 + g * T * ns)
-            A.add(*_diag(r0 + g * T * ns, s0, T * ns), value=sign)
-        groups = 2
-        if self._slack_sign_rows:
-            A.add(*_diag(r0 + 2 * T * ns, s0, T * ns))
-            groups = 3
-        for g in range(groups):
-            self.dual_groups.append((r0 + g * T * ns, T, ns))
-        return r0 + groups * T * ns
+        return [(s0 + g * T * ns, T, ns) for g in range(2 if self._split else 1)]
+
+    def _slack_rows(self, A: _Coo, r0: int, yrows, s0: int) -> int:
+        """Rows ``y_b - s`` (in [low, high]) and, split, ``s+-, >= 0``; ``yrows(r)`` adds y."""
+        T, ns = self.T, self.ns
+        yrows(r0)
+        A.add(*_diag(r0, s0, T * ns), value=-1.0)
+        self.dual_groups.append((r0, T, ns))
+        if not self._split:
+            return r0 + T * ns
+        A.add(*_diag(r0, s0 + T * ns, T * ns), value=1.0)
+        A.add(*_diag(r0 + T * ns, s0, 2 * T * ns))
+        self.dual_groups += [(r0 + T * ns, T, ns), (r0 + 2 * T * ns, T, ns)]
+        return r0 + 3 * T * ns
+
+    def _slack_cost(self) -> tuple[np.ndarray, np.ndarray]:
+        """Diagonal of P and q over the slack variables."""
+        b = self.bounds
+        return np.full(self.nslack, 2 * b.slack_quadratic), np.full(self.nslack, b.slack_linear)
+
+    def slack_guess(self, ys: np.ndarray) -> np.ndarray:
+        """Slack values (nslack,) that make the soft rows hold for outputs ``ys`` (T, ny)."""
+        b = self.bounds
+        if not self.ns:
+            return np.zeros(0)
+        yb = ys[:, self.idx]
+        over = np.maximum(0.0, yb - b.output_high[self.idx])
+        under = np.maximum(0.0, b.output_low[self.idx] - yb)
+        if self._split:
+            return np.concatenate([over.ravel(), under.ravel()])
+        return (over - under).ravel()
 
     def _action_bounds(self, cost: QuadraticCost) -> tuple[np.ndarray, np.ndarray]:
         b, T = self.bounds, self.T
@@ -147,12 +172,11 @@ class _Layout:
     def _slack_bounds(self, y_offset: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Bounds of the slack rows given the constant part ``y_offset`` (T, ns) of y_b."""
         b, T, ns = self.bounds, self.T, self.ns
-        lo_b, hi_b = b.output_low[self.idx] - y_offset, b.output_high[self.idx] - y_offset
-        lo = [lo_b.ravel(), np.full(T * ns, -INF)]
-        hi = [np.full(T * ns, INF), hi_b.ravel()]
-        if self._slack_sign_rows:
-            lo.append(np.zeros(T * ns))
-            hi.append(np.full(T * ns, INF))
+        lo = [(b.output_low[self.idx] - y_offset).ravel()]
+        hi = [(b.output_high[self.idx] - y_offset).ravel()]
+        if self._split:
+            lo.append(np.zeros(2 * T * ns))
+            hi.append(np.full(2 * T * ns, INF))
         return np.concatenate(lo), np.concatenate(hi)
 
     def shift(self, vec: np.ndarray, groups: list[tuple[int, int, int]]) -> np.ndarray:
@@ -176,8 +200,9 @@ class SparseLayout(_Layout):
         self.u0, self.x0 = 0, T * nu
         self.y0 = self.x0 + T * nx
         self.s0 = self.y0 + T * ny
-        self.n = self.s0 + T * ns
-        self.primal_groups = [(0, T, nu), (self.x0, T, nx), (self.y0, T, ny), (self.s0, T, ns)]
+        self.n = self.s0 + self.nslack
+        self.primal_groups = [(0, T, nu), (self.x0, T, nx), (self.y0, T, ny)]
+        self.primal_groups += self._slack_groups(self.s0)
         A = _Coo()
         A.add(*_diag(0, self.x0, T * nx))  # x_{k+1}
         self._sA = A.add(*_block(nx, nx, self.x0, nx, T - 1, nx, nx)) if T > 1 else None
@@ -199,12 +224,12 @@ class SparseLayout(_Layout):
         self._valsA = np.concatenate(A.vals)
 
     def P_matrix(self, cost: QuadraticCost) -> sp.csc_matrix:
-        T, ns = self.T, self.ns
+        T = self.T
         blocks = [
             sp.csc_matrix(effort_hessian(cost)),
             sp.csc_matrix((T * self.nx, T * self.nx)),
             sp.diags(2 * cost.y_weight.ravel()),
-            sp.diags(np.full(T * ns, 2 * self.bounds.slack_quadratic)),
+            sp.diags(self._slack_cost()[0]),
         ]
         return sp.triu(sp.block_diag(blocks, format="csc"), format="csc")
 
@@ -222,7 +247,7 @@ class SparseLayout(_Layout):
                 effort_gradient(cost),
                 np.zeros(T * self.nx),
                 (-2 * cost.y_weight * cost.y_ref).ravel(),
-                np.full(T * ns, self.bounds.slack_linear),
+                self._slack_cost()[1],
             ]
         )
         c = lin.c.copy()
@@ -235,8 +260,9 @@ class SparseLayout(_Layout):
             hi.append(s_hi)
         return Ax, q, np.concatenate(lo), np.concatenate(hi)
 
-    def primal_guess(self, us, xs, ys, ss) -> np.ndarray:
-        return np.concatenate([us.ravel(), xs[1:].ravel(), ys.ravel(), ss.ravel()])
+    def primal_guess(self, us, xs, ys) -> np.ndarray:
+        """Primal point (n,) of a trajectory: us (T, nu), xs (T+1, nx), ys (T, ny)."""
+        return np.concatenate([us.ravel(), xs[1:].ravel(), ys.ravel(), self.slack_guess(ys)])
 
 
 class CondensedLayout(_Layout):
@@ -245,12 +271,12 @@ class CondensedLayout(_Layout):
     def __init__(self, T: int, nx: int, nu: int, ny: int, bounds: Bounds) -> None:
         super().__init__(T, nx, nu, ny, bounds)
         ns, nU = self.ns, T * nu
-        self.s0, self.n = nU, nU + T * ns
-        self.primal_groups = [(0, T, nu), (self.s0, T, ns)]
+        self.s0, self.n = nU, nU + self.nslack
+        self.primal_groups = [(0, T, nu), *self._slack_groups(self.s0)]
         iu, ju = np.triu_indices(nU)
         P = _Coo()
         P.add(iu, ju)
-        P.add(*_diag(nU, nU, T * ns))
+        P.add(*_diag(nU, nU, self.nslack))
         self._iu, self._ju = iu, ju
         self.P_pattern, self._permP = P.build((self.n, self.n))
         A = _Coo()
@@ -297,9 +323,10 @@ class CondensedLayout(_Layout):
         G2 = G.reshape(T * ny, -1)
         w = cost.y_weight.ravel()
         Puu = 2 * G2.T @ (w[:, None] * G2) + effort_hessian(cost)
-        Pvals = np.concatenate([Puu[self._iu, self._ju], np.full(T * ns, 2 * self.bounds.slack_quadratic)])
+        p_s, q_s = self._slack_cost()
+        Pvals = np.concatenate([Puu[self._iu, self._ju], p_s])
         qu = 2 * G2.T @ (w * (y0 - cost.y_ref).ravel()) + effort_gradient(cost)
-        q = np.concatenate([qu, np.full(T * ns, self.bounds.slack_linear)])
+        q = np.concatenate([qu, q_s])
         a_lo, a_hi = self._action_bounds(cost)
         lo, hi = [a_lo], [a_hi]
         if ns:
@@ -311,5 +338,6 @@ class CondensedLayout(_Layout):
             hi.append(s_hi)
         return Pvals[self._permP], self._valsA[self._permA], q, np.concatenate(lo), np.concatenate(hi)
 
-    def primal_guess(self, us, xs, ys, ss) -> np.ndarray:
-        return np.concatenate([us.ravel(), ss.ravel()])
+    def primal_guess(self, us, xs, ys) -> np.ndarray:
+        """Primal point (n,) of a trajectory: us (T, nu), xs (T+1, nx), ys (T, ny)."""
+        return np.concatenate([us.ravel(), self.slack_guess(ys)])

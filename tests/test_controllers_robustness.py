@@ -46,7 +46,7 @@ def _closed_loop_osqp_iterations(form: str, warm: bool, steps: int = 15) -> int:
     mpc = OSQPMPC(pendulum(), T, BOUNDS, config)
     x, u_prev, total = np.array([0.3, 0.0]), np.zeros(1), 0
     for t in range(steps):
-        sol = mpc.step(x, WEIGHTS.build(_reference(t, w=0.02), u_prev=u_prev))
+        sol = mpc.step(x, WEIGHTS.build(_reference(t), u_prev=u_prev))
         total += sol.info["osqp_iterations"] if t > 0 else 0  # the first solve is cold in both
         u_prev, x = sol.first_action, sol.states[1]
     return total
@@ -55,7 +55,7 @@ def _closed_loop_osqp_iterations(form: str, warm: bool, steps: int = 15) -> int:
 @pytest.mark.parametrize("form", ["condensed", "sparse"])
 def test_warm_start_lowers_osqp_iterations(form):
     # RTI steps on the model itself: shifted primal + dual + last rho vs OSQP from zero.
-    # Observed: condensed 950 vs 1425, sparse 475 vs 775 iterations over 14 steps.
+    # Observed: condensed 2700 vs 4000, sparse 675 vs 1375 iterations over 14 steps.
     cold = _closed_loop_osqp_iterations(form, warm=False)
     warm = _closed_loop_osqp_iterations(form, warm=True)
     assert warm < 0.8 * cold, (warm, cold)
