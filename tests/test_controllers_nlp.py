@@ -115,3 +115,17 @@ def test_ilqr_and_qp_reach_the_ipopt_optimum(name):
         # the reported cost is the cost of the reported plan
         _, ys = rollout(dyn, x0, sol.actions[None])
         assert sol.cost == pytest.approx(float(evaluate_cost(cost, bounds, ys, sol.actions[None])[0]), rel=1e-12)
+
+
+@pytest.mark.parametrize("form", ["condensed", "sparse"])
+def test_qp_with_exact_l1_slack_penalty_matches_ipopt(form):
+    """slack_linear > 0 (split slacks s+, s- >= 0 in the QP): non-smooth, so QP only."""
+    dyn, f, h = _pendulum()
+    bounds = Bounds([-5.0], [5.0], output_low=[-0.5], output_high=[0.8], slack_linear=100.0)
+    cost = TrackingCost([10.0], 0.01, 0.01).build(np.full((T, 1), 1.0), action_dim=1)
+    ref = CasadiNLP(f, h, T, bounds).solve(np.zeros(2), cost)
+    config = QPConfig(form=form, sqp_iterations=30, eps_abs=1e-8, eps_rel=1e-8, polish=True)
+    qp = OSQPMPC(dyn, T, bounds, config).solve(np.zeros(2), cost)
+    assert ref.output_violation < 1e-6  # the exact penalty keeps the bound (rho1 large enough)
+    assert qp.cost == pytest.approx(ref.cost, rel=1e-6)
+    assert qp.output_violation < 1e-4
