@@ -129,6 +129,8 @@ class SequenceModel(nn.Module):
         Raises:
             CheckpointError: missing or unreadable file, unknown format, version or model type.
         """
+        import learned_models.registry  # noqa: F401  (imports, and so registers, every model type)
+
         path = Path(path)
         if not path.is_file():
             raise CheckpointError(f"checkpoint not found: {path}")

@@ -176,3 +176,15 @@ def test_model_is_deterministic_in_eval_mode():
     assert torch.equal(model(obs, act, valid).pred_obs, model(obs, act, valid).pred_obs)
     assert isinstance(model, ACRKN) and not any(isinstance(m, torch.nn.Dropout) for m in model.modules())
     assert np.isfinite(model(obs, act, valid).pred_action.detach().numpy()).all()
+
+
+def test_a_checkpoint_loads_in_a_fresh_interpreter(tmp_path):
+    """load() must not depend on the caller having imported the model modules."""
+    import subprocess
+    import sys
+
+    path = _fitted("acrkn_inverse").save(tmp_path / "m.pt")
+    code = f"from learned_models.base import SequenceModel; print(SequenceModel.load({str(path)!r}).model_type)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "acrkn"
