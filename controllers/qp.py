@@ -97,8 +97,9 @@ class OSQPMPC:
 
     def step(self, x0: np.ndarray, cost: QuadraticCost) -> MPCSolution:
         """One receding-horizon call: linearise around the shifted previous plan and solve."""
-        if self._previous is None:
-            return self.solve(x0, cost)
+        if self._previous is None or not np.isfinite(self._previous.states).all():
+            guess = None if self._previous is None else shift_plan(self._previous.actions)
+            return self.solve(x0, cost, guess)
         t0 = time.perf_counter()
         x0 = check_problem(x0, cost, self.bounds, *self._dims())
         us = project_actions(self.bounds, shift_plan(self._previous.actions), cost.u_prev)
@@ -149,13 +150,17 @@ class OSQPMPC:
             lin = linearize(self.dynamics, xs, us)
             timing["linearize_s"] += time.perf_counter() - t
             if not _finite(lin):
-                osqp_status = "non-finite linearisation"
+                status, osqp_status = SolveStatus.FAILED, "non-finite linearisation"
                 break
             try:
                 u_qp, n_it, osqp_status = self._solve_qp(lin, cost, x0, t0, timing)
             except (ValueError, osqp.OSQPException) as err:  # e.g. a non-convex KKT factorisation
                 self._solver, u_qp, n_it, osqp_status = None, None, 0, f"osqp error: {err}"
             osqp_iters += n_it
+            if u_qp is None:
+                if osqp_status != _TIME_LIMIT:
+                    status = SolveStatus.FAILED
+                break
             t = time.perf_counter()
             best = self._line_search(x0, cost, us, u_qp)
             timing["rollout_s"] += time.perf_counter() - t
@@ -171,6 +176,8 @@ class OSQPMPC:
                 break
         if best is None:  # no QP step taken (budget, failed QP): the linearisation point
             best = self._line_search(x0, cost, us, None)
+            if status is SolveStatus.MAX_ITERATIONS:  # e.g. OSQP hit its time limit at once
+                status = SolveStatus.TIME_BUDGET if osqp_status == _TIME_LIMIT else status
         if best is None:  # the dynamics gave no finite rollout at all
             status = SolveStatus.FAILED
             cx, cy = rollout(self.dynamics, x0, us[None])

@@ -140,3 +140,19 @@ def test_receding_horizon_fallbacks():
 def test_shift_plan_repeats_last():
     plan = np.arange(6.0).reshape(3, 2)
     np.testing.assert_array_equal(shift_plan(plan), [[2, 3], [4, 5], [4, 5]])
+
+
+def test_qp_with_nan_jacobians_reports_failure_and_keeps_a_valid_plan():
+    def step(x, u):  # finite values, NaN derivatives (the classic torch.where gradient trap)
+        safe = torch.where(x > 1e9, torch.sqrt(-x), x)
+        return safe + DT * torch.cat([u, u], dim=-1)
+
+    mpc = OSQPMPC(TorchDynamics(step, None, 2, 1), T, BOUNDS)
+    guess = np.full((T, 1), 0.5)
+    sol = mpc.solve(np.zeros(2), WEIGHTS.build(_reference(0), u_prev=[0.0]), guess)
+    assert sol.status is SolveStatus.FAILED
+    assert sol.info["osqp_status"] == "non-finite linearisation"
+    np.testing.assert_allclose(sol.actions, guess)  # the (feasible) linearisation point
+    assert np.isfinite(sol.cost)
+    sol = mpc.step(np.zeros(2), WEIGHTS.build(_reference(1), u_prev=sol.first_action))
+    assert sol.status is SolveStatus.FAILED and np.isfinite(sol.actions).all()
