@@ -125,6 +125,9 @@ class ILQR:
                 break
             it += 1
             lin = linearize(dyn, xs, us)
+            if not all(np.isfinite(a).all() for a in (lin.A, lin.B, lin.C)):
+                status, info_reason = SolveStatus.FAILED, "non-finite linearisation"
+                break
             policy, mu = self._backward_with_regularization(lin, cost, xs, us, ys, mu)
             if policy is None:
                 info_reason = "regularization_exhausted"

@@ -142,12 +142,22 @@ def test_shift_plan_repeats_last():
     np.testing.assert_array_equal(shift_plan(plan), [[2, 3], [4, 5], [4, 5]])
 
 
-def test_qp_with_nan_jacobians_reports_failure_and_keeps_a_valid_plan():
-    def step(x, u):  # finite values, NaN derivatives (the classic torch.where gradient trap)
-        safe = torch.where(x > 1e9, torch.sqrt(-x), x)
-        return safe + DT * torch.cat([u, u], dim=-1)
+def _nan_jacobian_step(x, u):  # finite values, NaN derivatives (the torch.where gradient trap)
+    safe = torch.where(x > 1e9, torch.sqrt(-x), x)
+    return safe + DT * torch.cat([u, u], dim=-1)
 
-    mpc = OSQPMPC(TorchDynamics(step, None, 2, 1), T, BOUNDS)
+
+def test_ilqr_with_nan_jacobians_reports_failure_and_keeps_a_valid_plan():
+    mpc = ILQR(TorchDynamics(_nan_jacobian_step, None, 2, 1), T, BOUNDS)
+    guess = np.full((T, 1), 0.5)
+    sol = mpc.solve(np.zeros(2), WEIGHTS.build(_reference(0), u_prev=[0.0]), guess)
+    assert sol.status is SolveStatus.FAILED and sol.info["reason"] == "non-finite linearisation"
+    np.testing.assert_allclose(sol.actions, guess)
+    assert np.isfinite(sol.cost)
+
+
+def test_qp_with_nan_jacobians_reports_failure_and_keeps_a_valid_plan():
+    mpc = OSQPMPC(TorchDynamics(_nan_jacobian_step, None, 2, 1), T, BOUNDS)
     guess = np.full((T, 1), 0.5)
     sol = mpc.solve(np.zeros(2), WEIGHTS.build(_reference(0), u_prev=[0.0]), guess)
     assert sol.status is SolveStatus.FAILED
