@@ -49,7 +49,15 @@ def main(argv: list[str] | None = None) -> int:
             file=sys.stderr,
         )
         return 2
-    return int(module.run(args) or 0)
+    from controllers.errors import ControllerError
+    from learned_models.errors import ModelError
+    from sim.errors import SimError
+
+    try:
+        return int(module.run(args) or 0)
+    except (ModelError, SimError, ControllerError) as exc:  # a user's mistake: say what, no traceback
+        print(f"acrkn-mpc {args.command}: error: {exc}", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

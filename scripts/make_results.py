@@ -1,0 +1,42 @@
+"""Assemble docs/RESULTS.md from the fragments the results scripts write to docs/results/*.md.
+
+Each results script owns one fragment (and its JSON); this script only orders them, so any one
+table can be regenerated without rerunning the others:
+
+    python scripts/pam_prediction.py --workers 2      # docs/results/pam_prediction.{md,json}
+    python scripts/bench_train_throughput.py          # docs/results/train_throughput.{md,json}
+    python scripts/sim_baselines.py                   # docs/results/sim_baselines.{md,json}
+    python scripts/make_results.py                    # docs/RESULTS.md
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+ORDER = ["pam_prediction", "train_throughput", "sim_baselines", "tracking", "mpc_timing"]
+
+HEADER = """# Results
+
+Every table below is written by a script in `scripts/` (named under each table, with the
+machine, versions and seeds it ran with); `python scripts/make_results.py` puts the fragments
+in `docs/results/*.md` together into this page. The same numbers are in `docs/results/*.json`.
+Machines here are shared and noisy: timings are medians, and comparisons are made in one run.
+"""
+
+
+def main() -> int:
+    parts = [HEADER]
+    results = ROOT / "docs" / "results"
+    names = ORDER + sorted(p.stem for p in results.glob("*.md") if p.stem not in ORDER and not p.stem.endswith("_smoke"))
+    for name in names:
+        path = results / f"{name}.md"
+        if path.is_file():
+            parts.append(path.read_text().strip() + "\n")
+    (ROOT / "docs" / "RESULTS.md").write_text("\n".join(parts))
+    print(f"wrote {ROOT / 'docs' / 'RESULTS.md'} from {len(parts) - 1} fragments")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
