@@ -1,0 +1,125 @@
+"""The oracle MPC on the true MuJoCo plant: its Jacobians, its tracking, and that planning
+leaves the real plant alone."""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+import pytest
+
+from acrkn_mpc.mpc import MPC, MPCConfig
+from acrkn_mpc.oracle import OracleMPC, SimulatorDynamics, tracking_cost
+from controllers import PD, finite_difference_linearize
+from learned_models.registry import ModelSizes, build_model
+from sim import make_reference, make_robot, run_closed_loop
+
+pytestmark = pytest.mark.mujoco
+
+
+def _moving_robot(name: str, steps: int = 5):
+    robot = make_robot(name)
+    robot.reset(1)
+    u = robot.action_low + 0.7 * (robot.action_high - robot.action_low)
+    for _ in range(steps):
+        robot.step(u)
+    return robot
+
+
+def test_simulator_jacobians_match_finite_differences_of_its_own_step():
+    robot = _moving_robot("pam")
+    dyn = SimulatorDynamics(robot)
+    g = np.random.default_rng(0)
+    T = 3
+    us = robot.action_low + (robot.action_high - robot.action_low) * g.uniform(0.3, 0.7, size=(T, robot.act_dim))
+    xs = [robot.sim_state()]
+    for u in us:
+        xs.append(robot.step_sim_state(xs[-1], u))
+    xs = np.stack(xs)
+    lin = dyn.linearize(xs, us)
+    fd = finite_difference_linearize(dyn.step_numpy, dyn.output_numpy, xs, us, eps=1e-6)
+    for key in ("A", "B"):
+        a, b = getattr(lin, key), getattr(fd, key)
+        assert np.abs(a - b).max() <= 1e-5 * max(1.0, np.abs(b).max()), key
+    np.testing.assert_allclose(lin.f, xs[1:], rtol=0, atol=1e-12)  # f is the plant's own step
+    np.testing.assert_allclose(lin.y, xs[1:] @ robot.obs_jacobian().T, atol=1e-12)
+    np.testing.assert_allclose(lin.C[0], robot.obs_jacobian(), atol=0)
+    assert np.abs(lin.B).max() > 1e-3  # the actions do move the state
+
+
+def test_the_oracle_cost_is_the_learned_mpcs_cost():
+    model = build_model("acrkn", 6, 3, ModelSizes(lod=4, num_basis=2, encoder_hidden=(8,), decoder_hidden=(8,)))
+    low, high = np.array([-1.0, 0.0, -3.0]), np.array([1.0, 2.0, 5.0])
+    model.metadata.update(dt=0.01, action_low=low.tolist(), action_high=high.tolist())
+    config = MPCConfig(horizon=4, warm_start="shift", position_weight=7.0, velocity_weight=0.3, effort_weight=0.2)
+    expected = MPC(model, config=config).cost
+    got = tracking_cost(config, 6, low, high)
+    for key in ("output_weight", "effort_weight", "rate_weight", "terminal_weight"):
+        np.testing.assert_array_equal(getattr(got, key), getattr(expected, key), err_msg=key)
+
+
+@pytest.mark.parametrize(
+    ("name", "n_steps", "config", "ratio"),
+    [
+        # PAM: observed RMSE ~2e-5 rad against PD's 0.08 rad
+        ("pam", 30, MPCConfig(horizon=8, max_iterations=3), 0.1),
+        # hydraulic: inside the valve deadzone (|u| < 0.08) d step / d u is exactly 0, so a plan
+        # that rests there never leaves it; cold-start from the PD action every step instead.
+        # Observed 0.013 rad against PD's 0.030 rad (60 steps, horizon 10).
+        ("hydraulic", 40, MPCConfig(horizon=8, max_iterations=3, warm_start="none"), 0.8),
+    ],
+)
+def test_oracle_tracks_better_than_pd(name, n_steps, config, ratio):
+    robot = make_robot(name)
+    ref = make_reference(robot, n_waypoints=1, seed=0, speed=0.5)
+    pd = run_closed_loop(robot, PD.for_robot(robot), ref, n_steps=n_steps)
+    oracle = OracleMPC.for_robot(robot, config=config)
+    res = run_closed_loop(robot, oracle, ref, n_steps=n_steps)
+    assert res.metrics["finite"] and res.metrics["error"] is None
+    assert res.metrics["steps"] == pd.metrics["steps"]
+    assert pd.metrics["rmse"] > 1e-3  # the reference does move
+    assert res.metrics["rmse"] < ratio * pd.metrics["rmse"], (res.metrics["rmse"], pd.metrics["rmse"])
+    assert oracle.diagnostics["status"] in ("converged", "max_iterations")
+
+
+@pytest.mark.parametrize("solver", ["ilqr", "qp"])
+def test_planning_leaves_the_real_plant_unchanged(solver):
+    robot = _moving_robot("pam")
+    oracle = OracleMPC(robot, horizon=5, solver=solver, config=MPCConfig(max_iterations=2))
+    ref = make_reference(robot, n_waypoints=1, seed=0)
+    before, obs = robot.get_state(), robot.observation()
+    qacc = robot.data.qacc.copy()
+    action = oracle.act(obs, ref.window(30, oracle.lookahead))
+    assert np.array_equal(robot.get_state(), before)
+    assert np.array_equal(robot.data.qacc, qacc)
+    assert oracle.diagnostics["plant_state_restored"] is False
+    assert action.shape == (robot.act_dim,) and np.isfinite(action).all()
+    assert np.all(action >= robot.action_low) and np.all(action <= robot.action_high)
+    assert oracle.diagnostics["status"] in ("converged", "max_iterations")
+    assert oracle.diagnostics["solve_time_s"] > 0
+
+
+def test_a_planner_that_steps_the_real_plant_is_undone(monkeypatch):
+    robot = _moving_robot("pam")
+    original = robot.step_sim_state
+
+    def intrusive(x, u):  # a plant whose oracle step also advanced the real MjData
+        mujoco.mj_step(robot.model, robot.data)
+        return original(x, u)
+
+    monkeypatch.setattr(robot, "step_sim_state", intrusive)
+    oracle = OracleMPC(robot, horizon=3, config=MPCConfig(max_iterations=1))
+    before = robot.get_state()
+    oracle.act(robot.observation(), make_reference(robot, n_waypoints=1, seed=0).window(0, 3))
+    assert oracle.diagnostics["plant_state_restored"] is True
+    assert np.array_equal(robot.get_state(), before)
+
+
+def test_oracle_actions_are_bounded_and_it_falls_back_on_a_broken_plant(monkeypatch):
+    robot = _moving_robot("pam")
+    monkeypatch.setattr(robot, "sim_state", lambda: np.full(robot.state_dim, np.nan))  # a broken oracle
+    oracle = OracleMPC(robot, horizon=4)
+    ref = make_reference(robot, n_waypoints=1, seed=0).window(0, 4)
+    action = oracle.act(robot.observation(), ref)
+    assert oracle.diagnostics["status"] == "failed_fallback"
+    expected = PD.for_robot(robot).act(robot.observation(), ref)
+    np.testing.assert_allclose(action, np.clip(expected, robot.action_low, robot.action_high))
