@@ -101,7 +101,8 @@ class ILQR:
             warm_start: (T, nu) initial action guess, default ``cost.u_ref``; made feasible.
 
         Returns:
-            The :class:`MPCSolution` (info: ``regularization``, ``line_search_step``).
+            The :class:`MPCSolution` (info: ``regularization``, ``line_search_step``,
+            ``reason``, and the time split ``linearize_s``, ``backward_s``, ``forward_s``).
 
         Raises:
             ProblemError: Malformed or non-finite ``x0`` / cost.
@@ -117,6 +118,7 @@ class ILQR:
             return self._result(xs, ys, us, J, SolveStatus.FAILED, 0, t0, {"reason": "rollout"})
         mu, status, it, last_dt, alpha = cfg.mu_init, SolveStatus.MAX_ITERATIONS, 0, 0.0, 0.0
         info_reason = ""
+        timing = {"linearize_s": 0.0, "backward_s": 0.0, "forward_s": 0.0}
 
         while it < cfg.max_iterations:
             t_it = time.perf_counter()
@@ -125,10 +127,14 @@ class ILQR:
                 break
             it += 1
             lin = linearize(dyn, xs, us)
+            t_lin = time.perf_counter()
+            timing["linearize_s"] += t_lin - t_it
             if not all(np.isfinite(a).all() for a in (lin.A, lin.B, lin.C)):
                 status, info_reason = SolveStatus.FAILED, "non-finite linearisation"
                 break
             policy, mu = self._backward_with_regularization(lin, cost, xs, us, ys, mu)
+            t_back = time.perf_counter()
+            timing["backward_s"] += t_back - t_lin
             if policy is None:
                 info_reason = "regularization_exhausted"
                 break
@@ -137,6 +143,7 @@ class ILQR:
                 status = SolveStatus.CONVERGED
                 break
             cand = self._forward(x0, cost, xs, us, policy, J)
+            timing["forward_s"] += time.perf_counter() - t_back
             if cand is None:
                 mu = min(cfg.mu_max, max(mu * cfg.mu_factor, cfg.mu_min))
             else:
@@ -150,7 +157,7 @@ class ILQR:
                 status = SolveStatus.CONVERGED  # no descent left at any regularisation
                 break
             last_dt = time.perf_counter() - t_it
-        info = {"regularization": mu, "line_search_step": alpha, "reason": info_reason}
+        info = {"regularization": mu, "line_search_step": alpha, "reason": info_reason, **timing}
         return self._result(xs, ys, us, J, status, it, t0, info)
 
     # ------------------------------------------------------------------ internals
