@@ -232,7 +232,7 @@ class ILQR:
         """Stage-cost derivatives, vectorised over the horizon."""
         gy, hy = output_gradient_hessian(cost, self.bounds, ys)  # (T, ny) each
         lx = np.einsum("tyx,ty->tx", lin.C, gy)  # (T, nx): output term of x_{k+1}
-        lxx = np.einsum("tyx,ty,tyz->txz", lin.C, hy, lin.C)  # (T, nx, nx)
+        lxx = np.matmul(lin.C.transpose(0, 2, 1), hy[:, :, None] * lin.C)  # (T, nx, nx)
         prev = np.vstack([cost.u_prev[None], us[:-1]])
         du = us - prev
         R2, S2 = 2 * cost.u_weight, 2 * cost.du_weight
