@@ -1,0 +1,84 @@
+"""Collect data on a simulated robot and train a model on it, cached: the glue that examples,
+tests and the pretrained-model scripts share (it joins ``sim`` and ``learned_models``)."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import torch
+
+from learned_models.base import SequenceModel
+from learned_models.data import load_episodes, make_windows, split_episodes
+from learned_models.evaluate import KStepResult, k_step_rmse
+from learned_models.registry import ModelSizes, build_model
+from learned_models.train import TrainConfig, TrainResult, train_model
+from sim import collect_episodes
+
+
+@dataclass(frozen=True)
+class RobotModelSpec:
+    """What to collect and train.
+
+    Attributes:
+        robot: ``sim`` robot name.
+        model: ``learned_models.registry`` model name.
+        episodes, steps: data set size (episodes x control steps).
+        data_seed: seed of the collection; model_seed: seed of the initialisation.
+        window, stride: training windows (steps).
+        sizes, train: model sizes and training settings.
+        ks: k-step horizons scored on the test split.
+    """
+
+    robot: str = "hydraulic"
+    model: str = "acrkn_inverse"
+    episodes: int = 60
+    steps: int = 200
+    data_seed: int = 0
+    model_seed: int = 0
+    window: int = 50
+    stride: int = 25
+    sizes: ModelSizes = ModelSizes(lod=16, num_basis=8, encoder_hidden=(64,), decoder_hidden=(64,), control_hidden=(64,))
+    train: TrainConfig = field(default_factory=lambda: TrainConfig(epochs=30, batch_size=32, lr=3e-3, imputation=0.5))
+    ks: tuple[int, ...] = (1, 10, 20)
+
+
+@dataclass
+class TrainedModel:
+    model: SequenceModel
+    checkpoint: Path
+    data: Path
+    train: TrainResult | None
+    test: KStepResult | None
+
+
+def collect_and_train(spec: RobotModelSpec, out_dir: str | Path, progress: bool = True) -> TrainedModel:
+    """Collect ``spec.episodes`` on the robot and train ``spec.model``; files in ``out_dir``.
+
+    An existing data file or checkpoint with the same name is reused (delete it to redo).
+    The checkpoint's metadata carries the robot's (``dt``, action limits, names), so
+    ``acrkn_mpc.MPC(model)`` needs nothing else.
+    """
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    data = out / f"{spec.robot}_seed{spec.data_seed}_{spec.episodes}x{spec.steps}.npz"
+    if not data.is_file():
+        collect_episodes(spec.robot, spec.episodes, spec.steps, spec.data_seed, data, progress=progress)
+    ckpt = out / f"{spec.robot}_{spec.model}_seed{spec.model_seed}.pt"
+    episodes = load_episodes(data)
+    split = split_episodes(episodes, seed=0)
+    windows = [make_windows(p, spec.window, spec.stride) for p in (split.train, split.val, split.test)]
+    if ckpt.is_file():
+        return TrainedModel(SequenceModel.load(ckpt), ckpt, data, None, None)
+    torch.manual_seed(spec.model_seed)
+    model = build_model(spec.model, episodes.obs_dim, episodes.act_dim, spec.sizes)
+    cfg = TrainConfig(**{**asdict(spec.train), "seed": spec.model_seed, "progress": progress})
+    result = train_model(model, windows[0], windows[1], cfg)
+    score = k_step_rmse(model, *windows[2], ks=spec.ks)
+    meta = {k: episodes.metadata[k] for k in ("robot", "dt", "action_low", "action_high", "obs_names", "action_names")
+            if k in episodes.metadata}
+    model.save(ckpt, **meta, data=str(data.name), model_name=spec.model, seed=spec.model_seed,
+               test_rmse={str(k): v for k, v in score.rmse.items()},
+               train={"best_val": result.best_val, "best_epoch": result.best_epoch, "epochs_run": result.epochs_run})
+    model.metadata.update(SequenceModel.load(ckpt).metadata)
+    return TrainedModel(model, ckpt, data, result, score)

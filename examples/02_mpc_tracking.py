@@ -1,0 +1,53 @@
+"""Example 2: MPC on a learned ac-RKN tracking a Ruckig reference, against PD and computed torque.
+
+    python examples/02_mpc_tracking.py --robot panda --model runs/example01/panda/panda_acrkn_inverse_seed0.pt
+    python examples/02_mpc_tracking.py --smoke
+Without --model it trains a small model first (example 1's pipeline).
+"""
+
+import argparse
+from dataclasses import replace
+from pathlib import Path
+
+import torch
+
+from acrkn_mpc import MPC, PD, ComputedTorque, make_reference, make_robot, run_closed_loop
+from acrkn_mpc.pipeline import RobotModelSpec, collect_and_train
+from learned_models import ModelSizes, load_model
+
+p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+p.add_argument("--robot", default="panda", choices=("panda", "pam", "hydraulic"))
+p.add_argument("--model", type=Path, default=None, help="a trained ac-RKN checkpoint for this robot")
+p.add_argument("--solver", default="ilqr", choices=("ilqr", "qp"))
+p.add_argument("--horizon", type=int, default=20)
+p.add_argument("--seed", type=int, default=1, help="reference seed")
+p.add_argument("--out", type=Path, default=Path("runs/example02"))
+p.add_argument("--smoke", action="store_true")
+args = p.parse_args()
+torch.set_num_threads(1)
+
+if args.model:
+    model = load_model(args.model)
+else:
+    spec = RobotModelSpec(robot=args.robot)
+    if args.smoke:
+        spec = replace(spec, episodes=6, steps=120, window=40, stride=40, ks=(1,),
+                       sizes=ModelSizes(lod=4, num_basis=2, encoder_hidden=(8,), decoder_hidden=(8,), control_hidden=(8,)),
+                       train=replace(spec.train, epochs=1))
+    model = collect_and_train(spec, args.out / ("smoke" if args.smoke else args.robot)).model
+robot = make_robot(args.robot)
+ref = make_reference(robot, n_waypoints=2 if args.smoke else 4, seed=args.seed)
+n_steps = 60 if args.smoke else None
+horizon = 5 if args.smoke else args.horizon
+controllers = {
+    "PD": PD.for_robot(robot),
+    "PD + rigid-body feed-forward": ComputedTorque.for_robot(robot),
+    f"ac-RKN MPC ({args.solver}, H={horizon})": MPC(model, horizon=horizon, solver=args.solver),
+}
+print(f"{'controller':34s} {'RMSE rad':>9s} {'max rad':>8s} {'p50 ms':>7s} {'p99 ms':>7s}")
+for name, controller in controllers.items():
+    r = run_closed_loop(robot, controller, ref, n_steps=n_steps)
+    m = r.metrics
+    print(f"{name:34s} {m['rmse']:9.4f} {m['max_error']:8.4f} {m['solve_ms_p50']:7.2f} {m['solve_ms_p99']:7.2f}")
+args.out.mkdir(parents=True, exist_ok=True)
+print(f"wrote {r.plot(args.out / f'{args.robot}_mpc.png')}")
