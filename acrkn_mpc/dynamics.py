@@ -23,6 +23,7 @@ import numpy as np
 import torch
 
 from acrkn_mpc.acrkn_jacobians import dense_basis, step_jacobians
+from acrkn_mpc.acrkn_numpy import NumpyACRKNStep
 from controllers import LinearizedDynamics, TorchDynamics
 from learned_models.acrkn import ACRKN, Belief
 
@@ -64,6 +65,15 @@ class ACRKNDynamics(TorchDynamics):
         C = np.zeros((len(self.output_index), self.state_dim))
         C[np.arange(len(self.output_index)), n_z + np.asarray(self.output_index, dtype=int)] = 1.0
         self._C = C
+        self._numpy_step = NumpyACRKNStep(self.model)
+
+    def step_numpy(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """:meth:`step` on numpy ``x (B, nx)``, ``u (B, nu)`` (the solvers' rollouts use it)."""
+        return self._numpy_step(np.asarray(x, dtype=np.float64), np.asarray(u, dtype=np.float64))
+
+    def output_numpy(self, x: np.ndarray) -> np.ndarray:
+        """:meth:`output` on numpy ``x (B, nx)`` -> ``(B, ny)``."""
+        return x @ self._C.T
 
     def linearize(self, xs: np.ndarray, us: np.ndarray) -> LinearizedDynamics:
         """Analytic Jacobians along ``xs (T+1, nx)``, ``us (T, nu)`` in one batched pass

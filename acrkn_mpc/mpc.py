@@ -39,9 +39,12 @@ class MPCConfig:
         position_weight, velocity_weight: output weights (1/rad^2, 1/(rad/s)^2).
         terminal_factor: terminal output weight = factor x stage weight.
         effort_weight, rate_weight: on normalised ``u - u_ref`` and ``u_k - u_{k-1}``.
-        max_iterations: iLQR iterations per step (the QP does ``sqp_iterations``).
+        max_iterations: iLQR iterations per step. 1 (the default) is the real-time-iteration
+            scheme: one Gauss-Newton step per control step, warm-started from the shifted plan;
+            measured on the hydraulic arm it tracks as well as 10 iterations.
         sqp_iterations: QP solves per step (1 = RTI).
-        time_budget_s: per-step solve budget (s); None = the model's control period.
+        time_budget_s: per-step solve budget (s), None = none (missed control periods are
+            reported by the runner); an anytime solve stops with its best plan so far.
         jump_threshold: a reference step larger than this (rad) counts as a jump.
     """
 
@@ -53,7 +56,7 @@ class MPCConfig:
     terminal_factor: float = 5.0
     effort_weight: float = 1e-2
     rate_weight: float = 1e-1
-    max_iterations: int = 3
+    max_iterations: int = 1
     sqp_iterations: int = 1
     time_budget_s: float | None = None
     jump_threshold: float = 0.2
@@ -122,7 +125,7 @@ class MPC:
 
     def _make_solver(self):
         c = self.config
-        budget = c.time_budget_s if c.time_budget_s is not None else self.dt
+        budget = c.time_budget_s
         if c.solver == "ilqr":
             return ILQR(self.dynamics, c.horizon, self.bounds, ILQRConfig(max_iterations=c.max_iterations, time_budget_s=budget))
         return OSQPMPC(self.dynamics, c.horizon, self.bounds, QPConfig(sqp_iterations=c.sqp_iterations, time_budget_s=budget))

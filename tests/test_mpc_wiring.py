@@ -114,3 +114,16 @@ def test_inverse_feedforward_adds_the_inverse_heads_action_to_pd():
     a_ff = m.action(b, desired, torch.zeros(1, N_J, dtype=torch.float64))[0].numpy()
     np.testing.assert_allclose(a, np.clip(a_ff + 0.1, -5, 5), rtol=1e-10)
     assert np.isfinite(ff.act(np.full(2 * N_J, np.nan), ref, valid=False)).all()
+
+
+@pytest.mark.parametrize("name", ["acrkn", "acrkn_linear", "acrkn_locally_linear", "acrkn_inverse_no_feedback"])
+def test_numpy_rollout_step_equals_the_torch_step(name):
+    dyn = ACRKNDynamics(_model(name), output_index=[1, 2])
+    g = np.random.default_rng(2)
+    x = g.normal(size=(5, dyn.state_dim))
+    u = g.uniform(-1, 1, size=(5, dyn.action_dim))
+    with torch.no_grad():
+        ref = dyn.step(torch.from_numpy(x), torch.from_numpy(u)).numpy()
+        y_ref = dyn.output(torch.from_numpy(x)).numpy()
+    np.testing.assert_allclose(dyn.step_numpy(x, u), ref, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(dyn.output_numpy(x), y_ref, rtol=0, atol=0)
