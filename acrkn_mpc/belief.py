@@ -50,6 +50,10 @@ class BeliefTracker:
         self._started = True
         return self.belief
 
+    def state(self) -> np.ndarray:
+        """The planning state ``[z ; mem]`` ``(2m + d_o,)`` of the current belief."""
+        return torch.cat([self.belief.latent.mean[0], self.belief.mem[0]]).numpy()
+
     def applied(self, action: np.ndarray) -> None:
         """Record the action actually sent (it drives the next predict step)."""
         self.last_action = np.asarray(action, dtype=np.float64).copy()
@@ -86,3 +90,41 @@ def reference_obs(q: np.ndarray, qd: np.ndarray, obs_dim: int) -> np.ndarray:
     if obs_dim == n:
         return np.asarray(q)
     raise ValueError(f"a model with {obs_dim} observations does not match a {n}-joint reference")
+
+
+class ObservationTracker:
+    """The state estimate of a Markov model (FFNN): the last observation, or the model's own
+    prediction from the previous state and action when the observation is missing.
+
+    Args:
+        dynamics: the model as a ``Dynamics`` whose state is the observation (``FFNNDynamics``).
+        initial_action: ``(d_a,)`` the action assumed before the first step.
+    """
+
+    def __init__(self, dynamics, initial_action: Sequence[float]) -> None:
+        self.dynamics = dynamics
+        self.initial_action = np.asarray(initial_action, dtype=np.float64)
+        self.reset()
+
+    def reset(self) -> None:
+        self.x: np.ndarray | None = None
+        self.last_action = self.initial_action.copy()
+        self.missing_count = 0
+
+    def update(self, obs: np.ndarray, valid: bool = True) -> np.ndarray:
+        obs = np.asarray(obs, dtype=np.float64)
+        usable = bool(valid) and bool(np.isfinite(obs).all())
+        self.missing_count += not usable
+        if usable:
+            self.x = obs.copy()
+        elif self.x is not None:
+            self.x = self.dynamics.step_numpy(self.x[None], self.last_action[None])[0]
+        else:
+            self.x = np.zeros(self.dynamics.state_dim)
+        return self.x
+
+    def state(self) -> np.ndarray:
+        return self.x
+
+    def applied(self, action: np.ndarray) -> None:
+        self.last_action = np.asarray(action, dtype=np.float64).copy()

@@ -100,3 +100,34 @@ class ACRKNDynamics(TorchDynamics):
         from acrkn_mpc.casadi_export import acrkn_step_function
 
         return acrkn_step_function(self.model)
+
+
+class FFNNDynamics(TorchDynamics):
+    """A trained :class:`~learned_models.baselines.FFNN` as planning dynamics (the "MPC on
+    another learned model" baseline): the state is the observation, ``x' = x + denorm(net(x, u))``,
+    Jacobians by ``torch.func`` over the horizon."""
+
+    def __init__(self, model, output_index: Sequence[int] | None = None) -> None:
+        from learned_models.baselines import FFNN
+
+        if not isinstance(model, FFNN):
+            raise TypeError(f"FFNNDynamics needs an FFNN model, got {type(model).__name__}")
+        self.model = copy.deepcopy(model).double().eval()
+        for p in self.model.parameters():
+            p.requires_grad_(False)
+        self.obs_dim = self.model.obs_dim
+        self.output_index = list(range(self.obs_dim)) if output_index is None else list(output_index)
+        index = torch.tensor(self.output_index)
+        model_ = self.model
+
+        def step_fn(x: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+            return x + model_.normalizer.denorm("obs_diff", model_.step_diff(x, u))
+
+        def output_fn(x: torch.Tensor) -> torch.Tensor:
+            return x.index_select(-1, index)
+
+        super().__init__(step_fn, output_fn, self.obs_dim, self.model.act_dim, len(self.output_index))
+
+    def step_numpy(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        with torch.no_grad():
+            return self.step(torch.from_numpy(np.asarray(x, dtype=np.float64)), torch.from_numpy(np.asarray(u, dtype=np.float64))).numpy()

@@ -18,10 +18,11 @@ from typing import Any
 
 import numpy as np
 
-from acrkn_mpc.belief import BeliefTracker, reference_obs
-from acrkn_mpc.dynamics import ACRKNDynamics
+from acrkn_mpc.belief import BeliefTracker, ObservationTracker, reference_obs
+from acrkn_mpc.dynamics import ACRKNDynamics, FFNNDynamics
 from controllers import ILQR, OSQPMPC, Bounds, ILQRConfig, MPCSolution, QPConfig, RecedingHorizon, TrackingCost
 from learned_models.acrkn import ACRKN
+from learned_models.baselines import FFNN
 
 WARM_STARTS = ("inverse", "shift", "none")
 
@@ -86,8 +87,9 @@ class MPC:
     """MPC on a trained ac-RKN (``from acrkn_mpc import MPC``).
 
     Args:
-        model: a trained :class:`~learned_models.acrkn.ACRKN`; its metadata supplies the action
-            limits and control period unless given here.
+        model: a trained :class:`~learned_models.acrkn.ACRKN` (or, as the "MPC on another
+            learned model" baseline, a :class:`~learned_models.baselines.FFNN`); its metadata
+            supplies the action limits and control period unless given here.
         horizon, solver, warm_start: shortcuts for the :class:`MPCConfig` fields.
         config: full settings (``horizon``/``solver``/``warm_start`` override it when given).
         action_low, action_high: ``(d_a,)`` actuator limits (default: ``model.metadata``).
@@ -96,7 +98,7 @@ class MPC:
 
     def __init__(
         self,
-        model: ACRKN,
+        model: ACRKN | FFNN,
         horizon: int | None = None,
         solver: str | None = None,
         warm_start: str | None = None,
@@ -108,12 +110,18 @@ class MPC:
         base = config or MPCConfig()
         overrides = {k: v for k, v in (("horizon", horizon), ("solver", solver), ("warm_start", warm_start)) if v}
         self.config = MPCConfig(**{**base.__dict__, **overrides})
-        if self.config.warm_start == "inverse" and not model.config.inverse:
+        if self.config.warm_start == "inverse" and not getattr(model.config, "inverse", False):
             raise ValueError("warm_start='inverse' needs a model with an inverse head (config.inverse=True)")
         self.low, self.high = _limits(model, action_low, action_high)
         self.dt = float(model.metadata.get("dt", 0.0)) or None
-        self.dynamics = ACRKNDynamics(model)
-        self.tracker = BeliefTracker(model, (self.low + self.high) / 2)
+        if isinstance(model, FFNN):
+            self.dynamics = FFNNDynamics(model)
+            self.tracker = ObservationTracker(self.dynamics, (self.low + self.high) / 2)
+        elif isinstance(model, ACRKN):
+            self.dynamics = ACRKNDynamics(model)
+            self.tracker = BeliefTracker(model, (self.low + self.high) / 2)
+        else:
+            raise TypeError(f"MPC plans on an ACRKN or FFNN model, got {type(model).__name__}")
         self.fallback = fallback
         self.lookahead = self.config.horizon
         self.bounds = Bounds(self.low, self.high)
@@ -165,8 +173,8 @@ class MPC:
         ``q, qd`` of shape ``(horizon + 1, n_joints)``."""
         t0 = time.perf_counter()
         self._obs, self._ref, self._valid = obs, reference, valid
-        belief = self.tracker.update(obs, valid)
-        x0 = self.dynamics.state(belief)
+        self.tracker.update(obs, valid)
+        x0 = self.tracker.state()
         H = self.config.horizon
         ref_obs = reference_obs(np.asarray(reference.q), np.asarray(reference.qd), self.dynamics.obs_dim)
         ref_obs = np.concatenate([ref_obs, np.repeat(ref_obs[-1:], max(0, H + 1 - len(ref_obs)), 0)])[1 : H + 1]

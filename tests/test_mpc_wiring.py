@@ -127,3 +127,18 @@ def test_numpy_rollout_step_equals_the_torch_step(name):
         y_ref = dyn.output(torch.from_numpy(x)).numpy()
     np.testing.assert_allclose(dyn.step_numpy(x, u), ref, rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(dyn.output_numpy(x), y_ref, rtol=0, atol=0)
+
+
+def test_mpc_plans_on_an_ffnn_model_too():
+    torch.manual_seed(0)
+    model = build_model("ffnn", 2 * N_J, N_J, SIZES)
+    g = np.random.default_rng(0)
+    model.normalizer.fit(g.normal(size=(8, 10, 2 * N_J)).astype(np.float32), g.uniform(-1, 1, (8, 10, N_J)).astype(np.float32))
+    model.metadata.update(dt=0.01, action_low=[-1.0] * N_J, action_high=[1.0] * N_J)
+    mpc = MPC(model, horizon=6, warm_start="shift")
+    for k in range(3):
+        a = mpc.act(np.zeros(2 * N_J) if k != 1 else np.full(2 * N_J, np.nan), _reference(6, 0.5))
+        assert np.isfinite(a).all() and np.all(np.abs(a) <= 1.0)
+    assert mpc.diagnostics["missing_observations"] == 1
+    with pytest.raises(ValueError, match="inverse head"):
+        MPC(model, horizon=6)  # the default warm start needs an inverse head
