@@ -1,0 +1,457 @@
+"""Benchmark (not a test): MPC step time on a panda-sized ac-RKN, against mpc.pytorch and IPOPT.
+
+One MPC step = one ``solver.solve`` of the receding-horizon problem: the linearisation(s) along
+the horizon, the solver's own work (backward pass / condensing + OSQP) and its rollouts,
+warm-started from the previous plan shifted by one step. The problem: an untrained ac-RKN with
+a fitted normaliser (obs 14 = [q, qd] of 7 joints, 7 torques in [-87, 87] x 4 / [-12, 12] x 3
+Nm, lod 30, K 15), the cost of ``acrkn_mpc.MPC`` (:func:`acrkn_mpc.oracle.tracking_cost`
+with the default ``MPCConfig``), a reference that the model reaches only with torques 1.2x
+beyond the bounds (so the bounds are active), run in closed loop on the model itself.
+
+At a few sampled steps of the iLQR run the same problem (x0, cost, bounds, horizon, initial
+guess) is also solved by the SQP/RTI solver, by locuslab's mpc.pytorch (if ``import mpc``
+works; ``pip install --no-deps mpc``) and by IPOPT on the CasADi export of the model; every
+returned plan is scored by one shared cost evaluation (``controllers.evaluate_cost`` on the
+nonlinear rollout).
+
+    OPENBLAS_NUM_THREADS=1 python scripts/bench_mpc.py            # writes docs/results/mpc_timing.{json,md}
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import platform  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import casadi as ca  # noqa: E402
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+
+from acrkn_mpc.casadi_export import acrkn_step_function  # noqa: E402
+from acrkn_mpc.dynamics import ACRKNDynamics  # noqa: E402
+from acrkn_mpc.mpc import MPCConfig  # noqa: E402
+from acrkn_mpc.oracle import tracking_cost  # noqa: E402
+from controllers import (  # noqa: E402
+    ILQR,
+    OSQPMPC,
+    Bounds,
+    ILQRConfig,
+    QPConfig,
+    QuadraticCost,
+    evaluate_cost,
+    project_actions,
+    rollout,
+)
+from learned_models.registry import ModelSizes, build_model  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+HIGH = np.array([87.0] * 4 + [12.0] * 3)  # Nm, panda-like torque limits
+SIZES = ModelSizes(lod=30, encoder_hidden=(120,), decoder_hidden=(240,), control_hidden=(30, 30, 30))
+
+
+def make_model(seed: int):
+    """The panda-sized ac-RKN, untrained, normaliser fitted on synthetic panda-like windows."""
+    torch.manual_seed(seed)
+    model = build_model("acrkn", 14, 7, SIZES)
+    g = np.random.default_rng(seed)
+    obs = np.cumsum(g.normal(size=(16, 100, 14)) * 0.01, 1).astype(np.float32)
+    act = (g.uniform(-0.5, 0.5, size=(16, 100, 7)) * HIGH).astype(np.float32)
+    model.normalizer.fit(obs, act)
+    return model.eval()
+
+
+def make_reference(dyn: ACRKNDynamics, length: int) -> np.ndarray:
+    """Outputs ``(length, 14)`` of the model under sinusoidal torques 1.2x beyond the bounds."""
+    t = np.arange(length) * 0.01
+    us = 1.2 * HIGH * np.sin(2 * np.pi * np.outer(t, 0.3 + 0.1 * np.arange(7)) + np.arange(7))
+    _, ys = rollout(dyn, np.zeros(dyn.state_dim), us[None])
+    return ys[0]
+
+
+def shared_cost(dyn, x0: np.ndarray, cost: QuadraticCost, bounds: Bounds, us: np.ndarray) -> float:
+    """The one cost evaluation of every solver's plan (projected into the bounds first)."""
+    us = project_actions(bounds, np.asarray(us, dtype=np.float64), cost.u_prev)
+    _, ys = rollout(dyn, x0, us[None])
+    return float(evaluate_cost(cost, bounds, ys, us[None])[0])
+
+
+class IpoptMX:
+    """IPOPT on the benchmark problem: the formulation of ``controllers.CasadiNLP`` (multiple
+    shooting, exact Hessian, ``bound_relax_factor 0``; actuator bounds only, as here), built on
+    MX so that CasADi differentiates one step and maps it over the horizon. ``CasadiNLP``
+    expands the horizon into SX, which for this model takes 36-60 s to build at T = 10 and
+    ~130 s at T = 20 (measured), so it is not used here."""
+
+    def __init__(self, model, horizon: int, bounds: Bounds, tol: float, max_iter: int) -> None:
+        f = acrkn_step_function(model)
+        self.f, self.T, self.bounds = f, horizon, bounds
+        nx, nu, T = f.size1_in(0), f.size1_in(1), horizon
+        self.nx, self.nu, n_z = nx, nu, 2 * model.config.lod
+        U, X = ca.MX.sym("U", nu, T), ca.MX.sym("X", nx, T)
+        x0, uprev = ca.MX.sym("x0", nx), ca.MX.sym("uprev", nu)
+        yref, yw, uref = ca.MX.sym("yref", nx - n_z, T), ca.MX.sym("yw", nx - n_z, T), ca.MX.sym("uref", nu, T)
+        uw, duw = ca.MX.sym("uw", nu), ca.MX.sym("duw", nu)
+        defects = X - f.map(T)(ca.horzcat(x0, X[:, : T - 1]), U)
+        ey, eu = X[n_z:, :] - yref, U - uref
+        dU = U - ca.horzcat(uprev, U[:, : T - 1])
+        J = ca.sum1(ca.sum2(yw * ey**2)) + ca.sum1(ca.sum2(ca.repmat(uw, 1, T) * eu**2))
+        J += ca.sum1(ca.sum2(ca.repmat(duw, 1, T) * dU**2))
+        nlp = {
+            "x": ca.vertcat(ca.vec(U), ca.vec(X)),
+            "f": J,
+            "g": ca.vec(defects),
+            "p": ca.vertcat(x0, uprev, ca.vec(yref), ca.vec(yw), ca.vec(uref), uw, duw),
+        }
+        opts = {
+            "ipopt.tol": tol,
+            "ipopt.max_iter": max_iter,
+            "ipopt.print_level": 0,
+            "ipopt.bound_relax_factor": 0.0,
+            "ipopt.sb": "yes",
+            "print_time": False,
+        }
+        self.solver = ca.nlpsol("bench_nlp", "ipopt", nlp, opts)
+
+    def solve(self, x0: np.ndarray, cost: QuadraticCost, guess: np.ndarray) -> tuple[np.ndarray, dict]:
+        T, nu, nx = self.T, self.nu, self.nx
+        xs = [x0]
+        for u in guess:
+            xs.append(np.array(self.f(xs[-1], u)).ravel())
+        w0 = np.concatenate([guess.ravel(), np.stack(xs[1:]).ravel()])
+        p = np.concatenate(
+            [x0, cost.u_prev]
+            + [a.ravel() for a in (cost.y_ref, cost.y_weight, cost.u_ref)]
+            + [cost.u_weight, cost.du_weight]
+        )
+        lbx = np.concatenate([np.tile(self.bounds.action_low, T), np.full(T * nx, -np.inf)])
+        ubx = np.concatenate([np.tile(self.bounds.action_high, T), np.full(T * nx, np.inf)])
+        res = self.solver(x0=w0, p=p, lbx=lbx, ubx=ubx, lbg=0.0, ubg=0.0)
+        stats = self.solver.stats()
+        us = np.array(res["x"]).ravel()[: T * nu].reshape(T, nu)
+        return us, {
+            "status": stats["return_status"],
+            "iterations": int(stats["iter_count"]),
+            "objective": float(res["f"]),
+        }
+
+
+def mpc_pytorch_solver(dyn: ACRKNDynamics, horizon: int, bounds: Bounds, iterations: int):
+    """locuslab's mpc.pytorch on the same problem, or None when ``import mpc`` fails.
+
+    Its cost is on ``tau_t = [x_t ; u_t]`` for t = 0 .. T-1 with ``x_0`` fixed, ours on
+    ``y_{k+1}``, ``u_k`` and ``u_k - u_{k-1}`` (``u_{-1} = u_prev``); so it runs T + 1 stages
+    on the augmented state ``[x_t ; u_{t-1}]`` (the rate term becomes a cross term of tau_t),
+    stage t >= 1 carries the output cost of ``y_t``, and the extra action ``u_T`` (which moves
+    nothing that is costed) only gets the effort weight. Exact, not an approximation.
+    """
+    try:
+        from mpc import mpc as mpc_mod  # noqa: PLC0415
+    except ImportError as err:
+        print(f"mpc.pytorch skipped: `import mpc` failed ({err}); pip install --no-deps mpc", file=sys.stderr)
+        return None
+    nx, nu, T = dyn.state_dim, dyn.action_dim, horizon
+    n_aug = nx + nu
+    n_tau = n_aug + nu
+    Cy = dyn._C  # (ny, nx) the output selection of the adapter
+
+    class Dyn(torch.nn.Module):
+        def forward(self, xa, u):
+            return torch.cat([dyn.step(xa[:, :nx], u), u], dim=-1)
+
+    module = Dyn()
+    lo = torch.from_numpy(np.tile(bounds.action_low, (T + 1, 1, 1)))
+    hi = torch.from_numpy(np.tile(bounds.action_high, (T + 1, 1, 1)))
+
+    def solve(x0: np.ndarray, cost: QuadraticCost, guess: np.ndarray) -> np.ndarray:
+        C = np.zeros((T + 1, n_tau, n_tau))
+        c = np.zeros((T + 1, n_tau))
+        ix, ip, iu = slice(0, nx), slice(nx, n_aug), slice(n_aug, n_tau)
+        for t in range(T + 1):
+            if t >= 1:
+                W = cost.y_weight[t - 1]
+                C[t, ix, ix] += 2 * Cy.T @ (W[:, None] * Cy)
+                c[t, ix] += -2 * Cy.T @ (W * cost.y_ref[t - 1])
+            C[t, iu, iu] += 2 * np.diag(cost.u_weight)
+            if t < T:
+                c[t, iu] += -2 * cost.u_weight * cost.u_ref[t]
+                Wd = 2 * np.diag(cost.du_weight)
+                C[t, iu, iu] += Wd
+                C[t, ip, ip] += Wd
+                C[t, iu, ip] -= Wd
+                C[t, ip, iu] -= Wd
+        quad = mpc_mod.QuadCost(torch.from_numpy(C[:, None]), torch.from_numpy(c[:, None]))
+        x_init = torch.from_numpy(np.concatenate([x0, cost.u_prev])[None])
+        u_init = torch.from_numpy(np.concatenate([guess, guess[-1:]])[:, None])
+        ctrl = mpc_mod.MPC(
+            n_aug,
+            nu,
+            T + 1,
+            u_lower=lo,
+            u_upper=hi,
+            u_init=u_init,
+            lqr_iter=iterations,
+            grad_method=mpc_mod.GradMethods.AUTO_DIFF,
+            exit_unconverged=False,
+            verbose=-1,
+            backprop=False,
+            n_batch=1,
+        )
+        _, u_lqr, _ = ctrl(x_init, quad, module)
+        return u_lqr[:T, 0].detach().numpy()
+
+    return solve
+
+
+def percentiles(times_s: list[float]) -> tuple[float, float]:
+    a = 1e3 * np.asarray(times_s)
+    return float(np.percentile(a, 50)), float(np.percentile(a, 99))
+
+
+def bench_horizon(model, dyn, H: int, args, rows: list, details: list) -> None:
+    low, high = -HIGH, HIGH
+    bounds = Bounds(low, high)
+    base = MPCConfig()
+    weights = tracking_cost(base, dyn.output_dim, low, high)
+    n_total = args.warmup + args.steps
+    ref = make_reference(dyn, n_total + H + 1)
+    sample_steps = set(np.linspace(args.warmup, n_total - 1, args.samples).astype(int).tolist())
+    samples = []
+    timing = {}
+    for name in ("ilqr", "qp"):
+        if name == "ilqr":
+            solver = ILQR(dyn, H, bounds, ILQRConfig(max_iterations=args.ilqr_iterations))
+        else:
+            solver = OSQPMPC(dyn, H, bounds, QPConfig(sqp_iterations=args.sqp_iterations))
+        x, u_prev, plan, times = np.zeros(dyn.state_dim), np.zeros(dyn.action_dim), None, []
+        for k in range(n_total):
+            cost = weights.build(ref[k : k + H], u_prev=u_prev)
+            guess = np.zeros((H, dyn.action_dim)) if plan is None else np.concatenate([plan[1:], plan[-1:]])
+            t0 = time.perf_counter()
+            sol = solver.solve(x, cost, warm_start=guess)
+            dt = time.perf_counter() - t0
+            if k >= args.warmup:
+                times.append(dt)
+            if name == "ilqr" and k in sample_steps:
+                samples.append((x.copy(), cost, guess.copy(), sol.actions.copy(), dt))
+            plan, u_prev = sol.actions, sol.first_action
+            x = dyn.step_numpy(x[None], u_prev[None])[0]
+        timing[name] = times
+    # the sampled problems: every solver from the same x0, cost, bounds and initial guess
+    costs: dict[str, list[float]] = {"ilqr": [], "qp": [], "mpc_pytorch": [], "ipopt": []}
+    ext_times: dict[str, list[float]] = {"mpc_pytorch": [], "ipopt": [], "ilqr_same": []}
+    qp = OSQPMPC(dyn, H, bounds, QPConfig(sqp_iterations=args.sqp_iterations))
+    pt = mpc_pytorch_solver(dyn, H, bounds, args.ilqr_iterations) if not args.no_mpc_pytorch else None
+    t_build = time.perf_counter()
+    use_ipopt = not args.no_ipopt and H in args.ipopt_horizons
+    ipopt = IpoptMX(model, H, bounds, args.ipopt_tol, args.ipopt_max_iter) if use_ipopt else None
+    t_build = time.perf_counter() - t_build
+    for i, (x0, cost, guess, us_ilqr, dt_ilqr) in enumerate(samples):
+        costs["ilqr"].append(shared_cost(dyn, x0, cost, bounds, us_ilqr))
+        ext_times["ilqr_same"].append(dt_ilqr)
+        qp.reset()
+        costs["qp"].append(shared_cost(dyn, x0, cost, bounds, qp.solve(x0, cost, warm_start=guess).actions))
+        entry = {"horizon": H, "sample": i, "ilqr": costs["ilqr"][-1], "qp": costs["qp"][-1]}
+        if pt is not None:
+            t0 = time.perf_counter()
+            us = pt(x0, cost, guess)
+            ext_times["mpc_pytorch"].append(time.perf_counter() - t0)
+            costs["mpc_pytorch"].append(shared_cost(dyn, x0, cost, bounds, us))
+            entry["mpc_pytorch"] = costs["mpc_pytorch"][-1]
+        if ipopt is not None and i < args.ipopt_samples:
+            t0 = time.perf_counter()
+            us, info = ipopt.solve(x0, cost, guess)
+            ext_times["ipopt"].append(time.perf_counter() - t0)
+            costs["ipopt"].append(shared_cost(dyn, x0, cost, bounds, us))
+            entry.update(ipopt=costs["ipopt"][-1], ipopt_info=info, ipopt_build_s=t_build)
+        details.append(entry)
+        print(
+            f"  H={H} sample {i}: " + ", ".join(f"{k}={v:.6g}" for k, v in entry.items() if isinstance(v, float)),
+            entry.get("ipopt_info", ""),
+            flush=True,
+        )
+    for name in ("ilqr", "qp"):
+        p50, p99 = percentiles(timing[name])
+        rows.append(
+            dict(
+                robot="panda",
+                horizon=H,
+                lod=SIZES.lod,
+                solver=name,
+                p50_ms=p50,
+                p99_ms=p99,
+                cost=float(np.median(costs[name])),
+            )
+        )
+    for name in ("mpc_pytorch", "ipopt"):
+        if ext_times[name]:
+            p50, p99 = percentiles(ext_times[name])
+            rows.append(
+                dict(
+                    robot="panda",
+                    horizon=H,
+                    lod=SIZES.lod,
+                    solver=name,
+                    p50_ms=p50,
+                    p99_ms=p99,
+                    cost=float(np.median(costs[name])),
+                )
+            )
+    print(
+        "  "
+        + "; ".join(
+            f"{r['solver']} p50 {r['p50_ms']:.2f} ms p99 {r['p99_ms']:.2f} ms cost {r['cost']:.6g}"
+            for r in rows
+            if r["horizon"] == H
+        )
+    )
+
+
+def ratios(rows: list, details: list) -> list[dict]:
+    out = []
+    for H in sorted({r["horizon"] for r in rows}):
+        by = {r["solver"]: r for r in rows if r["horizon"] == H}
+        d = [e for e in details if e["horizon"] == H]
+        item = {"horizon": H}
+        for name in ("ilqr", "qp"):
+            if "mpc_pytorch" in by:
+                item[f"mpc_pytorch_time_over_{name}"] = by["mpc_pytorch"]["p50_ms"] / by[name]["p50_ms"]
+            with_ipopt = [e for e in d if "ipopt" in e]
+            if with_ipopt:
+                item[f"{name}_cost_over_ipopt"] = float(np.median([e[name] / e["ipopt"] for e in with_ipopt]))
+        if "mpc_pytorch" in by:
+            with_ipopt = [e for e in d if "ipopt" in e and "mpc_pytorch" in e]
+            if with_ipopt:
+                item["mpc_pytorch_cost_over_ipopt"] = float(
+                    np.median([e["mpc_pytorch"] / e["ipopt"] for e in with_ipopt])
+                )
+            item["mpc_pytorch_cost_over_ilqr"] = float(np.median([e["mpc_pytorch"] / e["ilqr"] for e in d]))
+        if "ipopt" in by:
+            item["ipopt_time_over_ilqr"] = by["ipopt"]["p50_ms"] / by["ilqr"]["p50_ms"]
+        out.append(item)
+    return out
+
+
+def machine() -> str:
+    try:
+        load = os.getloadavg()[0]
+    except OSError:
+        load = float("nan")
+    return (
+        f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPU cores (shared), load avg {load:.1f}, "
+        f"{platform.system()} {platform.release()}, Python {platform.python_version()}"
+    )
+
+
+def versions() -> str:
+    import osqp
+
+    try:
+        import mpc  # noqa: F401
+
+        pt = "mpc.pytorch 0.0.6 (pip --no-deps)"
+    except ImportError:
+        pt = "mpc.pytorch not installed"
+    return (
+        f"numpy {np.__version__}, torch {torch.__version__} (1 thread), casadi {ca.__version__} (IPOPT), "
+        f"osqp {osqp.__version__}, {pt}"
+    )
+
+
+def write_markdown(path: Path, rows, rat, details, args, machine_str, command) -> None:
+    lines = ["## MPC step time", ""]
+    lines += [
+        f"Panda-sized ac-RKN (obs 14, 7 torques, bounds +-87 Nm x 4 / +-12 Nm x 3, lod {SIZES.lod}, K 15, "
+        "control MLP 30-30-30, decoder 240; untrained, normaliser fitted), the cost of `acrkn_mpc.MPC` "
+        f"(default `MPCConfig` weights), a reference that needs torques 1.2x beyond the bounds. "
+        f"iLQR {args.ilqr_iterations} iteration(s) per step, QP {args.sqp_iterations} SQP iteration(s) (RTI), "
+        f"closed loop on the model itself, {args.steps} timed steps after {args.warmup} warm-up steps.",
+        "",
+        "One step = one `solver.solve` from the shifted previous plan: linearisation along the horizon "
+        "(analytic batched Jacobians), the solver (iLQR backward pass + batched line-search rollouts; "
+        "or condensing + OSQP + line-search rollouts), not the belief filter. mpc.pytorch and IPOPT "
+        f"are timed on {args.samples} (IPOPT: {args.ipopt_samples}, horizons {args.ipopt_horizons} only, "
+        f"tol {args.ipopt_tol:g}, at most {args.ipopt_max_iter} iterations) problems sampled from the iLQR run "
+        "(same x0, cost, bounds, horizon, initial guess); IPOPT's build time is excluded. "
+        "`cost` = median over those sampled problems of one shared evaluation "
+        "(`controllers.evaluate_cost` on the nonlinear rollout of each solver's plan).",
+        "",
+        "| horizon | solver | p50 (ms) | p99 (ms) | cost |",
+        "|---|---|---|---|---|",
+    ]
+    for r in rows:
+        lines.append(f"| {r['horizon']} | {r['solver']} | {r['p50_ms']:.2f} | {r['p99_ms']:.2f} | {r['cost']:.6g} |")
+    lines += ["", "Ratios (same run; time ratios of p50; cost ratios = median over the sampled problems):", ""]
+    for item in rat:
+        lines.append(
+            f"- horizon {item['horizon']}: " + ", ".join(f"{k} {v:.3g}" for k, v in item.items() if k != "horizon")
+        )
+    ip = [e for e in details if "ipopt_info" in e]
+    if ip:
+        lines += [
+            "",
+            "IPOPT runs: "
+            + "; ".join(
+                f"H={e['horizon']} {e['ipopt_info']['status']} in {e['ipopt_info']['iterations']} it. "
+                f"(build {e['ipopt_build_s']:.1f} s)"
+                for e in ip
+            ),
+        ]
+    lines += [
+        "",
+        f"Command: `{command}`",
+        "",
+        f"Machine: {machine_str}. Versions: {versions()}.",
+        "",
+        "Caveat: the machine is shared (2 cores, a training job and other engineers' tests ran at the same "
+        "time), so absolute times are inflated and noisy; compare solvers within this run as ratios.",
+        "",
+    ]
+    path.write_text("\n".join(lines))
+
+
+def main(argv=None) -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--horizons", type=int, nargs="+", default=[10, 20, 50])
+    p.add_argument("--steps", type=int, default=50, help="timed closed-loop steps per solver and horizon")
+    p.add_argument("--warmup", type=int, default=5)
+    p.add_argument("--samples", type=int, default=3, help="problems solved by the reference solvers")
+    p.add_argument("--ipopt-samples", type=int, default=1)
+    p.add_argument("--ipopt-horizons", type=int, nargs="+", default=[20], help="IPOPT is slow: only these")
+    p.add_argument("--ilqr-iterations", type=int, default=MPCConfig().max_iterations)
+    p.add_argument("--sqp-iterations", type=int, default=MPCConfig().sqp_iterations)
+    p.add_argument("--ipopt-tol", type=float, default=1e-8)
+    p.add_argument("--ipopt-max-iter", type=int, default=150)
+    p.add_argument("--no-mpc-pytorch", action="store_true")
+    p.add_argument("--no-ipopt", action="store_true")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", type=Path, default=ROOT / "docs" / "results" / "mpc_timing")
+    args = p.parse_args(argv)
+    torch.set_num_threads(1)
+    model = make_model(args.seed)
+    dyn = ACRKNDynamics(model)
+    rows, details = [], []
+    for H in args.horizons:
+        print(f"horizon {H}", flush=True)
+        bench_horizon(model, dyn, H, args, rows, details)
+    rat = ratios(rows, details)
+    machine_str = machine()
+    command = "OPENBLAS_NUM_THREADS=1 python scripts/bench_mpc.py " + " ".join(
+        argv if argv is not None else sys.argv[1:]
+    )
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.with_suffix(".json").write_text(json.dumps({"machine": machine_str, "rows": rows}, indent=2) + "\n")
+    write_markdown(args.out.with_suffix(".md"), rows, rat, details, args, machine_str, command.strip())
+    for item in rat:
+        print(item)
+
+
+if __name__ == "__main__":
+    main()
