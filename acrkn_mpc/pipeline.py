@@ -3,7 +3,7 @@ tests and the pretrained-model scripts share (it joins ``sim`` and ``learned_mod
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import torch
@@ -41,6 +41,14 @@ class RobotModelSpec:
     sizes: ModelSizes = ModelSizes(lod=16, num_basis=8, encoder_hidden=(64,), decoder_hidden=(64,), control_hidden=(64,))
     train: TrainConfig = field(default_factory=lambda: TrainConfig(epochs=30, batch_size=32, lr=3e-3, imputation=0.5))
     ks: tuple[int, ...] = (1, 10, 20)
+
+    def smoke(self) -> RobotModelSpec:
+        """A tiny variant (seconds to collect and train) that only checks a pipeline runs."""
+        return replace(self, episodes=6, steps=120, window=40, stride=40, ks=(1,), sizes=SMOKE_SIZES,
+                       train=replace(self.train, epochs=1))
+
+
+SMOKE_SIZES = ModelSizes(lod=4, num_basis=2, encoder_hidden=(8,), decoder_hidden=(8,), control_hidden=(8,))
 
 
 @dataclass
@@ -82,3 +90,12 @@ def collect_and_train(spec: RobotModelSpec, out_dir: str | Path, progress: bool 
                train={"best_val": result.best_val, "best_epoch": result.best_epoch, "epochs_run": result.epochs_run})
     model.metadata.update(SequenceModel.load(ckpt).metadata)
     return TrainedModel(model, ckpt, data, result, score)
+
+
+def model_for_example(robot: str, checkpoint: str | Path | None, out_dir: str | Path, smoke: bool) -> SequenceModel:
+    """The examples' model: ``checkpoint`` if given, else collect and train one (tiny if ``smoke``)."""
+    if checkpoint:
+        return SequenceModel.load(checkpoint)
+    spec = RobotModelSpec(robot=robot)
+    spec = spec.smoke() if smoke else spec
+    return collect_and_train(spec, Path(out_dir) / ("smoke" if smoke else robot)).model

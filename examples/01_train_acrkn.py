@@ -6,13 +6,12 @@ compare its k-step prediction error with copying the last observation.
 """
 
 import argparse
-from dataclasses import replace
 from pathlib import Path
 
 import torch
 
 from acrkn_mpc.pipeline import RobotModelSpec, collect_and_train
-from learned_models import ModelSizes, build_model
+from learned_models import build_model
 from learned_models.data import load_episodes, make_windows, split_episodes
 from learned_models.evaluate import k_step_rmse, plot_predictions
 
@@ -24,10 +23,7 @@ args = p.parse_args()
 torch.set_num_threads(1)
 
 spec = RobotModelSpec(robot=args.robot)
-if args.smoke:
-    spec = replace(spec, episodes=6, steps=120, window=40, stride=40, ks=(1, 5),
-                   sizes=ModelSizes(lod=4, num_basis=2, encoder_hidden=(8,), decoder_hidden=(8,), control_hidden=(8,)),
-                   train=replace(spec.train, epochs=1))
+spec = spec.smoke() if args.smoke else spec
 trained = collect_and_train(spec, args.out / ("smoke" if args.smoke else args.robot))
 print(f"model {trained.checkpoint}")
 

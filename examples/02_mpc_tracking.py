@@ -6,14 +6,12 @@ Without --model it trains a small model first (example 1's pipeline).
 """
 
 import argparse
-from dataclasses import replace
 from pathlib import Path
 
 import torch
 
 from acrkn_mpc import MPC, PD, ComputedTorque, make_reference, make_robot, run_closed_loop
-from acrkn_mpc.pipeline import RobotModelSpec, collect_and_train
-from learned_models import ModelSizes, load_model
+from acrkn_mpc.pipeline import model_for_example
 
 p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
 p.add_argument("--robot", default="panda", choices=("panda", "pam", "hydraulic"))
@@ -26,15 +24,7 @@ p.add_argument("--smoke", action="store_true")
 args = p.parse_args()
 torch.set_num_threads(1)
 
-if args.model:
-    model = load_model(args.model)
-else:
-    spec = RobotModelSpec(robot=args.robot)
-    if args.smoke:
-        spec = replace(spec, episodes=6, steps=120, window=40, stride=40, ks=(1,),
-                       sizes=ModelSizes(lod=4, num_basis=2, encoder_hidden=(8,), decoder_hidden=(8,), control_hidden=(8,)),
-                       train=replace(spec.train, epochs=1))
-    model = collect_and_train(spec, args.out / ("smoke" if args.smoke else args.robot)).model
+model = model_for_example(args.robot, args.model, args.out, args.smoke)
 robot = make_robot(args.robot)
 ref = make_reference(robot, n_waypoints=2 if args.smoke else 4, seed=args.seed)
 n_steps = 60 if args.smoke else None

@@ -6,14 +6,12 @@ through the gaps; PD holds the last observation.
 """
 
 import argparse
-from dataclasses import replace
 from pathlib import Path
 
 import torch
 
 from acrkn_mpc import MPC, PD, make_reference, make_robot, run_closed_loop
-from acrkn_mpc.pipeline import RobotModelSpec, collect_and_train
-from learned_models import ModelSizes, load_model
+from acrkn_mpc.pipeline import model_for_example
 
 p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
 p.add_argument("--robot", default="hydraulic", choices=("panda", "pam", "hydraulic"))
@@ -25,15 +23,7 @@ p.add_argument("--smoke", action="store_true")
 args = p.parse_args()
 torch.set_num_threads(1)
 
-if args.model:
-    model = load_model(args.model)
-else:
-    spec = RobotModelSpec(robot=args.robot)
-    if args.smoke:
-        spec = replace(spec, episodes=6, steps=120, window=40, stride=40, ks=(1,),
-                       sizes=ModelSizes(lod=4, num_basis=2, encoder_hidden=(8,), decoder_hidden=(8,), control_hidden=(8,)),
-                       train=replace(spec.train, epochs=1))
-    model = collect_and_train(spec, args.out / ("smoke" if args.smoke else args.robot)).model
+model = model_for_example(args.robot, args.model, args.out, args.smoke)
 robot = make_robot(args.robot)
 ref = make_reference(robot, n_waypoints=2 if args.smoke else 3, seed=args.seed)
 horizon = 4 if args.smoke else args.horizon

@@ -1,0 +1,196 @@
+"""Closed-loop tracking on the simulated robots: PD, PD + rigid-body feed-forward, PD + ac-RKN
+inverse feed-forward, ac-RKN MPC (iLQR, QP; with and without the inverse warm start), MPC on an
+FFNN model, and the oracle MPC on the true simulator, over seeded Ruckig references.
+
+Writes docs/results/tracking.{json,md} and docs/tracking_<robot>.png. Resumable: models and
+runs are cached in --cache (outside git).
+
+    python scripts/tracking.py --robots hydraulic pam panda --seeds 1 2 3 4 5
+    python scripts/tracking.py --smoke          # tiny, checks the pipeline only
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import torch
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from acrkn_mpc import MPC, PD, ComputedTorque, InverseFeedForward, make_reference, make_robot, run_closed_loop  # noqa: E402
+from acrkn_mpc.pipeline import RobotModelSpec, collect_and_train  # noqa: E402
+from learned_models import ModelSizes  # noqa: E402
+from learned_models.train import TrainConfig  # noqa: E402
+
+CONTROLLERS = ("pd", "pd_rbd_ff", "pd_acrkn_ff", "mpc_ilqr", "mpc_qp", "mpc_ilqr_no_inverse_warm_start", "mpc_ffnn", "oracle")
+HORIZON = {"panda": 20, "pam": 15, "hydraulic": 15}
+SPECS = {
+    "hydraulic": RobotModelSpec(robot="hydraulic"),
+    "pam": RobotModelSpec(robot="pam"),
+    "panda": RobotModelSpec(
+        robot="panda", episodes=80, steps=400, window=60, stride=30, ks=(1, 10, 50),
+        sizes=ModelSizes(lod=24, num_basis=10, encoder_hidden=(96,), decoder_hidden=(96,), control_hidden=(64,)),
+        train=TrainConfig(epochs=20, batch_size=32, lr=3e-3, imputation=0.5, max_minutes=15),
+    ),
+}
+
+
+def model_specs(robot: str, smoke: bool) -> dict[str, RobotModelSpec]:
+    spec = SPECS[robot]
+    spec = spec.smoke() if smoke else spec
+    return {"acrkn": spec, "ffnn": replace(spec, model="ffnn", train=replace(spec.train, imputation=0.0))}
+
+
+def make_controller(name: str, robot, models: dict, horizon: int):
+    acrkn, ffnn = models["acrkn"], models["ffnn"]
+    if name == "pd":
+        return PD.for_robot(robot)
+    if name == "pd_rbd_ff":
+        return ComputedTorque.for_robot(robot)
+    if name == "pd_acrkn_ff":
+        return InverseFeedForward.for_robot(robot, acrkn)
+    if name == "mpc_ilqr":
+        return MPC(acrkn, horizon=horizon, solver="ilqr")
+    if name == "mpc_qp":
+        return MPC(acrkn, horizon=horizon, solver="qp")
+    if name == "mpc_ilqr_no_inverse_warm_start":
+        return MPC(acrkn, horizon=horizon, solver="ilqr", warm_start="shift")
+    if name == "mpc_ffnn":
+        return MPC(ffnn, horizon=horizon, solver="ilqr", warm_start="shift")
+    if name == "oracle":
+        from acrkn_mpc.oracle import OracleMPC
+
+        return OracleMPC.for_robot(robot, horizon=horizon, solver="ilqr")
+    raise ValueError(name)
+
+
+def run_one(robot_name: str, name: str, seed: int, models: dict, args) -> dict:
+    path = args.cache / robot_name / f"{name}_ref{seed}.json"
+    if path.is_file():
+        return json.loads(path.read_text())
+    robot = make_robot(robot_name)
+    ref = make_reference(robot, n_waypoints=args.waypoints, seed=seed)
+    horizon = 4 if args.smoke else HORIZON[robot_name]
+    controller = make_controller(name, robot, models, horizon)
+    t0 = time.perf_counter()
+    result = run_closed_loop(robot, controller, ref, seed=seed, n_steps=40 if args.smoke else None)
+    m = result.metrics
+    rec = {
+        "rmse": m["rmse"], "max_error": m["max_error"], "ee_rmse_mm": m.get("ee_rmse_mm"),
+        "solve_ms_p50": m["solve_ms_p50"], "solve_ms_p99": m["solve_ms_p99"],
+        "violations": int(m["joint_limit_violations"]), "limit_hits": int(m["limit_hits"]),
+        "missed_period_share": m["missed_period_share"], "finite": bool(m["finite"]), "steps": int(m["steps"]),
+        "wall_s": time.perf_counter() - t0,
+        "error": (_joint_error(robot, result).tolist() if seed == args.seeds[0] else None),
+    }
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(rec))
+    print(f"  {robot_name:9s} {name:32s} ref {seed}: RMSE {rec['rmse']:.4f} rad, p99 {rec['solve_ms_p99']:.1f} ms "
+          f"({rec['wall_s']:.0f} s)", flush=True)
+    return rec
+
+
+def _joint_error(robot, result) -> np.ndarray:
+    """Max joint error per recorded step (rad), ``(K + 1,)``."""
+    q = result.obs[:, robot.position_slice]
+    return np.abs(q - result.reference.q[: len(q)]).max(axis=1)
+
+
+def robot_models(robot: str, args) -> tuple[dict, dict]:
+    out = args.cache / robot / "models"
+    trained = {k: collect_and_train(s, out, progress=False) for k, s in model_specs(robot, args.smoke).items()}
+    info = {k: {"checkpoint": t.checkpoint.name, "data": t.data.name,
+                "test_rmse": t.model.metadata.get("test_rmse"), "train": t.model.metadata.get("train")}
+            for k, t in trained.items()}
+    return {k: t.model for k, t in trained.items()}, info
+
+
+def plot_errors(robot: str, records: dict, dt: float, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(9, 3.8))
+    for name, rec in records.items():
+        if rec.get("error"):
+            e = np.asarray(rec["error"])
+            ax.semilogy(np.arange(len(e)) * dt, np.maximum(e, 1e-6), lw=1, label=name)
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("max joint error (rad)")
+    ax.set_title(f"{robot}: tracking error over time, first reference")
+    ax.legend(fontsize=7, ncol=2)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--robots", nargs="+", default=["hydraulic", "pam", "panda"], choices=list(SPECS))
+    p.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3, 4, 5])
+    p.add_argument("--controllers", nargs="+", default=list(CONTROLLERS), choices=CONTROLLERS)
+    p.add_argument("--waypoints", type=int, default=3)
+    p.add_argument("--cache", type=Path, default=ROOT / ".cache" / "tracking")
+    p.add_argument("--out", type=Path, default=ROOT / "docs")
+    p.add_argument("--smoke", action="store_true")
+    args = p.parse_args(argv)
+    torch.set_num_threads(1)
+    if args.smoke:
+        args.cache = args.cache.parent / (args.cache.name + "_smoke")
+    command = "python scripts/tracking.py " + " ".join(sys.argv[1:] if argv is None else argv)
+    doc = {"scenarios": [{"robot": r, "seed": s} for r in args.robots for s in args.seeds], "robots": {},
+           "models": {}, "command": command, "horizon": HORIZON, "waypoints": args.waypoints,
+           "machine": f"{platform.machine()}, torch {torch.__version__}, python {platform.python_version()}"}
+    for robot in args.robots:
+        models, info = robot_models(robot, args)
+        doc["models"][robot] = info
+        per = {name: [run_one(robot, name, s, models, args) for s in args.seeds] for name in args.controllers}
+        doc["robots"][robot] = {
+            name: {key: float(np.mean([r[key] for r in recs])) for key in ("rmse", "max_error", "solve_ms_p50", "solve_ms_p99")}
+            | {"violations": int(sum(r["violations"] for r in recs)), "limit_hits": int(sum(r["limit_hits"] for r in recs)),
+               "missed_period_share": float(np.mean([r["missed_period_share"] for r in recs])),
+               "all_finite": all(r["finite"] for r in recs), "rmse_per_seed": [r["rmse"] for r in recs]}
+            for name, recs in per.items()
+        }
+        dt = make_robot(robot).dt
+        plot_errors(robot, {n: recs[0] for n, recs in per.items()}, dt, args.out / f"tracking_{robot}{'_smoke' if args.smoke else ''}.png")
+    name = "tracking_smoke" if args.smoke else "tracking"
+    (args.out / "results").mkdir(parents=True, exist_ok=True)
+    (args.out / "results" / f"{name}.json").write_text(json.dumps(doc, indent=1))
+    (args.out / "results" / f"{name}.md").write_text(markdown(doc))
+    print(f"wrote {args.out / 'results' / name}.md")
+    return 0
+
+
+def markdown(doc: dict) -> str:
+    lines = ["## Closed-loop tracking on the simulated robots", "",
+             f"Mean over the references {sorted({s['seed'] for s in doc['scenarios']})} (Ruckig, {doc['waypoints']} random "
+             "waypoints, speed 0.3 of the robot's limits); joint RMSE and max error in rad; solve time per control step "
+             "(ms, the controller's own timing; p50 / p99 are means over the references); violations = joint-limit "
+             f"violations, limit hits = clipped action components. MPC horizons {doc['horizon']}; MPC runs one "
+             "iteration per control step (real-time iteration) with no time budget: `missed` is the share of steps "
+             "whose solve took longer than the control period on this (shared, loaded) 2-core machine.", ""]
+    for robot, rows in doc["robots"].items():
+        lines += [f"### {robot}", "", "| controller | RMSE | max error | p50 ms | p99 ms | missed | violations | limit hits |",
+                  "|---|---|---|---|---|---|---|---|"]
+        for name, r in rows.items():
+            lines.append(f"| {name} | {r['rmse']:.4f} | {r['max_error']:.4f} | {r['solve_ms_p50']:.2f} | {r['solve_ms_p99']:.2f} "
+                         f"| {r['missed_period_share']:.0%} | {r['violations']} | {r['limit_hits']} |")
+        m = doc["models"][robot]["acrkn"]
+        lines += ["", f"ac-RKN model: `{m['checkpoint']}` trained on `{m['data']}`; test k-step RMSE {m['test_rmse']}.", ""]
+    lines += [f"Machine: {doc['machine']}. Command: `{doc['command']}`", ""]
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
