@@ -259,13 +259,16 @@ def bench_horizon(model, dyn, H: int, args, rows: list, details: list) -> None:
         qp.reset()
         costs["qp"].append(shared_cost(dyn, x0, cost, bounds, qp.solve(x0, cost, warm_start=guess).actions))
         entry = {"horizon": H, "sample": i, "ilqr": costs["ilqr"][-1], "qp": costs["qp"][-1]}
+        if args.converged_iterations:  # how far the real-time iterations are from iLQR's own optimum
+            conv = ILQR(dyn, H, bounds, ILQRConfig(max_iterations=args.converged_iterations))
+            entry["ilqr_converged"] = shared_cost(dyn, x0, cost, bounds, conv.solve(x0, cost, warm_start=guess).actions)
         if pt is not None:
             t0 = time.perf_counter()
             us = pt(x0, cost, guess)
             ext_times["mpc_pytorch"].append(time.perf_counter() - t0)
             costs["mpc_pytorch"].append(shared_cost(dyn, x0, cost, bounds, us))
             entry["mpc_pytorch"] = costs["mpc_pytorch"][-1]
-        if ipopt is not None and i < args.ipopt_samples:
+        if ipopt is not None and i >= len(samples) - args.ipopt_samples:  # the last (steady-state) ones
             t0 = time.perf_counter()
             us, info = ipopt.solve(x0, cost, guess)
             ext_times["ipopt"].append(time.perf_counter() - t0)
@@ -287,7 +290,7 @@ def bench_horizon(model, dyn, H: int, args, rows: list, details: list) -> None:
                 solver=name,
                 p50_ms=p50,
                 p99_ms=p99,
-                cost=float(np.median(costs[name])),
+                cost=costs[name][-1],
             )
         )
     for name in ("mpc_pytorch", "ipopt"):
@@ -301,7 +304,7 @@ def bench_horizon(model, dyn, H: int, args, rows: list, details: list) -> None:
                     solver=name,
                     p50_ms=p50,
                     p99_ms=p99,
-                    cost=float(np.median(costs[name])),
+                    cost=costs[name][-1],
                 )
             )
     print(
@@ -333,6 +336,9 @@ def ratios(rows: list, details: list) -> list[dict]:
                     np.median([e["mpc_pytorch"] / e["ipopt"] for e in with_ipopt])
                 )
             item["mpc_pytorch_cost_over_ilqr"] = float(np.median([e["mpc_pytorch"] / e["ilqr"] for e in d]))
+        conv = [e for e in d if "ilqr_converged" in e and "ipopt" in e]
+        if conv:
+            item["ilqr_converged_cost_over_ipopt"] = float(np.median([e["ilqr_converged"] / e["ipopt"] for e in conv]))
         if "ipopt" in by:
             item["ipopt_time_over_ilqr"] = by["ipopt"]["p50_ms"] / by["ilqr"]["p50_ms"]
         out.append(item)
@@ -380,8 +386,8 @@ def write_markdown(path: Path, rows, rat, details, args, machine_str, command) -
         f"are timed on {args.samples} (IPOPT: {args.ipopt_samples}, horizons {args.ipopt_horizons} only, "
         f"tol {args.ipopt_tol:g}, at most {args.ipopt_max_iter} iterations) problems sampled from the iLQR run "
         "(same x0, cost, bounds, horizon, initial guess); IPOPT's build time is excluded. "
-        "`cost` = median over those sampled problems of one shared evaluation "
-        "(`controllers.evaluate_cost` on the nonlinear rollout of each solver's plan).",
+        "`cost` = one shared evaluation (`controllers.evaluate_cost` on the nonlinear rollout of each "
+        "solver's plan) on the last sampled problem (the one IPOPT solves; every solver, same problem).",
         "",
         "| horizon | solver | p50 (ms) | p99 (ms) | cost |",
         "|---|---|---|---|---|",
@@ -392,6 +398,17 @@ def write_markdown(path: Path, rows, rat, details, args, machine_str, command) -
     for item in rat:
         lines.append(
             f"- horizon {item['horizon']}: " + ", ".join(f"{k} {v:.3g}" for k, v in item.items() if k != "horizon")
+        )
+    lines += [
+        "",
+        "Every sampled problem (shared cost of each solver's plan; `ilqr_converged` = iLQR run to "
+        f"{args.converged_iterations} iterations from the same guess, not timed):",
+        "",
+    ]
+    for e in details:
+        lines.append(
+            f"- H={e['horizon']} sample {e['sample']}: "
+            + ", ".join(f"{k} {v:.6g}" for k, v in e.items() if isinstance(v, float) and k != "ipopt_build_s")
         )
     ip = [e for e in details if "ipopt_info" in e]
     if ip:
@@ -429,6 +446,7 @@ def main(argv=None) -> None:
     p.add_argument("--sqp-iterations", type=int, default=MPCConfig().sqp_iterations)
     p.add_argument("--ipopt-tol", type=float, default=1e-8)
     p.add_argument("--ipopt-max-iter", type=int, default=150)
+    p.add_argument("--converged-iterations", type=int, default=100, help="iLQR iterations of the converged run")
     p.add_argument("--no-mpc-pytorch", action="store_true")
     p.add_argument("--no-ipopt", action="store_true")
     p.add_argument("--seed", type=int, default=0)
