@@ -34,6 +34,11 @@ from learned_models.train import TrainConfig  # noqa: E402
 MODELS = ("acrkn", "rkn", "lstm", "gru", "ffnn", "copy_last")
 ABLATION = {"linear": "acrkn_linear", "locally_linear": "acrkn_locally_linear", "nonlinear": "acrkn"}
 KS = (1, 3, 5, 10)
+ACTION_INPUTS = {
+    "pressure": "measured muscle pressures `ob[:, 8:16]`, the physical driver of the motion",
+    "action": "the policy's 8 commands",
+    "action_cumsum": "the authors' loader: `cumsum(action, axis=1)` over the 8 muscle channels",
+}
 WINDOW = 40
 SPLIT_SEED = 0
 
@@ -44,10 +49,12 @@ def parse(argv=None) -> argparse.Namespace:
     p.add_argument("--action-input", default="pressure", choices=("pressure", "action", "action_cumsum"))
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     p.add_argument("--lod", type=int, default=30)
-    p.add_argument("--max-minutes", type=float, default=4.0, help="wall-clock budget per training run")
-    p.add_argument("--epochs", type=int, default=40)
+    p.add_argument("--max-minutes", type=float, default=20.0, help="safety wall-clock cap per run (epochs decide)")
+    p.add_argument("--epochs", type=int, default=10, help="epochs per run (with early stopping)")
     p.add_argument("--workers", type=int, default=1)
-    p.add_argument("--cache", type=Path, default=ROOT / ".cache" / "pam_prediction")
+    p.add_argument("--cache", type=Path, default=ROOT / ".cache" / "pam_prediction",
+                   help="run cache; one sub-folder per action input")
+    p.add_argument("--models", nargs="+", default=None, help="only these models (default: the full table)")
     p.add_argument("--out", type=Path, default=ROOT / "docs")
     p.add_argument("--smoke", action="store_true", help="tiny data and budgets: checks the pipeline only")
     return p.parse_args(argv)
@@ -80,7 +87,7 @@ def specs(args) -> list[RunSpec]:
     if args.smoke:
         sizes = ModelSizes(lod=8, num_basis=3, encoder_hidden=(16,), decoder_hidden=(16,), control_hidden=(16,))
         train = replace(train, epochs=1, max_minutes=0.2)
-    names = list(MODELS) + [n for n in ABLATION.values() if n not in MODELS]
+    names = args.models or list(MODELS) + [n for n in ABLATION.values() if n not in MODELS]
     out = []
     for seed in args.seeds:  # seed-major: a partial run already covers every model
         out += [RunSpec(n, seed, sizes, train, KS) for n in names if not (n == "copy_last" and seed != args.seeds[0])]
@@ -139,13 +146,15 @@ def write_outputs(args, split, windows, records, command: str) -> None:
                   "windows": {n: int(len(w[0])) for n, w in zip(("train", "val", "test"), windows, strict=True)},
                   "window_length": WINDOW, "drop_last_step": True},
         "protocol": "k-step: contexts c=5..40-k observed, next k-1 missing, RMSE over (window, c) pairs and 4 joints, rad",
-        "lod": args.lod, "max_minutes_per_run": args.max_minutes,
+        "lod": args.lod, "epochs": args.epochs, "max_minutes_per_run": args.max_minutes,
         "anchor_copy_last_authors_windows": anchor,
         "machine": machine(),
     }
     results = args.out / "results"
     results.mkdir(parents=True, exist_ok=True)
     name = "pam_prediction_smoke" if args.smoke else "pam_prediction"
+    if args.action_input != "pressure" or args.models:
+        name += f"_{args.action_input}" + ("_partial" if args.models else "")
     (results / f"{name}.json").write_text(json.dumps(doc, indent=1))
     (results / f"{name}.md").write_text(markdown(doc))
     if "acrkn" in models:
@@ -164,9 +173,8 @@ def markdown(doc: dict) -> str:
         "",
         f"Test split: {doc['split']['windows']['test']} windows of {WINDOW} steps from 20 % of the episodes "
         f"(split by episode, seed {SPLIT_SEED}; each episode's last step dropped). Action input: "
-        f"**{doc['action_input']}** (measured muscle pressures `ob[:, 8:16]`, the physical driver of the motion) "
-        f"for every model. Mean ± std over seeds {doc['seeds']}; lod {doc['lod']}, "
-        f"at most {doc['max_minutes_per_run']} min of training per run (early stopping on validation). "
+        f"**{doc['action_input']}** ({ACTION_INPUTS[doc['action_input']]}) for every model. Mean ± std over seeds {doc['seeds']}; lod {doc['lod']}, "
+        f"{doc['epochs']} epochs per run (batch 64, Adam 3.1e-3, imputation 75 %; best validation epoch kept). "
         "Protocol: " + doc["protocol"] + ".",
         "",
         "| model | " + " | ".join(f"k={k}" for k in KS) + " | worst 1 % share (k=10) | epochs |",
@@ -190,8 +198,7 @@ def markdown(doc: dict) -> str:
 
 def main(argv=None) -> int:
     args = parse(argv)
-    if args.smoke:
-        args.cache = args.cache.parent / (args.cache.name + "_smoke")
+    args.cache = args.cache / (args.action_input + ("_smoke" if args.smoke else ""))
     command = "python scripts/pam_prediction.py " + " ".join(sys.argv[1:] if argv is None else argv)
     split, windows = load_split(args)
     print(f"PAM windows train/val/test: {[len(w[0]) for w in windows]}; machine: {machine()}", flush=True)

@@ -1,0 +1,57 @@
+"""The results scripts run end to end on tiny settings (their --smoke flag), so a results table
+can always be regenerated."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+SCRIPTS = Path(__file__).resolve().parents[1] / "scripts"
+
+
+def _run(args, cwd, timeout=600):
+    out = subprocess.run([sys.executable, *map(str, args)], capture_output=True, text=True, timeout=timeout, cwd=cwd)
+    assert out.returncode == 0, out.stdout[-2000:] + out.stderr[-4000:]
+    return out.stdout
+
+
+@pytest.mark.data
+def test_pam_prediction_script_smoke(tmp_path, pam_path):
+    _run([SCRIPTS / "pam_prediction.py", "--smoke", "--data", pam_path, "--seeds", "0", "--out", tmp_path,
+          "--cache", tmp_path / "cache"], tmp_path)
+    doc = json.loads((tmp_path / "results" / "pam_prediction_smoke.json").read_text())
+    assert set(doc["models"]) == {"acrkn", "rkn", "lstm", "gru", "ffnn", "copy_last"}
+    assert set(doc["ablation"]) == {"linear", "locally_linear", "nonlinear"}
+    assert all(set(m["rmse"]) == {"1", "3", "5", "10"} for m in doc["models"].values())
+    assert (tmp_path / "pam_prediction_smoke.png").is_file()
+
+
+@pytest.mark.mujoco
+def test_tracking_script_smoke(tmp_path):
+    _run([SCRIPTS / "tracking.py", "--smoke", "--robots", "hydraulic", "--seeds", "1",
+          "--out", tmp_path, "--cache", tmp_path / "cache"], tmp_path)
+    doc = json.loads((tmp_path / "results" / "tracking_smoke.json").read_text())
+    rows = doc["robots"]["hydraulic"]
+    assert {"pd", "pd_rbd_ff", "pd_acrkn_ff", "mpc_ilqr", "mpc_qp", "mpc_ilqr_no_inverse_warm_start",
+            "mpc_ffnn", "oracle"} <= set(rows)
+    assert all(r["all_finite"] for r in rows.values())
+
+
+def test_make_results_assembles_fragments(tmp_path, monkeypatch):
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("make_results", SCRIPTS / "make_results.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    (tmp_path / "docs" / "results").mkdir(parents=True)
+    (tmp_path / "docs" / "results" / "tracking.md").write_text("## T\n")
+    (tmp_path / "docs" / "results" / "pam_prediction.md").write_text("## P\n")
+    (tmp_path / "docs" / "results" / "x_smoke.md").write_text("## S\n")
+    monkeypatch.setattr(mod, "ROOT", tmp_path)
+    mod.main()
+    text = (tmp_path / "docs" / "RESULTS.md").read_text()
+    assert text.index("## P") < text.index("## T") and "## S" not in text
