@@ -71,6 +71,45 @@ class MPCConfig:
             raise ValueError(f"horizon must be >= 1, got {self.horizon}")
 
 
+def tracking_cost(config: MPCConfig, obs_dim: int, action_low: np.ndarray, action_high: np.ndarray) -> TrackingCost:
+    """The MPC's tracking-cost weights (shared by :class:`MPC` and the oracle MPC).
+
+    Output weights ``position_weight`` on the first half of the observation (rad) and
+    ``velocity_weight`` on the second (all positions when ``obs_dim`` is odd), terminal
+    ``terminal_factor`` times that; effort and rate weights divided by the squared half range
+    of each action, so they act on the action normalised to [-1, 1].
+
+    Args:
+        config: the MPC settings.
+        obs_dim: d_o, the outputs are the whole observation.
+        action_low, action_high: ``(d_a,)`` actuator limits.
+    """
+    n_pos = obs_dim // 2 if obs_dim % 2 == 0 else obs_dim
+    w = np.full(obs_dim, config.position_weight)
+    w[n_pos:] = config.velocity_weight
+    scale2 = ((np.asarray(action_high, dtype=np.float64) - np.asarray(action_low, dtype=np.float64)) / 2) ** 2
+    return TrackingCost(w, config.effort_weight / scale2, config.rate_weight / scale2, config.terminal_factor * w)
+
+
+def horizon_reference(reference: Any, obs_dim: int, horizon: int) -> np.ndarray:
+    """The output reference ``(H, d_o)`` for ``y_1 .. y_H`` from a reference window (rows 1..H,
+    padded by repeating the last row)."""
+    ref_obs = reference_obs(np.asarray(reference.q), np.asarray(reference.qd), obs_dim)
+    pad = np.repeat(ref_obs[-1:], max(0, horizon + 1 - len(ref_obs)), 0)
+    return np.concatenate([ref_obs, pad])[1 : horizon + 1]
+
+
+def solution_diagnostics(sol: MPCSolution | None, t0: float) -> dict[str, Any]:
+    """What an MPC controller reports after a step (``solve_time_s`` is read by the runner)."""
+    return {
+        "solve_time_s": time.perf_counter() - t0,
+        "status": None if sol is None else sol.status.value,
+        "iterations": None if sol is None else sol.iterations,
+        "cost": None if sol is None else float(sol.cost),
+        "predicted_outputs": None if sol is None else sol.outputs,
+    }
+
+
 def _limits(model: ACRKN, action_low, action_high) -> tuple[np.ndarray, np.ndarray]:
     meta = model.metadata
     low = action_low if action_low is not None else meta.get("action_low")
@@ -139,12 +178,7 @@ class MPC:
         return OSQPMPC(self.dynamics, c.horizon, self.bounds, QPConfig(sqp_iterations=c.sqp_iterations, time_budget_s=budget))
 
     def _make_cost(self) -> TrackingCost:
-        c, d_o = self.config, self.dynamics.obs_dim
-        n_pos = d_o // 2 if d_o % 2 == 0 else d_o
-        w = np.full(d_o, c.position_weight)
-        w[n_pos:] = c.velocity_weight
-        scale2 = ((self.high - self.low) / 2) ** 2
-        return TrackingCost(w, c.effort_weight / scale2, c.rate_weight / scale2, c.terminal_factor * w)
+        return tracking_cost(self.config, self.dynamics.obs_dim, self.low, self.high)
 
     def reset(self) -> None:
         self.tracker.reset()
@@ -176,8 +210,7 @@ class MPC:
         self.tracker.update(obs, valid)
         x0 = self.tracker.state()
         H = self.config.horizon
-        ref_obs = reference_obs(np.asarray(reference.q), np.asarray(reference.qd), self.dynamics.obs_dim)
-        ref_obs = np.concatenate([ref_obs, np.repeat(ref_obs[-1:], max(0, H + 1 - len(ref_obs)), 0)])[1 : H + 1]
+        ref_obs = horizon_reference(reference, self.dynamics.obs_dim, H)
         jump = self._last_ref is not None and float(np.max(np.abs(ref_obs[0] - self._last_ref))) > self.config.jump_threshold
         self._last_ref = ref_obs[1] if H > 1 else ref_obs[0]
         guess = self._guess(ref_obs, jump)
@@ -190,12 +223,7 @@ class MPC:
         return action
 
     def _record(self, sol: MPCSolution | None, t0: float, jump: bool) -> None:
-        self.diagnostics = {
-            "solve_time_s": time.perf_counter() - t0,
-            "status": None if sol is None else sol.status.value,
-            "iterations": None if sol is None else sol.iterations,
-            "cost": None if sol is None else float(sol.cost),
-            "predicted_outputs": None if sol is None else sol.outputs,
+        self.diagnostics = solution_diagnostics(sol, t0) | {
             "reference_jump": jump,
             "missing_observations": self.tracker.missing_count,
         }

@@ -18,8 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from acrkn_mpc.belief import reference_obs
-from acrkn_mpc.mpc import MPCConfig
+from acrkn_mpc.mpc import MPCConfig, horizon_reference, solution_diagnostics, tracking_cost
 from controllers import (
     ILQR,
     OSQPMPC,
@@ -30,28 +29,7 @@ from controllers import (
     NumpyDynamics,
     QPConfig,
     RecedingHorizon,
-    TrackingCost,
 )
-
-
-def tracking_cost(config: MPCConfig, obs_dim: int, action_low: np.ndarray, action_high: np.ndarray) -> TrackingCost:
-    """The MPC's tracking-cost weights (the formula of ``MPC._make_cost``).
-
-    Output weights ``position_weight`` on the first half of the observation (rad) and
-    ``velocity_weight`` on the second (all positions when ``obs_dim`` is odd), terminal
-    ``terminal_factor`` times that; effort and rate weights divided by the squared half range
-    of each action, so they act on the action normalised to [-1, 1].
-
-    Args:
-        config: the MPC settings.
-        obs_dim: d_o, the outputs are the whole observation.
-        action_low, action_high: ``(d_a,)`` actuator limits.
-    """
-    n_pos = obs_dim // 2 if obs_dim % 2 == 0 else obs_dim
-    w = np.full(obs_dim, config.position_weight)
-    w[n_pos:] = config.velocity_weight
-    scale2 = ((np.asarray(action_high, dtype=np.float64) - np.asarray(action_low, dtype=np.float64)) / 2) ** 2
-    return TrackingCost(w, config.effort_weight / scale2, config.rate_weight / scale2, config.terminal_factor * w)
 
 
 class SimulatorDynamics(NumpyDynamics):
@@ -200,8 +178,7 @@ class OracleMPC:
         robot, H = self.robot, self.config.horizon
         snapshot = robot.get_state()
         x0 = np.asarray(robot.sim_state(), dtype=np.float64)
-        ref_obs = reference_obs(np.asarray(reference.q), np.asarray(reference.qd), self.dynamics.output_dim)
-        ref_obs = np.concatenate([ref_obs, np.repeat(ref_obs[-1:], max(0, H + 1 - len(ref_obs)), 0)])[1 : H + 1]
+        ref_obs = horizon_reference(reference, self.dynamics.output_dim, H)
         guess = self._guess()
         cost = self.cost.build(ref_obs, u_prev=self._last_action)
         try:
@@ -217,11 +194,4 @@ class OracleMPC:
         return action
 
     def _record(self, sol: MPCSolution | None, t0: float, restored: bool) -> None:
-        self.diagnostics = {
-            "solve_time_s": time.perf_counter() - t0,
-            "status": None if sol is None else sol.status.value,
-            "iterations": None if sol is None else sol.iterations,
-            "cost": None if sol is None else float(sol.cost),
-            "predicted_outputs": None if sol is None else sol.outputs,
-            "plant_state_restored": restored,
-        }
+        self.diagnostics = solution_diagnostics(sol, t0) | {"plant_state_restored": restored}

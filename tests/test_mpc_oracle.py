@@ -7,8 +7,8 @@ import mujoco
 import numpy as np
 import pytest
 
-from acrkn_mpc.mpc import MPC, MPCConfig
-from acrkn_mpc.oracle import OracleMPC, SimulatorDynamics, tracking_cost
+from acrkn_mpc.mpc import MPC, MPCConfig, tracking_cost
+from acrkn_mpc.oracle import OracleMPC, SimulatorDynamics
 from controllers import PD, finite_difference_linearize
 from learned_models.registry import ModelSizes, build_model
 from sim import make_reference, make_robot, run_closed_loop
@@ -46,15 +46,19 @@ def test_simulator_jacobians_match_finite_differences_of_its_own_step():
     assert np.abs(lin.B).max() > 1e-3  # the actions do move the state
 
 
-def test_the_oracle_cost_is_the_learned_mpcs_cost():
+def test_tracking_cost_weights_by_hand():
+    """One formula serves MPC and the oracle (acrkn_mpc.mpc.tracking_cost); check it by hand."""
     model = build_model("acrkn", 6, 3, ModelSizes(lod=4, num_basis=2, encoder_hidden=(8,), decoder_hidden=(8,)))
-    low, high = np.array([-1.0, 0.0, -3.0]), np.array([1.0, 2.0, 5.0])
+    low, high = np.array([-1.0, 0.0, -3.0]), np.array([1.0, 2.0, 5.0])  # half ranges 1, 1, 4
     model.metadata.update(dt=0.01, action_low=low.tolist(), action_high=high.tolist())
-    config = MPCConfig(horizon=4, warm_start="shift", position_weight=7.0, velocity_weight=0.3, effort_weight=0.2)
-    expected = MPC(model, config=config).cost
+    config = MPCConfig(horizon=4, warm_start="shift", position_weight=7.0, velocity_weight=0.3, effort_weight=0.2,
+                       rate_weight=0.5, terminal_factor=2.0)
     got = tracking_cost(config, 6, low, high)
-    for key in ("output_weight", "effort_weight", "rate_weight", "terminal_weight"):
-        np.testing.assert_array_equal(getattr(got, key), getattr(expected, key), err_msg=key)
+    np.testing.assert_array_equal(got.output_weight, [7, 7, 7, 0.3, 0.3, 0.3])
+    np.testing.assert_array_equal(got.terminal_weight, [14, 14, 14, 0.6, 0.6, 0.6])
+    np.testing.assert_allclose(got.effort_weight, [0.2, 0.2, 0.2 / 16])
+    np.testing.assert_allclose(got.rate_weight, [0.5, 0.5, 0.5 / 16])
+    np.testing.assert_array_equal(MPC(model, config=config).cost.output_weight, got.output_weight)
 
 
 @pytest.mark.parametrize(
