@@ -136,3 +136,74 @@ class CopyLast(SequenceModel):
         valid = check_sequence_inputs(obs, act, valid, self.obs_dim, self.act_dim)
         zero_norm = self.normalizer.norm("obs_diff", torch.zeros_like(obs))
         return SequenceOutput(accumulate_memory(self, obs, valid, zero_norm), zero_norm)
+
+
+def _desired_diff(model: SequenceModel, obs: torch.Tensor) -> torch.Tensor:
+    """Normalised desired differences ``o_{t+1} - o_t`` (the last step repeats the previous)."""
+    nxt = torch.cat([obs[:, 1:], obs[:, -1:]], dim=1)
+    return model.normalizer.norm("obs_diff", nxt - obs)
+
+
+def _action_outputs(model: SequenceModel, act: torch.Tensor, act_diff: torch.Tensor):
+    """``(pred_action, pred_action_diff)`` from normalised action differences ``(B, T, d_a)``."""
+    last = torch.cat([act[:, :1], act[:, :-1]], dim=1)
+    return last + model.normalizer.denorm("act_diff", act_diff), act_diff
+
+
+@dataclass(frozen=True)
+class FFNNInverseConfig:
+    """A feed-forward inverse model ``(o_t, o*_{t+1} - o_t, a_{t-1}) -> a_t - a_{t-1}``."""
+
+    obs_dim: int
+    act_dim: int
+    hidden: tuple[int, ...] = (120, 120)
+
+
+class FFNNInverse(SequenceModel):
+    """Feed-forward inverse dynamics (the paper's FFNN inverse baseline, given the previous
+    action like the ac-RKN's inverse head). Forward predictions are copy-last (it has none)."""
+
+    model_type = "ffnn_inverse"
+    config_class = FFNNInverseConfig
+    uses_imputation = False
+
+    def __init__(self, config: FFNNInverseConfig) -> None:
+        super().__init__(config)
+        self.net = mlp(2 * config.obs_dim + config.act_dim, config.hidden, config.act_dim)
+
+    def forward(self, obs: torch.Tensor, act: torch.Tensor, valid: torch.Tensor | None = None) -> SequenceOutput:
+        valid = check_sequence_inputs(obs, act, valid, self.obs_dim, self.act_dim)
+        last = torch.cat([act[:, :1], act[:, :-1]], dim=1)
+        x = torch.cat([self.normalizer.norm("obs", obs), _desired_diff(self, obs), self.normalizer.norm("act", last)], -1)
+        zero = self.normalizer.norm("obs_diff", torch.zeros_like(obs))
+        return SequenceOutput(accumulate_memory(self, obs, valid, zero), zero, None, *_action_outputs(self, act, self.net(x)))
+
+
+class RecurrentInverse(SequenceModel):
+    """LSTM / GRU inverse model: the cell reads ``[o_t, valid_t, a_{t-1}]``; the action head
+    reads ``[h_t ; target_encoder(o*_{t+1} - o_t)]`` (the same structure as the ac-RKN's head)."""
+
+    model_type = "recurrent_inverse"
+    config_class = RecurrentConfig
+    uses_imputation = False
+
+    def __init__(self, config: RecurrentConfig) -> None:
+        super().__init__(config)
+        c = config
+        d_in = c.obs_dim + 1 + c.act_dim
+        self.encoder = mlp(d_in, c.encoder_hidden, c.encoder_hidden[-1] if c.encoder_hidden else d_in)
+        rnn = nn.LSTM if c.cell == "lstm" else nn.GRU
+        self.rnn = rnn(self.encoder[-1].out_features, c.hidden_size, batch_first=True)
+        self.target_encoder = mlp(c.obs_dim, c.encoder_hidden, c.hidden_size)
+        self.action_decoder = mlp(2 * c.hidden_size, c.decoder_hidden, c.act_dim)
+
+    def forward(self, obs: torch.Tensor, act: torch.Tensor, valid: torch.Tensor | None = None) -> SequenceOutput:
+        valid = check_sequence_inputs(obs, act, valid, self.obs_dim, self.act_dim)
+        clean = torch.where(valid[..., None], obs, torch.zeros_like(obs))
+        last = torch.cat([act[:, :1], act[:, :-1]], dim=1)
+        obs_n = torch.where(valid[..., None], self.normalizer.norm("obs", clean), torch.zeros_like(obs))
+        h, _ = self.rnn(torch.relu(self.encoder(torch.cat([obs_n, valid[..., None].to(obs.dtype),
+                                                            self.normalizer.norm("act", last)], -1))))
+        head = self.action_decoder(torch.cat([h, self.target_encoder(_desired_diff(self, clean))], -1))
+        zero = self.normalizer.norm("obs_diff", torch.zeros_like(obs))
+        return SequenceOutput(accumulate_memory(self, obs, valid, zero), zero, None, *_action_outputs(self, act, head))

@@ -12,8 +12,11 @@ from learned_models.baselines import (
     CopyLast,
     CopyLastConfig,
     FFNNConfig,
+    FFNNInverse,
+    FFNNInverseConfig,
     RecurrentBaseline,
     RecurrentConfig,
+    RecurrentInverse,
 )
 
 
@@ -39,6 +42,8 @@ MODEL_NAMES = (
     "gru",
     "ffnn",
     "copy_last",
+    "lstm_inverse",
+    "ffnn_inverse",
 )
 
 
@@ -48,7 +53,8 @@ def build_model(name: str, obs_dim: int, act_dim: int, sizes: ModelSizes = Model
     Args:
         name: one of :data:`MODEL_NAMES`. ``acrkn`` is the non-linear control model; ``rkn`` has
             actions concatenated at the encoder and no control model; ``lstm``/``gru`` have state
-            size ``2 * lod``; ``ffnn`` has hidden layers ``encoder_hidden + decoder_hidden``.
+            size ``2 * lod``; ``ffnn`` has hidden layers ``encoder_hidden + decoder_hidden``;
+            ``lstm_inverse`` / ``ffnn_inverse`` are the inverse-dynamics baselines.
         acrkn_options: extra :class:`ACRKNConfig` fields for the ac-RKN variants.
     """
     common = dict(obs_dim=obs_dim, act_dim=act_dim)
@@ -77,6 +83,13 @@ def build_model(name: str, obs_dim: int, act_dim: int, sizes: ModelSizes = Model
             RecurrentConfig(**common, cell=name, hidden_size=2 * sizes.lod,
                             encoder_hidden=sizes.encoder_hidden, decoder_hidden=sizes.decoder_hidden)
         )
+    if name == "lstm_inverse":
+        return RecurrentInverse(
+            RecurrentConfig(**common, cell="lstm", hidden_size=2 * sizes.lod,
+                            encoder_hidden=sizes.encoder_hidden, decoder_hidden=sizes.decoder_hidden)
+        )
+    if name == "ffnn_inverse":
+        return FFNNInverse(FFNNInverseConfig(**common, hidden=sizes.encoder_hidden + sizes.decoder_hidden))
     if name == "ffnn":
         return FFNN(FFNNConfig(**common, hidden=sizes.encoder_hidden + sizes.decoder_hidden))
     if name == "copy_last":

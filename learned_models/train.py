@@ -86,7 +86,7 @@ def sequence_loss(
         return fwd
     act_target = model.normalizer.norm("act_diff", act[:, 1:-1] - act[:, :-2])  # steps 1..T-2
     inv = torch.sqrt(torch.mean((out.pred_action_diff[:, 1:-1] - act_target) ** 2))
-    return inv + model.config.inverse_weight * fwd
+    return inv + getattr(model.config, "inverse_weight", 0.0) * fwd  # inverse-only baselines: no forward term
 
 
 def _valid_for(model: SequenceModel, shape: tuple[int, int], config: TrainConfig, gen: torch.Generator) -> torch.Tensor:

@@ -148,3 +148,17 @@ def test_pam_loader_and_evaluator_reproduce_the_published_copy_last_figures(pam_
     published = {1: 0.0203, 3: 0.0607, 5: 0.1003, 7: 0.1390, 10: 0.1957}
     for k, v in published.items():
         assert round(res.rmse[k], 4) == v
+
+
+@pytest.mark.parametrize("name", ["ffnn_inverse", "lstm_inverse", "acrkn_inverse"])
+def test_inverse_models_recover_the_action_of_a_known_system(name):
+    # The oscillator's action is a function of (o_t, o_{t+1}) (velocity change), so an inverse
+    # model can learn it; an untrained one cannot.
+    torch.manual_seed(0)
+    train, val = oscillator_windows(64, 20, 7), oscillator_windows(16, 20, 8)
+    model = build_model(name, 2, 1, SMALL)
+    cfg = TrainConfig(epochs=40, batch_size=16, lr=1e-2, imputation=0.0, patience=1000, progress=False, max_minutes=2)
+    train_model(model, train, val, cfg)
+    out = model(*(torch.as_tensor(x) for x in val))
+    err = (out.pred_action[:, 1:-1] - torch.as_tensor(val[1])[:, 1:-1]).detach().numpy()
+    assert np.sqrt(np.mean(err**2)) < 0.25 * val[1].std(), np.sqrt(np.mean(err**2))
