@@ -74,7 +74,7 @@ class SimulatorDynamics(NumpyDynamics):
         A, B = np.full((T, nx, nx), np.nan), np.full((T, nx, nu), np.nan)
         for k in range(T):
             if np.isfinite(xs[k]).all() and np.isfinite(us[k]).all():
-                A[k], B[k] = self.robot.linearize(xs[k], us[k])
+                A[k], B[k] = self.robot.linearize(xs[k], us[k], smooth=True)
         return A, B
 
     def _output_jacobians(self, xs: np.ndarray) -> np.ndarray:
@@ -91,6 +91,10 @@ class OracleMPC:
     over the horizon), and sends the first action through :class:`controllers.RecedingHorizon`
     (finite, inside ``robot.action_low/high``). The plant's full state (``robot.get_state()``)
     is checked after planning and restored if anything changed it.
+
+    The Jacobians are the simulator's (``robot.linearize(smooth=True)``: exact, except that a
+    command map with flat parts, the hydraulic valve's deadzone, gets its outer slope, or a plan
+    resting inside it would never leave).
 
     Differences to :class:`~acrkn_mpc.mpc.MPC`: there is no inverse head, so
     ``warm_start="inverse"`` (the config default) means "shift"; ``time_budget_s=None`` means

@@ -32,6 +32,10 @@ from learned_models.train import TrainConfig  # noqa: E402
 
 CONTROLLERS = ("pd", "pd_rbd_ff", "pd_acrkn_ff", "mpc_ilqr", "mpc_qp", "mpc_ilqr_no_inverse_warm_start", "mpc_ffnn", "oracle")
 HORIZON = {"panda": 20, "pam": 15, "hydraulic": 15}
+# The oracle plans with the simulator's Jacobians; inside the hydraulic valve's deadzone the exact
+# d step / d u is 0 and a plan resting there never left it (0.57 rad RMSE). The oracle therefore
+# linearises with the deadzone's outer slope (SimulatorDynamics, robot.linearize(smooth=True)).
+ORACLE_WARM_START: dict[str, str] = {}
 SPECS = {
     "hydraulic": RobotModelSpec(robot="hydraulic"),
     "pam": RobotModelSpec(robot="pam"),
@@ -68,7 +72,10 @@ def make_controller(name: str, robot, models: dict, horizon: int):
     if name == "oracle":
         from acrkn_mpc.oracle import OracleMPC
 
-        return OracleMPC.for_robot(robot, horizon=horizon, solver="ilqr")
+        from acrkn_mpc.mpc import MPCConfig
+
+        config = MPCConfig(horizon=horizon, warm_start=ORACLE_WARM_START.get(robot.name, "shift"))
+        return OracleMPC.for_robot(robot, config=config, solver="ilqr")
     raise ValueError(name)
 
 

@@ -66,10 +66,9 @@ def test_tracking_cost_weights_by_hand():
     [
         # PAM: observed RMSE ~2e-5 rad against PD's 0.08 rad
         ("pam", 30, MPCConfig(horizon=8, max_iterations=3), 0.1),
-        # hydraulic: inside the valve deadzone (|u| < 0.08) d step / d u is exactly 0, so a plan
-        # that rests there never leaves it; cold-start from the PD action every step instead.
-        # Observed 0.013 rad against PD's 0.030 rad (60 steps, horizon 10).
-        ("hydraulic", 40, MPCConfig(horizon=8, max_iterations=3, warm_start="none"), 0.8),
+        # hydraulic: the oracle linearises with the deadzone's outer slope (the exact derivative is
+        # 0 inside it and pinned plans at rest: 0.57 rad RMSE); observed 3e-5 rad over 150 steps.
+        ("hydraulic", 40, MPCConfig(horizon=8, max_iterations=3, warm_start="shift"), 0.1),
     ],
 )
 def test_oracle_tracks_better_than_pd(name, n_steps, config, ratio):

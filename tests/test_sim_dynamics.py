@@ -151,3 +151,18 @@ def test_hydraulic_backlash_slack_is_bounded_and_used():
     # lower stop (measured ranges: 0.0003, 0.0218, 0.0238 rad)
     span = slack.max(axis=0) - slack.min(axis=0)
     assert np.all(span[1:] > 1.5 * b) and span[0] < 0.1 * b
+
+
+@pytest.mark.mujoco
+def test_smooth_linearization_differs_only_inside_the_hydraulic_deadzone():
+    robot = make_robot("hydraulic")
+    robot.reset(seed=0)
+    x = robot.sim_state()
+    outside, inside = np.array([0.5, -0.4, 0.3]), np.array([0.02, -0.01, 0.0])
+    A, B = robot.linearize(x, outside)
+    A_s, B_s = robot.linearize(x, outside, smooth=True)
+    np.testing.assert_array_equal(A, A_s)
+    np.testing.assert_array_equal(B, B_s)
+    _, B_in = robot.linearize(x, inside)
+    _, B_in_s = robot.linearize(x, inside, smooth=True)
+    assert np.all(B_in == 0.0) and np.abs(B_in_s).max() > 1e-4

@@ -140,6 +140,11 @@ class MujocoRobot:
         """Diagonal of d ctrl / d action at ``u``."""
         return np.ones_like(u)
 
+    def _planning_command_derivative(self, u: np.ndarray) -> np.ndarray:
+        """A derivative of the command map for planners (``linearize(smooth=True)``): the exact
+        one unless the map has flat parts (a deadzone) where a planner would stall."""
+        return self._command_derivative(u)
+
     # ---------------------------------------------------------------- plant API
     @property
     def state_dim(self) -> int:
@@ -313,11 +318,15 @@ class MujocoRobot:
         mujoco.mj_step(self.model, d, nstep=self.n_substeps)
         return np.concatenate([d.qpos, d.qvel, d.act])
 
-    def linearize(self, x: np.ndarray, u: np.ndarray, eps: float = 1e-6) -> tuple[np.ndarray, np.ndarray]:
+    def linearize(
+        self, x: np.ndarray, u: np.ndarray, eps: float = 1e-6, smooth: bool = False
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Jacobians of :meth:`step_sim_state` over one control period.
 
         Chains MuJoCo's per-physics-step ``mjd_transitionFD`` (centred) across the substeps:
         ``A = A_n ... A_1``, ``B = sum_i A_n ... A_{i+1} B_i`` (the action is held).
+        ``smooth=True`` replaces the command map's derivative by the planners' one (the hydraulic
+        deadzone's is 0 inside it, which would pin a plan at rest); the default is exact.
 
         Returns:
             ``A`` (state_dim, state_dim) and ``B`` (state_dim, act_dim).
@@ -332,7 +341,8 @@ class MujocoRobot:
             a_tot = a_step @ a_tot
             b_tot = a_step @ b_tot + b_step
             mujoco.mj_step(m, d)
-        return a_tot, b_tot * self._command_derivative(np.asarray(u, dtype=np.float64))
+        u = np.asarray(u, dtype=np.float64)
+        return a_tot, b_tot * (self._planning_command_derivative(u) if smooth else self._command_derivative(u))
 
     def state_to_obs(self, x: np.ndarray) -> np.ndarray:
         """Observation of oracle state ``x``: ``C x``."""

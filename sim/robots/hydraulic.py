@@ -146,6 +146,11 @@ class Hydraulic(MujocoRobot):
     def _command_derivative(self, u: np.ndarray) -> np.ndarray:
         return np.where(np.abs(u) > self._dz, 1.0 / (1.0 - self._dz), 0.0)
 
+    def _planning_command_derivative(self, u: np.ndarray) -> np.ndarray:
+        # the slope outside the deadzone everywhere: a plan resting inside it still sees that
+        # a larger command moves the arm
+        return np.full_like(u, 1.0 / (1.0 - self._dz))
+
     def action_to_torque(self, action: np.ndarray, obs: np.ndarray) -> np.ndarray:
         """Static valve map ``tau = K (u - qd / w_max)`` (Nm)."""
         qd = np.asarray(obs, dtype=np.float64)[3:]
