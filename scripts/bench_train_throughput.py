@@ -32,7 +32,8 @@ def main(argv=None) -> int:
     torch.set_num_threads(args.threads)
     rows = training_throughput(tuple(args.lods), args.batch, args.length, repeats=args.repeats)
     machine = (f"{platform.machine()} {torch.get_num_threads()} torch threads of {__import__('os').cpu_count()} cores, "
-               f"torch {torch.__version__}, python {platform.python_version()}")
+               f"torch {torch.__version__}, python {platform.python_version()}, "
+               f"load average {__import__('os').getloadavg()[0]:.1f} at the start")
     for r in rows:
         print(f"lod {r['lod']:3d}: ac-RKN {r['acrkn_steps_per_s']:9.0f} steps/s, LSTM {r['lstm_steps_per_s']:9.0f} "
               f"steps/s, ratio {r['ratio']:.2f}")

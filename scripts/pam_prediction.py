@@ -168,8 +168,11 @@ def markdown(doc: dict) -> str:
         cells = " | ".join(f"{m['rmse'][str(k)]:.4f} ± {m['rmse_std'][str(k)]:.4f}" for k in KS)
         return f"| {name} | {cells} | {m['worst_1pct_share']['10']:.2f} | {', '.join(map(str, m['epochs_run']))} |"
 
+    title = "## Real pneumatic muscle arm (PAM): k-step prediction RMSE (rad)"
+    if doc["action_input"] != "pressure":
+        title += f", action input `{doc['action_input']}`"
     lines = [
-        "## Real pneumatic muscle arm (PAM): k-step prediction RMSE (rad)",
+        title,
         "",
         f"Test split: {doc['split']['windows']['test']} windows of {WINDOW} steps from 20 % of the episodes "
         f"(split by episode, seed {SPLIT_SEED}; each episode's last step dropped). Action input: "
@@ -181,10 +184,11 @@ def markdown(doc: dict) -> str:
         "|---" * (len(KS) + 3) + "|",
     ]
     lines += [row(n, m) for n, m in doc["models"].items()]
-    lines += ["", "Control-model ablation (ac-RKN):", "",
-              "| control model | " + " | ".join(f"k={k}" for k in KS) + " | worst 1 % share (k=10) | epochs |",
-              "|---" * (len(KS) + 3) + "|"]
-    lines += [row(n, m) for n, m in doc["ablation"].items()]
+    if len(doc["ablation"]) == len(ABLATION):
+        lines += ["", "Control-model ablation (ac-RKN):", "",
+                  "| control model | " + " | ".join(f"k={k}" for k in KS) + " | worst 1 % share (k=10) | epochs |",
+                  "|---" * (len(KS) + 3) + "|"]
+        lines += [row(n, m) for n, m in doc["ablation"].items()]
     if doc.get("anchor_copy_last_authors_windows"):
         a = doc["anchor_copy_last_authors_windows"]
         lines += ["", "Evaluator check on the authors' windowing (evaluation.md): copy-last gives "
