@@ -87,7 +87,7 @@ def _robot_baselines(name: str, tmp: Path) -> dict:
 def _markdown(out: dict) -> str:
     ks = [str(k) for k in KS]
     lines = [
-        "# Sim baselines",
+        "## Simulated robots: the rigid-body model's prediction error and PD tracking",
         "",
         f"Measured on {out['machine']} with mujoco {out['versions']['mujoco']}, ruckig "
         f"{out['versions']['ruckig']}, numpy {out['versions']['numpy']}; data seed "
