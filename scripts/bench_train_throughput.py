@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import sys
 from pathlib import Path
@@ -30,10 +31,11 @@ def main(argv=None) -> int:
     p.add_argument("--out", type=Path, default=ROOT / "docs" / "results")
     args = p.parse_args(argv)
     torch.set_num_threads(args.threads)
+    load_start = os.getloadavg()[0]
     rows = training_throughput(tuple(args.lods), args.batch, args.length, repeats=args.repeats)
-    machine = (f"{platform.machine()} {torch.get_num_threads()} torch threads of {__import__('os').cpu_count()} cores, "
+    machine = (f"{platform.machine()} {torch.get_num_threads()} torch threads of {os.cpu_count()} cores, "
                f"torch {torch.__version__}, python {platform.python_version()}, "
-               f"load average {__import__('os').getloadavg()[0]:.1f} at the start")
+               f"1-minute load average {load_start:.1f} at the start, {os.getloadavg()[0]:.1f} at the end")
     for r in rows:
         print(f"lod {r['lod']:3d}: ac-RKN {r['acrkn_steps_per_s']:9.0f} steps/s, LSTM {r['lstm_steps_per_s']:9.0f} "
               f"steps/s, ratio {r['ratio']:.2f}")
