@@ -20,7 +20,7 @@ import numpy as np
 
 from acrkn_mpc.belief import BeliefTracker, ObservationTracker, reference_obs
 from acrkn_mpc.dynamics import ACRKNDynamics, FFNNDynamics
-from controllers import ILQR, OSQPMPC, Bounds, ILQRConfig, MPCSolution, QPConfig, RecedingHorizon, TrackingCost
+from controllers import ILQR, OSQPMPC, Bounds, ILQRConfig, MPCSolution, QPConfig, RecedingHorizon, TrackingCost, shift_plan
 from learned_models.acrkn import ACRKN
 from learned_models.baselines import FFNN
 
@@ -184,7 +184,6 @@ class MPC:
         self.tracker.reset()
         self.solver.reset()
         self.receding.reset()
-        self._plan: np.ndarray | None = None
         self._last_ref: np.ndarray | None = None
         self._obs, self._ref, self._valid = None, None, True
         self.diagnostics = {}
@@ -196,10 +195,12 @@ class MPC:
 
     def _guess(self, y_ref: np.ndarray, jump: bool) -> np.ndarray | None:
         ws = self.config.warm_start
-        if ws == "inverse" and (self._plan is None or jump):
+        previous = self.receding.previous  # the last plan sent (already shifted after a fallback)
+        plan = None if previous is None else previous.actions
+        if ws == "inverse" and (plan is None or jump):
             return self.tracker.inverse_rollout(y_ref, self.low, self.high)
-        if ws in ("inverse", "shift") and self._plan is not None:
-            return np.concatenate([self._plan[1:], self._plan[-1:]], axis=0)
+        if ws in ("inverse", "shift") and plan is not None:
+            return shift_plan(plan)
         return np.broadcast_to(self.tracker.last_action, (self.config.horizon, self.low.size)).copy()
 
     def act(self, obs: np.ndarray, reference: Any, valid: bool = True) -> np.ndarray:
@@ -216,8 +217,6 @@ class MPC:
         guess = self._guess(ref_obs, jump)
         cost = self.cost.build(ref_obs, u_prev=self.tracker.last_action)
         action, sol = self.receding.step(lambda: self.solver.solve(x0, cost, warm_start=guess))
-        if sol is not None and sol.status.ok:
-            self._plan = sol.actions
         self.tracker.applied(action)
         self._record(sol, t0, jump)
         return action
