@@ -14,7 +14,7 @@ from __future__ import annotations
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-ORDER = ["pam_prediction", "train_throughput", "sim_baselines", "tracking", "mpc_timing"]
+ORDER = ["pam_prediction", "pam_prediction_action_cumsum_partial", "train_throughput", "sim_baselines", "tracking", "mpc_timing"]
 
 HEADER = """# Results
 
