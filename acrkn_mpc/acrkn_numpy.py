@@ -20,7 +20,9 @@ def _mlp_layers(net: nn.Sequential) -> list[tuple[np.ndarray, np.ndarray, bool]]
     layers = []
     for layer in net:
         if isinstance(layer, nn.Linear):
-            layers.append([layer.weight.detach().double().numpy().T.copy(), layer.bias.detach().double().numpy(), False])
+            layers.append(
+                [layer.weight.detach().double().numpy().T.copy(), layer.bias.detach().double().numpy(), False]
+            )
         elif isinstance(layer, nn.ReLU):
             layers[-1][2] = True
         else:

@@ -38,5 +38,7 @@ def run(args: argparse.Namespace) -> int:
     plot_predictions(model, obs, act, plot, context=min(10, args.window // 2), names=episodes.metadata.get("obs_names"))
     print(f"wrote {plot}")
     if args.json:
-        args.json.write_text(json.dumps({"rmse": score.rmse, "mae": score.mae, "worst_share": score.worst_share}, indent=1))
+        args.json.write_text(
+            json.dumps({"rmse": score.rmse, "mae": score.mae, "worst_share": score.worst_share}, indent=1)
+        )
     return 0

@@ -49,23 +49,48 @@ def run(args: argparse.Namespace) -> int:
     episodes = load_dataset(args.data, args.action_input, args.pam_file)
     split = split_episodes(episodes, seed=args.split_seed)
     train, val, test = (make_windows(part, args.window) for part in (split.train, split.val, split.test))
-    print(f"data {args.data}: {len(episodes)} episodes; windows train/val/test {len(train[0])}/{len(val[0])}/{len(test[0])}")
-    sizes = ModelSizes(lod=args.lod, num_basis=args.num_basis, encoder_hidden=tuple(args.encoder),
-                       decoder_hidden=tuple(args.decoder), control_hidden=tuple(args.control_hidden))
+    print(
+        f"data {args.data}: {len(episodes)} episodes; "
+        f"windows train/val/test {len(train[0])}/{len(val[0])}/{len(test[0])}"
+    )
+    sizes = ModelSizes(
+        lod=args.lod,
+        num_basis=args.num_basis,
+        encoder_hidden=tuple(args.encoder),
+        decoder_hidden=tuple(args.decoder),
+        control_hidden=tuple(args.control_hidden),
+    )
     model = build_model(args.model, episodes.obs_dim, episodes.act_dim, sizes)
-    cfg = TrainConfig(epochs=args.epochs, batch_size=args.batch_size, lr=args.lr, imputation=args.imputation,
-                      max_minutes=args.max_minutes, seed=args.seed)
+    cfg = TrainConfig(
+        epochs=args.epochs,
+        batch_size=args.batch_size,
+        lr=args.lr,
+        imputation=args.imputation,
+        max_minutes=args.max_minutes,
+        seed=args.seed,
+    )
     t0 = time.perf_counter()
     result = train_model(model, train, val, cfg)
-    print(f"trained {args.model}: best validation loss {result.best_val:.4f} at epoch {result.best_epoch} "
-          f"({result.epochs_run} epochs, stopped by {result.stopped_by}, {time.perf_counter() - t0:.0f} s)")
+    print(
+        f"trained {args.model}: best validation loss {result.best_val:.4f} at epoch {result.best_epoch} "
+        f"({result.epochs_run} epochs, stopped by {result.stopped_by}, {time.perf_counter() - t0:.0f} s)"
+    )
     score = k_step_rmse(model, *test, ks=tuple(args.ks))
     print("test k-step RMSE: " + ", ".join(f"k={k}: {v:.4f}" for k, v in score.rmse.items()))
     meta = {
-        "data": args.data, "action_input": args.action_input if args.data == "pam" else None,
-        "window": args.window, "split_seed": args.split_seed, "model_name": args.model, "seed": args.seed,
-        "train": {"best_val": result.best_val, "best_epoch": result.best_epoch, "epochs_run": result.epochs_run,
-                  "stopped_by": result.stopped_by, "seconds": result.seconds},
+        "data": args.data,
+        "action_input": args.action_input if args.data == "pam" else None,
+        "window": args.window,
+        "split_seed": args.split_seed,
+        "model_name": args.model,
+        "seed": args.seed,
+        "train": {
+            "best_val": result.best_val,
+            "best_epoch": result.best_epoch,
+            "epochs_run": result.epochs_run,
+            "stopped_by": result.stopped_by,
+            "seconds": result.seconds,
+        },
         "test_rmse": {str(k): v for k, v in score.rmse.items()},
         "command": "acrkn-mpc train " + " ".join(sys.argv[2:]),
         **{k: v for k, v in episodes.metadata.items() if isinstance(v, (str, int, float, list, dict))},

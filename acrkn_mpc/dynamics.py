@@ -130,4 +130,6 @@ class FFNNDynamics(TorchDynamics):
 
     def step_numpy(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         with torch.no_grad():
-            return self.step(torch.from_numpy(np.asarray(x, dtype=np.float64)), torch.from_numpy(np.asarray(u, dtype=np.float64))).numpy()
+            return self.step(
+                torch.from_numpy(np.asarray(x, dtype=np.float64)), torch.from_numpy(np.asarray(u, dtype=np.float64))
+            ).numpy()

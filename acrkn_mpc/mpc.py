@@ -20,7 +20,17 @@ import numpy as np
 
 from acrkn_mpc.belief import BeliefTracker, ObservationTracker, reference_obs
 from acrkn_mpc.dynamics import ACRKNDynamics, FFNNDynamics
-from controllers import ILQR, OSQPMPC, Bounds, ILQRConfig, MPCSolution, QPConfig, RecedingHorizon, TrackingCost, shift_plan
+from controllers import (
+    ILQR,
+    OSQPMPC,
+    Bounds,
+    ILQRConfig,
+    MPCSolution,
+    QPConfig,
+    RecedingHorizon,
+    TrackingCost,
+    shift_plan,
+)
 from learned_models.acrkn import ACRKN
 from learned_models.baselines import FFNN
 
@@ -174,8 +184,12 @@ class MPC:
         c = self.config
         budget = c.time_budget_s
         if c.solver == "ilqr":
-            return ILQR(self.dynamics, c.horizon, self.bounds, ILQRConfig(max_iterations=c.max_iterations, time_budget_s=budget))
-        return OSQPMPC(self.dynamics, c.horizon, self.bounds, QPConfig(sqp_iterations=c.sqp_iterations, time_budget_s=budget))
+            return ILQR(
+                self.dynamics, c.horizon, self.bounds, ILQRConfig(max_iterations=c.max_iterations, time_budget_s=budget)
+            )
+        return OSQPMPC(
+            self.dynamics, c.horizon, self.bounds, QPConfig(sqp_iterations=c.sqp_iterations, time_budget_s=budget)
+        )
 
     def _make_cost(self) -> TrackingCost:
         return tracking_cost(self.config, self.dynamics.obs_dim, self.low, self.high)
@@ -212,7 +226,10 @@ class MPC:
         x0 = self.tracker.state()
         H = self.config.horizon
         ref_obs = horizon_reference(reference, self.dynamics.obs_dim, H)
-        jump = self._last_ref is not None and float(np.max(np.abs(ref_obs[0] - self._last_ref))) > self.config.jump_threshold
+        jump = (
+            self._last_ref is not None
+            and float(np.max(np.abs(ref_obs[0] - self._last_ref))) > self.config.jump_threshold
+        )
         self._last_ref = ref_obs[1] if H > 1 else ref_obs[0]
         guess = self._guess(ref_obs, jump)
         cost = self.cost.build(ref_obs, u_prev=self.tracker.last_action)

@@ -38,14 +38,24 @@ class RobotModelSpec:
     model_seed: int = 0
     window: int = 50
     stride: int = 25
-    sizes: ModelSizes = ModelSizes(lod=16, num_basis=8, encoder_hidden=(64,), decoder_hidden=(64,), control_hidden=(64,))
+    sizes: ModelSizes = ModelSizes(
+        lod=16, num_basis=8, encoder_hidden=(64,), decoder_hidden=(64,), control_hidden=(64,)
+    )
     train: TrainConfig = field(default_factory=lambda: TrainConfig(epochs=30, batch_size=32, lr=3e-3, imputation=0.5))
     ks: tuple[int, ...] = (1, 10, 20)
 
     def smoke(self) -> RobotModelSpec:
         """A tiny variant (seconds to collect and train) that only checks a pipeline runs."""
-        return replace(self, episodes=6, steps=120, window=40, stride=40, ks=(1,), sizes=SMOKE_SIZES,
-                       train=replace(self.train, epochs=1))
+        return replace(
+            self,
+            episodes=6,
+            steps=120,
+            window=40,
+            stride=40,
+            ks=(1,),
+            sizes=SMOKE_SIZES,
+            train=replace(self.train, epochs=1),
+        )
 
 
 SMOKE_SIZES = ModelSizes(lod=4, num_basis=2, encoder_hidden=(8,), decoder_hidden=(8,), control_hidden=(8,))
@@ -83,11 +93,20 @@ def collect_and_train(spec: RobotModelSpec, out_dir: str | Path, progress: bool 
     cfg = TrainConfig(**{**asdict(spec.train), "seed": spec.model_seed, "progress": progress})
     result = train_model(model, windows[0], windows[1], cfg)
     score = k_step_rmse(model, *windows[2], ks=spec.ks)
-    meta = {k: episodes.metadata[k] for k in ("robot", "dt", "action_low", "action_high", "obs_names", "action_names")
-            if k in episodes.metadata}
-    model.save(ckpt, **meta, data=str(data.name), model_name=spec.model, seed=spec.model_seed,
-               test_rmse={str(k): v for k, v in score.rmse.items()},
-               train={"best_val": result.best_val, "best_epoch": result.best_epoch, "epochs_run": result.epochs_run})
+    meta = {
+        k: episodes.metadata[k]
+        for k in ("robot", "dt", "action_low", "action_high", "obs_names", "action_names")
+        if k in episodes.metadata
+    }
+    model.save(
+        ckpt,
+        **meta,
+        data=str(data.name),
+        model_name=spec.model,
+        seed=spec.model_seed,
+        test_rmse={str(k): v for k, v in score.rmse.items()},
+        train={"best_val": result.best_val, "best_epoch": result.best_epoch, "epochs_run": result.epochs_run},
+    )
     model.metadata.update(SequenceModel.load(ckpt).metadata)
     return TrainedModel(model, ckpt, data, result, score)
 

@@ -34,6 +34,11 @@ copy = k_step_rmse(build_model("copy_last", episodes.obs_dim, episodes.act_dim),
 print("k-step RMSE on the test episodes (all observation entries):")
 for k in spec.ks:
     print(f"  k={k:3d}: ac-RKN {ours.rmse[k]:.4f}   copy-last {copy.rmse[k]:.4f}")
-plot = plot_predictions(trained.model, *test, args.out / f"{args.robot}_prediction.png", context=10,
-                        names=episodes.metadata.get("obs_names"))
+plot = plot_predictions(
+    trained.model,
+    *test,
+    args.out / f"{args.robot}_prediction.png",
+    context=10,
+    names=episodes.metadata.get("obs_names"),
+)
 print(f"wrote {plot}")

@@ -1,7 +1,8 @@
 """Example 3: the ac-RKN's inverse model as a feed-forward term (PD + inverse head) against PD.
 
-    python examples/03_inverse_feedforward.py --robot hydraulic --model runs/example01/hydraulic/hydraulic_acrkn_inverse_seed0.pt
-    python examples/03_inverse_feedforward.py --smoke
+python examples/03_inverse_feedforward.py --robot hydraulic \
+        --model runs/example01/hydraulic/hydraulic_acrkn_inverse_seed0.pt
+python examples/03_inverse_feedforward.py --smoke
 """
 
 import argparse
@@ -24,7 +25,10 @@ torch.set_num_threads(1)
 model = model_for_example(args.robot, args.model, args.out, args.smoke)
 robot = make_robot(args.robot)
 ref = make_reference(robot, n_waypoints=2 if args.smoke else 4, seed=args.seed)
-for name, controller in {"PD": PD.for_robot(robot), "PD + ac-RKN inverse": InverseFeedForward.for_robot(robot, model)}.items():
+for name, controller in {
+    "PD": PD.for_robot(robot),
+    "PD + ac-RKN inverse": InverseFeedForward.for_robot(robot, model),
+}.items():
     r = run_closed_loop(robot, controller, ref, n_steps=60 if args.smoke else None)
     print(f"{name:22s} RMSE {r.metrics['rmse']:.4f} rad, max {r.metrics['max_error']:.4f} rad")
 args.out.mkdir(parents=True, exist_ok=True)

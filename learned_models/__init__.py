@@ -1,6 +1,6 @@
 """Learned dynamics models: the ac-RKN (forward + inverse), baselines, data, training, evaluation.
 
-    from learned_models import ACRKN, ACRKNConfig, build_model, load_model
+from learned_models import ACRKN, ACRKNConfig, build_model, load_model
 """
 
 from learned_models.acrkn import ACRKN, ACRKNConfig, Belief
@@ -9,5 +9,14 @@ from learned_models.registry import MODEL_NAMES, ModelSizes, build_model
 
 load_model = SequenceModel.load
 
-__all__ = ["ACRKN", "ACRKNConfig", "Belief", "SequenceModel", "SequenceOutput", "MODEL_NAMES", "ModelSizes",
-           "build_model", "load_model"]
+__all__ = [
+    "ACRKN",
+    "ACRKNConfig",
+    "Belief",
+    "SequenceModel",
+    "SequenceOutput",
+    "MODEL_NAMES",
+    "ModelSizes",
+    "build_model",
+    "load_model",
+]

@@ -77,7 +77,9 @@ class ACRKNConfig:
 
     def __post_init__(self) -> None:
         if self.control_model not in ControlModel.KINDS + ("none",):
-            raise ValueError(f"control_model must be one of {ControlModel.KINDS + ('none',)}, got {self.control_model!r}")
+            raise ValueError(
+                f"control_model must be one of {ControlModel.KINDS + ('none',)}, got {self.control_model!r}"
+            )
         if min(self.obs_dim, self.act_dim, self.lod, self.num_basis) < 1 or self.bandwidth < 0:
             raise ValueError(f"sizes must be positive: {self}")
 

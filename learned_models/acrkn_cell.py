@@ -34,9 +34,7 @@ class LatentBelief(NamedTuple):
     cov_s: torch.Tensor
 
 
-def kalman_update(
-    prior: LatentBelief, w: torch.Tensor, r: torch.Tensor, valid: torch.Tensor
-) -> LatentBelief:
+def kalman_update(prior: LatentBelief, w: torch.Tensor, r: torch.Tensor, valid: torch.Tensor) -> LatentBelief:
     """Factorised Kalman update with observation model ``H = [I, 0]``.
 
     Args:

@@ -51,7 +51,9 @@ def check_sequence_inputs(
     if obs.ndim != 3 or obs.shape[-1] != obs_dim:
         raise ShapeError(f"obs must be (B, T, {obs_dim}), got {tuple(obs.shape)}")
     if act.ndim != 3 or act.shape[:2] != obs.shape[:2] or act.shape[-1] != act_dim:
-        raise ShapeError(f"act must be (B, T, {act_dim}) with obs's B, T = {tuple(obs.shape[:2])}, got {tuple(act.shape)}")
+        raise ShapeError(
+            f"act must be (B, T, {act_dim}) with obs's B, T = {tuple(obs.shape[:2])}, got {tuple(act.shape)}"
+        )
     if not torch.isfinite(act).all():
         raise ShapeError("act holds NaN or infinite values; actions are known inputs and must be finite")
     if valid is None:
@@ -144,7 +146,9 @@ class SequenceModel(nn.Module):
             raise CheckpointError(f"{path} has format version {payload.get('version')}, expected {FORMAT_VERSION}")
         cls = SequenceModel.registry.get(payload.get("model_type", ""))
         if cls is None:
-            raise CheckpointError(f"{path}: unknown model type {payload.get('model_type')!r}; known: {sorted(SequenceModel.registry)}")
+            raise CheckpointError(
+                f"{path}: unknown model type {payload.get('model_type')!r}; known: {sorted(SequenceModel.registry)}"
+            )
         config = cls.config_class(**_tuples(payload["config"]))
         model = cls(config)
         try:

@@ -174,9 +174,13 @@ class FFNNInverse(SequenceModel):
     def forward(self, obs: torch.Tensor, act: torch.Tensor, valid: torch.Tensor | None = None) -> SequenceOutput:
         valid = check_sequence_inputs(obs, act, valid, self.obs_dim, self.act_dim)
         last = torch.cat([act[:, :1], act[:, :-1]], dim=1)
-        x = torch.cat([self.normalizer.norm("obs", obs), _desired_diff(self, obs), self.normalizer.norm("act", last)], -1)
+        x = torch.cat(
+            [self.normalizer.norm("obs", obs), _desired_diff(self, obs), self.normalizer.norm("act", last)], -1
+        )
         zero = self.normalizer.norm("obs_diff", torch.zeros_like(obs))
-        return SequenceOutput(accumulate_memory(self, obs, valid, zero), zero, None, *_action_outputs(self, act, self.net(x)))
+        return SequenceOutput(
+            accumulate_memory(self, obs, valid, zero), zero, None, *_action_outputs(self, act, self.net(x))
+        )
 
 
 class RecurrentInverse(SequenceModel):
@@ -202,8 +206,11 @@ class RecurrentInverse(SequenceModel):
         clean = torch.where(valid[..., None], obs, torch.zeros_like(obs))
         last = torch.cat([act[:, :1], act[:, :-1]], dim=1)
         obs_n = torch.where(valid[..., None], self.normalizer.norm("obs", clean), torch.zeros_like(obs))
-        h, _ = self.rnn(torch.relu(self.encoder(torch.cat([obs_n, valid[..., None].to(obs.dtype),
-                                                            self.normalizer.norm("act", last)], -1))))
+        h, _ = self.rnn(
+            torch.relu(
+                self.encoder(torch.cat([obs_n, valid[..., None].to(obs.dtype), self.normalizer.norm("act", last)], -1))
+            )
+        )
         head = self.action_decoder(torch.cat([h, self.target_encoder(_desired_diff(self, clean))], -1))
         zero = self.normalizer.norm("obs_diff", torch.zeros_like(obs))
         return SequenceOutput(accumulate_memory(self, obs, valid, zero), zero, None, *_action_outputs(self, act, head))

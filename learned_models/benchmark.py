@@ -46,6 +46,12 @@ def training_throughput(
         for m in models.values():
             m.normalizer.fit(obs.numpy(), act.numpy())
         rates = {name: _steps_per_second(m, obs, act, valid, repeats) for name, m in models.items()}
-        rows.append({"lod": lod, "acrkn_steps_per_s": rates["acrkn"], "lstm_steps_per_s": rates["lstm"],
-                     "ratio": rates["acrkn"] / rates["lstm"]})
+        rows.append(
+            {
+                "lod": lod,
+                "acrkn_steps_per_s": rates["acrkn"],
+                "lstm_steps_per_s": rates["lstm"],
+                "ratio": rates["acrkn"] / rates["lstm"],
+            }
+        )
     return rows

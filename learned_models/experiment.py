@@ -52,7 +52,6 @@ def run_cached(
     if score_path.is_file() and ckpt_path.is_file():
         return json.loads(score_path.read_text())
     torch.manual_seed(spec.seed)
-    np.random.seed(spec.seed)
     obs_dim, act_dim = train[0].shape[-1], train[1].shape[-1]
     model = build_model(spec.model, obs_dim, act_dim, spec.sizes)
     cfg = TrainConfig(**{**asdict(spec.train), "seed": spec.seed})

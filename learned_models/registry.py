@@ -47,7 +47,9 @@ MODEL_NAMES = (
 )
 
 
-def build_model(name: str, obs_dim: int, act_dim: int, sizes: ModelSizes = ModelSizes(), **acrkn_options) -> SequenceModel:
+def build_model(
+    name: str, obs_dim: int, act_dim: int, sizes: ModelSizes = ModelSizes(), **acrkn_options
+) -> SequenceModel:
     """A fresh, untrained model.
 
     Args:
@@ -80,13 +82,23 @@ def build_model(name: str, obs_dim: int, act_dim: int, sizes: ModelSizes = Model
         raise ValueError(f"options {sorted(acrkn_options)} apply only to ac-RKN variants, not {name!r}")
     if name in ("lstm", "gru"):
         return RecurrentBaseline(
-            RecurrentConfig(**common, cell=name, hidden_size=2 * sizes.lod,
-                            encoder_hidden=sizes.encoder_hidden, decoder_hidden=sizes.decoder_hidden)
+            RecurrentConfig(
+                **common,
+                cell=name,
+                hidden_size=2 * sizes.lod,
+                encoder_hidden=sizes.encoder_hidden,
+                decoder_hidden=sizes.decoder_hidden,
+            )
         )
     if name == "lstm_inverse":
         return RecurrentInverse(
-            RecurrentConfig(**common, cell="lstm", hidden_size=2 * sizes.lod,
-                            encoder_hidden=sizes.encoder_hidden, decoder_hidden=sizes.decoder_hidden)
+            RecurrentConfig(
+                **common,
+                cell="lstm",
+                hidden_size=2 * sizes.lod,
+                encoder_hidden=sizes.encoder_hidden,
+                decoder_hidden=sizes.decoder_hidden,
+            )
         )
     if name == "ffnn_inverse":
         return FFNNInverse(FFNNInverseConfig(**common, hidden=sizes.encoder_hidden + sizes.decoder_hidden))

@@ -59,7 +59,9 @@ class TrainResult:
     history: list[tuple[int, float, float]] = field(default_factory=list)
 
 
-def imputation_mask(shape: tuple[int, int], fraction: float, keep_first: int, generator: torch.Generator) -> torch.Tensor:
+def imputation_mask(
+    shape: tuple[int, int], fraction: float, keep_first: int, generator: torch.Generator
+) -> torch.Tensor:
     """``(B, T)`` bool: True = observed. A ``fraction`` is dropped, the first steps always kept."""
     valid = torch.rand(shape, generator=generator) >= fraction
     valid[:, :keep_first] = True
@@ -96,7 +98,9 @@ def _valid_for(model: SequenceModel, shape: tuple[int, int], config: TrainConfig
 
 
 @torch.no_grad()
-def evaluate_loss(model: SequenceModel, obs: torch.Tensor, act: torch.Tensor, valid: torch.Tensor, batch: int = 512) -> float:
+def evaluate_loss(
+    model: SequenceModel, obs: torch.Tensor, act: torch.Tensor, valid: torch.Tensor, batch: int = 512
+) -> float:
     """Mean of :func:`sequence_loss` (without the variance term) over batches, in eval mode:
     early stopping watches the prediction error."""
     model.eval()

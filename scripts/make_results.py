@@ -14,7 +14,14 @@ from __future__ import annotations
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-ORDER = ["pam_prediction", "pam_prediction_action_cumsum_partial", "train_throughput", "sim_baselines", "tracking", "mpc_timing"]
+ORDER = [
+    "pam_prediction",
+    "pam_prediction_action_cumsum_partial",
+    "train_throughput",
+    "sim_baselines",
+    "tracking",
+    "mpc_timing",
+]
 
 HEADER = """# Results
 
@@ -28,7 +35,9 @@ Machines here are shared and noisy: timings are medians, and comparisons are mad
 def main() -> int:
     parts = [HEADER]
     results = ROOT / "docs" / "results"
-    names = ORDER + sorted(p.stem for p in results.glob("*.md") if p.stem not in ORDER and not p.stem.endswith("_smoke"))
+    names = ORDER + sorted(
+        p.stem for p in results.glob("*.md") if p.stem not in ORDER and not p.stem.endswith("_smoke")
+    )
     for name in names:
         path = results / f"{name}.md"
         if path.is_file():

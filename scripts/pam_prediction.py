@@ -52,8 +52,12 @@ def parse(argv=None) -> argparse.Namespace:
     p.add_argument("--max-minutes", type=float, default=20.0, help="safety wall-clock cap per run (epochs decide)")
     p.add_argument("--epochs", type=int, default=10, help="epochs per run (with early stopping)")
     p.add_argument("--workers", type=int, default=1)
-    p.add_argument("--cache", type=Path, default=ROOT / ".cache" / "pam_prediction",
-                   help="run cache; one sub-folder per action input")
+    p.add_argument(
+        "--cache",
+        type=Path,
+        default=ROOT / ".cache" / "pam_prediction",
+        help="run cache; one sub-folder per action input",
+    )
     p.add_argument("--models", nargs="+", default=None, help="only these models (default: the full table)")
     p.add_argument("--out", type=Path, default=ROOT / "docs")
     p.add_argument("--smoke", action="store_true", help="tiny data and budgets: checks the pipeline only")
@@ -76,8 +80,11 @@ def _worker(job):
     _, (train, val, test) = load_split(args)
     t0 = time.perf_counter()
     rec = run_cached(spec, train, val, test, args.cache, {"data": "pam", "action_input": args.action_input})
-    print(f"  {spec.key():28s} k=10 RMSE {rec['rmse']['10']:.4f}  ({time.perf_counter() - t0:.0f} s, "
-          f"{rec['train']['epochs_run']} epochs, {rec['train']['stopped_by']})", flush=True)
+    print(
+        f"  {spec.key():28s} k=10 RMSE {rec['rmse']['10']:.4f}  ({time.perf_counter() - t0:.0f} s, "
+        f"{rec['train']['epochs_run']} epochs, {rec['train']['stopped_by']})",
+        flush=True,
+    )
     return rec
 
 
@@ -129,7 +136,10 @@ def anchor_copy_last(args) -> dict:
 def machine() -> str:
     import torch
 
-    return f"{platform.node()} {platform.machine()} {platform.processor() or ''} {mp.cpu_count()} cores, torch {torch.__version__}, numpy {np.__version__}, python {platform.python_version()}"
+    return (
+        f"{platform.node()} {platform.machine()} {platform.processor() or ''} {mp.cpu_count()} cores, "
+        f"torch {torch.__version__}, numpy {np.__version__}, python {platform.python_version()}"
+    )
 
 
 def write_outputs(args, split, windows, records, command: str) -> None:
@@ -142,11 +152,20 @@ def write_outputs(args, split, windows, records, command: str) -> None:
         "command": command,
         "models": models,
         "ablation": ablation,
-        "split": {"seed": SPLIT_SEED, "by": "episode", "fractions": [0.7, 0.1, 0.2],
-                  "windows": {n: int(len(w[0])) for n, w in zip(("train", "val", "test"), windows, strict=True)},
-                  "window_length": WINDOW, "drop_last_step": True},
-        "protocol": "k-step: contexts c=5..40-k observed, next k-1 missing, RMSE over (window, c) pairs and 4 joints, rad",
-        "lod": args.lod, "epochs": args.epochs, "max_minutes_per_run": args.max_minutes,
+        "split": {
+            "seed": SPLIT_SEED,
+            "by": "episode",
+            "fractions": [0.7, 0.1, 0.2],
+            "windows": {n: int(len(w[0])) for n, w in zip(("train", "val", "test"), windows, strict=True)},
+            "window_length": WINDOW,
+            "drop_last_step": True,
+        },
+        "protocol": (
+            "k-step: contexts c=5..40-k observed, next k-1 missing, RMSE over (window, c) pairs and 4 joints, rad"
+        ),
+        "lod": args.lod,
+        "epochs": args.epochs,
+        "max_minutes_per_run": args.max_minutes,
         "anchor_copy_last_authors_windows": anchor,
         "machine": machine(),
     }
@@ -159,8 +178,13 @@ def write_outputs(args, split, windows, records, command: str) -> None:
     (results / f"{name}.md").write_text(markdown(doc))
     if "acrkn" in models:
         model = load_run(args.cache, "acrkn", args.seeds[0])
-        plot_predictions(model, *(w[:3] for w in windows[2]), args.out / f"{name}.png", context=10,
-                         names=["joint 1", "joint 2", "joint 3", "joint 4"])
+        plot_predictions(
+            model,
+            *(w[:3] for w in windows[2]),
+            args.out / f"{name}.png",
+            context=10,
+            names=["joint 1", "joint 2", "joint 3", "joint 4"],
+        )
 
 
 def markdown(doc: dict) -> str:
@@ -176,7 +200,8 @@ def markdown(doc: dict) -> str:
         "",
         f"Test split: {doc['split']['windows']['test']} windows of {WINDOW} steps from 20 % of the episodes "
         f"(split by episode, seed {SPLIT_SEED}; each episode's last step dropped). Action input: "
-        f"**{doc['action_input']}** ({ACTION_INPUTS[doc['action_input']]}) for every model. Mean ± std over seeds {doc['seeds']}; lod {doc['lod']}, "
+        f"**{doc['action_input']}** ({ACTION_INPUTS[doc['action_input']]}) for every model. "
+        f"Mean ± std over seeds {doc['seeds']}; lod {doc['lod']}, "
         f"{doc['epochs']} epochs per run (batch 64, Adam 3.1e-3, imputation 75 %; best validation epoch kept). "
         "Protocol: " + doc["protocol"] + ".",
         "",
@@ -185,17 +210,24 @@ def markdown(doc: dict) -> str:
     ]
     lines += [row(n, m) for n, m in doc["models"].items()]
     if len(doc["ablation"]) == len(ABLATION):
-        lines += ["", "Control-model ablation (ac-RKN):", "",
-                  "| control model | " + " | ".join(f"k={k}" for k in KS) + " | worst 1 % share (k=10) | epochs |",
-                  "|---" * (len(KS) + 3) + "|"]
+        lines += [
+            "",
+            "Control-model ablation (ac-RKN):",
+            "",
+            "| control model | " + " | ".join(f"k={k}" for k in KS) + " | worst 1 % share (k=10) | epochs |",
+            "|---" * (len(KS) + 3) + "|",
+        ]
         lines += [row(n, m) for n, m in doc["ablation"].items()]
     if doc.get("anchor_copy_last_authors_windows"):
         a = doc["anchor_copy_last_authors_windows"]
-        lines += ["", "Evaluator check on the authors' windowing (evaluation.md): copy-last gives "
-                  + ", ".join(f"k={k}: {v:.4f}" for k, v in a.items())
-                  + " (published: 0.0203, 0.0607, 0.1003, 0.1390, 0.1957). The authors' ac-RKN checkpoint "
-                  "(k=1..10: 0.0065, 0.0198, 0.0332, 0.0460, 0.0643, action input `cumsum(action)`) "
-                  "was trained on ~80 % of all windows, so it is not comparable to a model scored on a held-out split."]
+        lines += [
+            "",
+            "Evaluator check on the authors' windowing (evaluation.md): copy-last gives "
+            + ", ".join(f"k={k}: {v:.4f}" for k, v in a.items())
+            + " (published: 0.0203, 0.0607, 0.1003, 0.1390, 0.1957). The authors' ac-RKN checkpoint "
+            "(k=1..10: 0.0065, 0.0198, 0.0332, 0.0460, 0.0643, action input `cumsum(action)`) "
+            "was trained on ~80 % of all windows, so it is not comparable to a model scored on a held-out split.",
+        ]
     lines += ["", f"Machine: {doc['machine']}.", "", f"Command: `{doc['command']}`", ""]
     return "\n".join(lines)
 

@@ -30,7 +30,16 @@ from acrkn_mpc.pipeline import RobotModelSpec, collect_and_train  # noqa: E402
 from learned_models import ModelSizes  # noqa: E402
 from learned_models.train import TrainConfig  # noqa: E402
 
-CONTROLLERS = ("pd", "pd_rbd_ff", "pd_acrkn_ff", "mpc_ilqr", "mpc_qp", "mpc_ilqr_no_inverse_warm_start", "mpc_ffnn", "oracle")
+CONTROLLERS = (
+    "pd",
+    "pd_rbd_ff",
+    "pd_acrkn_ff",
+    "mpc_ilqr",
+    "mpc_qp",
+    "mpc_ilqr_no_inverse_warm_start",
+    "mpc_ffnn",
+    "oracle",
+)
 HORIZON = {"panda": 20, "pam": 15, "hydraulic": 15}
 # The oracle plans with the simulator's Jacobians; inside the hydraulic valve's deadzone the exact
 # d step / d u is 0 and a plan resting there never left it (0.57 rad RMSE). The oracle therefore
@@ -40,7 +49,12 @@ SPECS = {
     "hydraulic": RobotModelSpec(robot="hydraulic"),
     "pam": RobotModelSpec(robot="pam"),
     "panda": RobotModelSpec(
-        robot="panda", episodes=80, steps=400, window=60, stride=30, ks=(1, 10, 50),
+        robot="panda",
+        episodes=80,
+        steps=400,
+        window=60,
+        stride=30,
+        ks=(1, 10, 50),
         sizes=ModelSizes(lod=24, num_basis=10, encoder_hidden=(96,), decoder_hidden=(96,), control_hidden=(64,)),
         train=TrainConfig(epochs=20, batch_size=32, lr=3e-3, imputation=0.5, max_minutes=15),
     ),
@@ -70,9 +84,8 @@ def make_controller(name: str, robot, models: dict, horizon: int):
     if name == "mpc_ffnn":
         return MPC(ffnn, horizon=horizon, solver="ilqr", warm_start="shift")
     if name == "oracle":
-        from acrkn_mpc.oracle import OracleMPC
-
         from acrkn_mpc.mpc import MPCConfig
+        from acrkn_mpc.oracle import OracleMPC
 
         config = MPCConfig(horizon=horizon, warm_start=ORACLE_WARM_START.get(robot.name, "shift"))
         return OracleMPC.for_robot(robot, config=config, solver="ilqr")
@@ -91,17 +104,26 @@ def run_one(robot_name: str, name: str, seed: int, models: dict, args) -> dict:
     result = run_closed_loop(robot, controller, ref, seed=seed, n_steps=40 if args.smoke else None)
     m = result.metrics
     rec = {
-        "rmse": m["rmse"], "max_error": m["max_error"], "ee_rmse_mm": m.get("ee_rmse_mm"),
-        "solve_ms_p50": m["solve_ms_p50"], "solve_ms_p99": m["solve_ms_p99"],
-        "violations": int(m["joint_limit_violations"]), "limit_hits": int(m["limit_hits"]),
-        "missed_period_share": m["missed_period_share"], "finite": bool(m["finite"]), "steps": int(m["steps"]),
+        "rmse": m["rmse"],
+        "max_error": m["max_error"],
+        "ee_rmse_mm": m.get("ee_rmse_mm"),
+        "solve_ms_p50": m["solve_ms_p50"],
+        "solve_ms_p99": m["solve_ms_p99"],
+        "violations": int(m["joint_limit_violations"]),
+        "limit_hits": int(m["limit_hits"]),
+        "missed_period_share": m["missed_period_share"],
+        "finite": bool(m["finite"]),
+        "steps": int(m["steps"]),
         "wall_s": time.perf_counter() - t0,
         "error": (_joint_error(robot, result).tolist() if seed == args.seeds[0] else None),
     }
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(rec))
-    print(f"  {robot_name:9s} {name:32s} ref {seed}: RMSE {rec['rmse']:.4f} rad, p99 {rec['solve_ms_p99']:.1f} ms "
-          f"({rec['wall_s']:.0f} s)", flush=True)
+    print(
+        f"  {robot_name:9s} {name:32s} ref {seed}: RMSE {rec['rmse']:.4f} rad, p99 {rec['solve_ms_p99']:.1f} ms "
+        f"({rec['wall_s']:.0f} s)",
+        flush=True,
+    )
     return rec
 
 
@@ -114,9 +136,15 @@ def _joint_error(robot, result) -> np.ndarray:
 def robot_models(robot: str, args) -> tuple[dict, dict]:
     out = args.cache / robot / "models"
     trained = {k: collect_and_train(s, out, progress=False) for k, s in model_specs(robot, args.smoke).items()}
-    info = {k: {"checkpoint": t.checkpoint.name, "data": t.data.name,
-                "test_rmse": t.model.metadata.get("test_rmse"), "train": t.model.metadata.get("train")}
-            for k, t in trained.items()}
+    info = {
+        k: {
+            "checkpoint": t.checkpoint.name,
+            "data": t.data.name,
+            "test_rmse": t.model.metadata.get("test_rmse"),
+            "train": t.model.metadata.get("train"),
+        }
+        for k, t in trained.items()
+    }
     return {k: t.model for k, t in trained.items()}, info
 
 
@@ -155,22 +183,40 @@ def main(argv=None) -> int:
     if args.smoke:
         args.cache = args.cache.parent / (args.cache.name + "_smoke")
     command = "python scripts/tracking.py " + " ".join(sys.argv[1:] if argv is None else argv)
-    doc = {"scenarios": [{"robot": r, "seed": s} for r in args.robots for s in args.seeds], "robots": {},
-           "models": {}, "command": command, "horizon": HORIZON, "waypoints": args.waypoints,
-           "machine": f"{platform.machine()}, torch {torch.__version__}, python {platform.python_version()}"}
+    doc = {
+        "scenarios": [{"robot": r, "seed": s} for r in args.robots for s in args.seeds],
+        "robots": {},
+        "models": {},
+        "command": command,
+        "horizon": HORIZON,
+        "waypoints": args.waypoints,
+        "machine": f"{platform.machine()}, torch {torch.__version__}, python {platform.python_version()}",
+    }
     for robot in args.robots:
         models, info = robot_models(robot, args)
         doc["models"][robot] = info
         per = {name: [run_one(robot, name, s, models, args) for s in args.seeds] for name in args.controllers}
         doc["robots"][robot] = {
-            name: {key: float(np.mean([r[key] for r in recs])) for key in ("rmse", "max_error", "solve_ms_p50", "solve_ms_p99")}
-            | {"violations": int(sum(r["violations"] for r in recs)), "limit_hits": int(sum(r["limit_hits"] for r in recs)),
-               "missed_period_share": float(np.mean([r["missed_period_share"] for r in recs])),
-               "all_finite": all(r["finite"] for r in recs), "rmse_per_seed": [r["rmse"] for r in recs]}
+            name: {
+                key: float(np.mean([r[key] for r in recs]))
+                for key in ("rmse", "max_error", "solve_ms_p50", "solve_ms_p99")
+            }
+            | {
+                "violations": int(sum(r["violations"] for r in recs)),
+                "limit_hits": int(sum(r["limit_hits"] for r in recs)),
+                "missed_period_share": float(np.mean([r["missed_period_share"] for r in recs])),
+                "all_finite": all(r["finite"] for r in recs),
+                "rmse_per_seed": [r["rmse"] for r in recs],
+            }
             for name, recs in per.items()
         }
         dt = make_robot(robot).dt
-        plot_errors(robot, {n: recs[0] for n, recs in per.items()}, dt, args.out / f"tracking_{robot}{'_smoke' if args.smoke else ''}.png")
+        plot_errors(
+            robot,
+            {n: recs[0] for n, recs in per.items()},
+            dt,
+            args.out / f"tracking_{robot}{'_smoke' if args.smoke else ''}.png",
+        )
     name = "tracking_smoke" if args.smoke else "tracking"
     (args.out / "results").mkdir(parents=True, exist_ok=True)
     (args.out / "results" / f"{name}.json").write_text(json.dumps(doc, indent=1))
@@ -180,21 +226,36 @@ def main(argv=None) -> int:
 
 
 def markdown(doc: dict) -> str:
-    lines = ["## Closed-loop tracking on the simulated robots", "",
-             f"Mean over the references {sorted({s['seed'] for s in doc['scenarios']})} (Ruckig, {doc['waypoints']} random "
-             "waypoints, speed 0.3 of the robot's limits); joint RMSE and max error in rad; solve time per control step "
-             "(ms, the controller's own timing; p50 / p99 are means over the references); violations = joint-limit "
-             f"violations, limit hits = clipped action components. MPC horizons {doc['horizon']}; MPC runs one "
-             "iteration per control step (real-time iteration) with no time budget: `missed` is the share of steps "
-             "whose solve took longer than the control period on this (shared, loaded) 2-core machine.", ""]
+    lines = [
+        "## Closed-loop tracking on the simulated robots",
+        "",
+        f"Mean over the references {sorted({s['seed'] for s in doc['scenarios']})} (Ruckig, {doc['waypoints']} random "
+        "waypoints, speed 0.3 of the robot's limits); joint RMSE and max error in rad; solve time per control step "
+        "(ms, the controller's own timing; p50 / p99 are means over the references); violations = joint-limit "
+        f"violations, limit hits = clipped action components. MPC horizons {doc['horizon']}; MPC runs one "
+        "iteration per control step (real-time iteration) with no time budget: `missed` is the share of steps "
+        "whose solve took longer than the control period on this (shared, loaded) 2-core machine.",
+        "",
+    ]
     for robot, rows in doc["robots"].items():
-        lines += [f"### {robot}", "", "| controller | RMSE | max error | p50 ms | p99 ms | missed | violations | limit hits |",
-                  "|---|---|---|---|---|---|---|---|"]
+        lines += [
+            f"### {robot}",
+            "",
+            "| controller | RMSE | max error | p50 ms | p99 ms | missed | violations | limit hits |",
+            "|---|---|---|---|---|---|---|---|",
+        ]
         for name, r in rows.items():
-            lines.append(f"| {name} | {r['rmse']:.4f} | {r['max_error']:.4f} | {r['solve_ms_p50']:.2f} | {r['solve_ms_p99']:.2f} "
-                         f"| {r['missed_period_share']:.0%} | {r['violations']} | {r['limit_hits']} |")
+            lines.append(
+                f"| {name} | {r['rmse']:.4f} | {r['max_error']:.4f} | "
+                f"{r['solve_ms_p50']:.2f} | {r['solve_ms_p99']:.2f} "
+                f"| {r['missed_period_share']:.0%} | {r['violations']} | {r['limit_hits']} |"
+            )
         m = doc["models"][robot]["acrkn"]
-        lines += ["", f"ac-RKN model: `{m['checkpoint']}` trained on `{m['data']}`; test k-step RMSE {m['test_rmse']}.", ""]
+        lines += [
+            "",
+            f"ac-RKN model: `{m['checkpoint']}` trained on `{m['data']}`; test k-step RMSE {m['test_rmse']}.",
+            "",
+        ]
     lines += [f"Machine: {doc['machine']}. Command: `{doc['command']}`", ""]
     return "\n".join(lines)
 

@@ -22,7 +22,11 @@ def test_example_runs_in_smoke_mode(example, tmp_path):
     env = {**os.environ, "MPLBACKEND": "Agg", "OMP_NUM_THREADS": "1"}
     out = subprocess.run(
         [sys.executable, str(example), "--smoke", "--out", str(tmp_path)],
-        capture_output=True, text=True, timeout=300, cwd=tmp_path, env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+        cwd=tmp_path,
+        env=env,
     )
     assert out.returncode == 0, out.stdout[-2000:] + out.stderr[-4000:]
     assert "wrote" in out.stdout or "RMSE" in out.stdout

@@ -69,7 +69,9 @@ def test_best_checkpoint_is_really_the_best_and_runs_reproduce():
     v_valid = imputation_mask((8, 15), 0.5, 5, torch.Generator().manual_seed(10_000 + 3))
     assert evaluate_loss(model, *(torch.as_tensor(x) for x in val), v_valid) == pytest.approx(res.best_val, rel=1e-6)
     assert res.history == res2.history  # same seed, same run
-    assert all(torch.equal(a, b) for a, b in zip(model.state_dict().values(), model2.state_dict().values(), strict=True))
+    assert all(
+        torch.equal(a, b) for a, b in zip(model.state_dict().values(), model2.state_dict().values(), strict=True)
+    )
 
 
 def test_imputation_mask_keeps_the_first_steps_and_drops_the_fraction():
@@ -98,8 +100,9 @@ def test_episode_file_round_trip_split_and_windows(tmp_path):
     obs = np.arange(N, dtype=np.float32)[:, None].repeat(3, 1)  # row index = global time
     meta = {"format": "acrkn-episodes", "version": 1, "robot": "test", "dt": 0.01}
     path = tmp_path / "episodes.npz"
-    np.savez_compressed(path, obs=obs, action=np.zeros((N, 2), np.float32), episode_offsets=offsets,
-                        metadata=np.array(json.dumps(meta)))
+    np.savez_compressed(
+        path, obs=obs, action=np.zeros((N, 2), np.float32), episode_offsets=offsets, metadata=np.array(json.dumps(meta))
+    )
     ep = load_episodes(path)
     assert len(ep) == 20 and ep.obs_dim == 3 and ep.act_dim == 2 and ep.metadata["robot"] == "test"
     split = split_episodes(ep, seed=0)

@@ -51,8 +51,15 @@ def test_tracking_cost_weights_by_hand():
     model = build_model("acrkn", 6, 3, ModelSizes(lod=4, num_basis=2, encoder_hidden=(8,), decoder_hidden=(8,)))
     low, high = np.array([-1.0, 0.0, -3.0]), np.array([1.0, 2.0, 5.0])  # half ranges 1, 1, 4
     model.metadata.update(dt=0.01, action_low=low.tolist(), action_high=high.tolist())
-    config = MPCConfig(horizon=4, warm_start="shift", position_weight=7.0, velocity_weight=0.3, effort_weight=0.2,
-                       rate_weight=0.5, terminal_factor=2.0)
+    config = MPCConfig(
+        horizon=4,
+        warm_start="shift",
+        position_weight=7.0,
+        velocity_weight=0.3,
+        effort_weight=0.2,
+        rate_weight=0.5,
+        terminal_factor=2.0,
+    )
     got = tracking_cost(config, 6, low, high)
     np.testing.assert_array_equal(got.output_weight, [7, 7, 7, 0.3, 0.3, 0.3])
     np.testing.assert_array_equal(got.terminal_weight, [14, 14, 14, 0.6, 0.6, 0.6])

@@ -133,7 +133,9 @@ def test_mpc_plans_on_an_ffnn_model_too():
     torch.manual_seed(0)
     model = build_model("ffnn", 2 * N_J, N_J, SIZES)
     g = np.random.default_rng(0)
-    model.normalizer.fit(g.normal(size=(8, 10, 2 * N_J)).astype(np.float32), g.uniform(-1, 1, (8, 10, N_J)).astype(np.float32))
+    model.normalizer.fit(
+        g.normal(size=(8, 10, 2 * N_J)).astype(np.float32), g.uniform(-1, 1, (8, 10, N_J)).astype(np.float32)
+    )
     model.metadata.update(dt=0.01, action_low=[-1.0] * N_J, action_high=[1.0] * N_J)
     mpc = MPC(model, horizon=6, warm_start="shift")
     for k in range(3):

@@ -21,8 +21,21 @@ def _run(args, cwd, timeout=600):
 
 @pytest.mark.data
 def test_pam_prediction_script_smoke(tmp_path, pam_path):
-    _run([SCRIPTS / "pam_prediction.py", "--smoke", "--data", pam_path, "--seeds", "0", "--out", tmp_path,
-          "--cache", tmp_path / "cache"], tmp_path)
+    _run(
+        [
+            SCRIPTS / "pam_prediction.py",
+            "--smoke",
+            "--data",
+            pam_path,
+            "--seeds",
+            "0",
+            "--out",
+            tmp_path,
+            "--cache",
+            tmp_path / "cache",
+        ],
+        tmp_path,
+    )
     doc = json.loads((tmp_path / "results" / "pam_prediction_smoke.json").read_text())
     assert set(doc["models"]) == {"acrkn", "rkn", "lstm", "gru", "ffnn", "copy_last"}
     assert set(doc["ablation"]) == {"linear", "locally_linear", "nonlinear"}
@@ -32,12 +45,33 @@ def test_pam_prediction_script_smoke(tmp_path, pam_path):
 
 @pytest.mark.mujoco
 def test_tracking_script_smoke(tmp_path):
-    _run([SCRIPTS / "tracking.py", "--smoke", "--robots", "hydraulic", "--seeds", "1",
-          "--out", tmp_path, "--cache", tmp_path / "cache"], tmp_path)
+    _run(
+        [
+            SCRIPTS / "tracking.py",
+            "--smoke",
+            "--robots",
+            "hydraulic",
+            "--seeds",
+            "1",
+            "--out",
+            tmp_path,
+            "--cache",
+            tmp_path / "cache",
+        ],
+        tmp_path,
+    )
     doc = json.loads((tmp_path / "results" / "tracking_smoke.json").read_text())
     rows = doc["robots"]["hydraulic"]
-    assert {"pd", "pd_rbd_ff", "pd_acrkn_ff", "mpc_ilqr", "mpc_qp", "mpc_ilqr_no_inverse_warm_start",
-            "mpc_ffnn", "oracle"} <= set(rows)
+    assert {
+        "pd",
+        "pd_rbd_ff",
+        "pd_acrkn_ff",
+        "mpc_ilqr",
+        "mpc_qp",
+        "mpc_ilqr_no_inverse_warm_start",
+        "mpc_ffnn",
+        "oracle",
+    } <= set(rows)
     assert all(r["all_finite"] for r in rows.values())
 
 
