@@ -162,7 +162,6 @@ class MPC:
         if self.config.warm_start == "inverse" and not getattr(model.config, "inverse", False):
             raise ValueError("warm_start='inverse' needs a model with an inverse head (config.inverse=True)")
         self.low, self.high = _limits(model, action_low, action_high)
-        self.dt = float(model.metadata.get("dt", 0.0)) or None
         if isinstance(model, FFNN):
             self.dynamics = FFNNDynamics(model)
             self.tracker = ObservationTracker(self.dynamics, (self.low + self.high) / 2)
