@@ -28,6 +28,8 @@ class RobotModelSpec:
         window, stride: training windows (steps).
         sizes, train: model sizes and training settings.
         ks: k-step horizons scored on the test split.
+        inverse_weight: for ac-RKN inverse models, lambda of the forward term (None: the config's
+            default 0.158; planning needs a good forward model, so MPC may want more).
     """
 
     robot: str = "hydraulic"
@@ -43,6 +45,7 @@ class RobotModelSpec:
     )
     train: TrainConfig = field(default_factory=lambda: TrainConfig(epochs=30, batch_size=32, lr=3e-3, imputation=0.5))
     ks: tuple[int, ...] = (1, 10, 20)
+    inverse_weight: float | None = None
 
     def smoke(self) -> RobotModelSpec:
         """A tiny variant (seconds to collect and train) that only checks a pipeline runs."""
@@ -89,7 +92,12 @@ def collect_and_train(spec: RobotModelSpec, out_dir: str | Path, progress: bool 
     if ckpt.is_file():
         return TrainedModel(SequenceModel.load(ckpt), ckpt, data, None, None)
     torch.manual_seed(spec.model_seed)
-    model = build_model(spec.model, episodes.obs_dim, episodes.act_dim, spec.sizes)
+    options = (
+        {}
+        if spec.inverse_weight is None or not spec.model.startswith("acrkn")
+        else {"inverse_weight": spec.inverse_weight}
+    )
+    model = build_model(spec.model, episodes.obs_dim, episodes.act_dim, spec.sizes, **options)
     cfg = TrainConfig(**{**asdict(spec.train), "seed": spec.model_seed, "progress": progress})
     result = train_model(model, windows[0], windows[1], cfg)
     score = k_step_rmse(model, *windows[2], ks=spec.ks)

@@ -47,7 +47,16 @@ HORIZON = {"panda": 20, "pam": 15, "hydraulic": 15}
 ORACLE_WARM_START: dict[str, str] = {}
 SPECS = {
     "hydraulic": RobotModelSpec(robot="hydraulic"),
-    "pam": RobotModelSpec(robot="pam"),
+    # pam: 60 x 200 steps and lod 16 gave a forward model too poor to plan on (MPC 0.33 rad);
+    # 200 x 200 steps, lod 32 and an equally weighted forward loss are what the MPC needs.
+    "pam": RobotModelSpec(
+        robot="pam",
+        episodes=200,
+        steps=200,
+        inverse_weight=1.0,
+        sizes=ModelSizes(lod=32, num_basis=15, encoder_hidden=(128,), decoder_hidden=(128,), control_hidden=(128, 128)),
+        train=TrainConfig(epochs=40, batch_size=32, lr=2e-3, imputation=0.5, max_minutes=14),
+    ),
     "panda": RobotModelSpec(
         robot="panda",
         episodes=80,
@@ -253,7 +262,8 @@ def markdown(doc: dict) -> str:
         m = doc["models"][robot]["acrkn"]
         lines += [
             "",
-            f"ac-RKN model: `{m['checkpoint']}` trained on `{m['data']}`; test k-step RMSE {m['test_rmse']}.",
+            f"ac-RKN model: `{m['checkpoint']}` trained on `{m['data']}`; test k-step RMSE over all "
+            f"observation entries (positions in rad and velocities in rad/s) {m['test_rmse']}.",
             "",
         ]
     lines += [f"Machine: {doc['machine']}. Command: `{doc['command']}`", ""]
