@@ -25,7 +25,7 @@ import torch
 from acrkn_mpc.acrkn_jacobians import dense_basis, step_jacobians
 from acrkn_mpc.acrkn_numpy import NumpyACRKNStep
 from controllers import LinearizedDynamics, TorchDynamics
-from learned_models.acrkn import ACRKN, Belief
+from learned_models.acrkn import ACRKN
 
 
 class ACRKNDynamics(TorchDynamics):
@@ -89,10 +89,6 @@ class ACRKNDynamics(TorchDynamics):
     def autograd_linearize(self, xs: np.ndarray, us: np.ndarray) -> LinearizedDynamics:
         """The same linearisation by ``torch.func`` (vmap of jacrev), for checking."""
         return super().linearize(xs, us)
-
-    def state(self, belief: Belief) -> np.ndarray:
-        """The planning state ``[z ; mem]`` ``(nx,)`` of a (batch-1) belief."""
-        return torch.cat([belief.latent.mean[0], belief.mem[0]]).detach().double().numpy()
 
     def to_casadi(self):
         """The same step as a ``casadi.Function('f', [x, u], [x_next])`` built from the weights

@@ -280,33 +280,19 @@ def bench_horizon(model, dyn, H: int, args, rows: list, details: list) -> None:
             entry.get("ipopt_info", ""),
             flush=True,
         )
-    for name in ("ilqr", "qp"):
-        p50, p99 = percentiles(timing[name])
+    sources = {
+        "ilqr": timing["ilqr"],
+        "qp": timing["qp"],
+        "mpc_pytorch": ext_times["mpc_pytorch"],
+        "ipopt": ext_times["ipopt"],
+    }
+    for name, times in sources.items():
+        if not times:  # a reference solver that did not run (not installed, or not at this horizon)
+            continue
+        p50, p99 = percentiles(times)
         rows.append(
-            dict(
-                robot="panda",
-                horizon=H,
-                lod=SIZES.lod,
-                solver=name,
-                p50_ms=p50,
-                p99_ms=p99,
-                cost=costs[name][-1],
-            )
+            dict(robot="panda", horizon=H, lod=SIZES.lod, solver=name, p50_ms=p50, p99_ms=p99, cost=costs[name][-1])
         )
-    for name in ("mpc_pytorch", "ipopt"):
-        if ext_times[name]:
-            p50, p99 = percentiles(ext_times[name])
-            rows.append(
-                dict(
-                    robot="panda",
-                    horizon=H,
-                    lod=SIZES.lod,
-                    solver=name,
-                    p50_ms=p50,
-                    p99_ms=p99,
-                    cost=costs[name][-1],
-                )
-            )
     print(
         "  "
         + "; ".join(
