@@ -43,6 +43,40 @@ def plot_result(result: Any, path: Path) -> Path:
     return path
 
 
+def plot_comparison(results: dict[str, Any], path: Path, title: str = "") -> Path:
+    """Several controllers on one reference: per joint the reference (black, dashed) against each
+    controller's joint angle, and below the max joint error over time (log scale)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    first = next(iter(results.values()))
+    n_joints = first.reference.q.shape[1]
+    fig, axes = plt.subplots(n_joints + 1, 1, figsize=(10, 1.6 * n_joints + 3), sharex=True)
+    for name, res in results.items():
+        q = res.obs[:, res.position_slice]
+        err = np.abs(q - res.reference.q[: len(q)]).max(axis=1)
+        for j in range(n_joints):
+            axes[j].plot(res.t, q[:, j], lw=1, label=name)
+        axes[-1].semilogy(res.t, np.maximum(err, 1e-6), lw=1, label=f"{name} (RMSE {res.metrics['rmse']:.4f} rad)")
+    ref = first.reference
+    t_ref = np.arange(len(first.t)) * first.dt
+    for j in range(n_joints):
+        axes[j].plot(t_ref, ref.q[: len(t_ref), j], "k--", lw=0.9, label="reference")
+        axes[j].set_ylabel(f"q{j + 1} (rad)")
+    axes[0].legend(ncol=len(results) + 1, fontsize=7, loc="upper right")
+    axes[-1].set_ylabel("max joint error (rad)")
+    axes[-1].set_xlabel("t (s)")
+    axes[-1].legend(fontsize=7, loc="upper right")
+    axes[0].set_title(title or f"{first.robot}: reference against actual joints")
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
 def save_video(result: Any, path: Path, fps: int = 30, width: int = 480, height: int = 360) -> bool:
     """Render recorded states to an animated GIF. Returns False when rendering is impossible.
 

@@ -79,6 +79,7 @@ def run_closed_loop(
     obs_noise_std: float = 0.0,
     n_steps: int | None = None,
     record_states: bool = True,
+    progress: bool | str = False,
 ) -> ClosedLoopResult:
     """Run ``controller`` on ``robot`` along ``reference`` and measure the tracking.
 
@@ -97,6 +98,7 @@ def run_closed_loop(
         obs_noise_std: std of Gaussian noise added to the observation (rad, rad/s).
         n_steps: run at most this many control steps (default: the whole reference).
         record_states: keep the oracle state per step (for ``save_video``).
+        progress: show a tqdm bar over the control steps (a string is its label).
     """
     if abs(reference.dt - robot.dt) > 1e-12:
         raise ValueError(f"reference dt {reference.dt} s must equal robot dt {robot.dt} s")
@@ -113,7 +115,12 @@ def run_closed_loop(
     states = [robot.sim_state()] if record_states and hasattr(robot, "sim_state") else None
     obs_log[0] = obs
     error, k_done = None, 0
-    for k in range(n_act):
+    steps = range(n_act)
+    if progress:
+        from tqdm import tqdm
+
+        steps = tqdm(steps, desc=progress if isinstance(progress, str) else "closed loop", unit="step", leave=False)
+    for k in steps:
         valid[k] = rng.random() >= drop_rate
         meas = obs + obs_noise_std * rng.standard_normal(obs.shape) if valid[k] else (np.full(obs.shape, np.nan))
         measured[k] = meas
