@@ -14,27 +14,49 @@ from learned_models.acrkn import ACRKN
 
 
 class InverseFeedForward:
-    """PD feedback plus ``a_ff = model.action(belief_t, [q_ref, qd_ref]_{t+1}, a_{t-1})``.
+    """PD feedback plus the inverse head's feed-forward for the reference's next sample.
 
     The belief follows the robot: each step filters the observation and then predicts with the
     action actually applied (action feedback), so the inverse head always sees the posterior.
 
+    The head predicts the *change* of the action (the paper's loss is on action differences):
+    ``model.action(belief_t, o_ref_{t+1}, a_{t-1}) = a_{t-1} + delta_t`` with ``a_{t-1}`` the
+    applied action. Used as it is, the feed-forward would contain last step's PD term, so the PD
+    part would be summed up every step: an integral controller with the PD gains, which
+    oscillates (0.22 rad on the hydraulic arm against 0.05 rad for PD alone). The feed-forward is
+    therefore the head's own chain plus a leak of the feedback into it,
+    ``a_ff_t = a_ff_{t-1} + delta_t + leak (a_{t-1} - a_ff_{t-1})``: the prediction minus
+    ``1 - leak`` times last step's feedback part. ``leak = 0`` (the pure chain) sums up the head's
+    errors and drifted away (0.19 rad over the tracking table's five hydraulic references);
+    ``leak = 1`` is the integrating form. 0.05 was chosen on hydraulic references 11-13
+    (0.028 / 0.032 / 0.092 / 0.134 rad for 0.03 / 0.05 / 0.1 / 0.15), not on the table's.
+
     Args:
         model: a trained ac-RKN with an inverse head.
         pd: the feedback part (gains, slices, actuator map and limits), e.g. ``PD.for_robot(robot)``.
+        leak: share of last step's feedback action that the feed-forward takes over, in [0, 1].
+        action_to_torque: optional ``(action, obs) -> tau``: then feed-forward and PD are summed
+            in torque space (see ``FeedForwardPD``), which nonlinear actuators need: on the
+            muscle arm an action-space sum counts the co-contraction level twice.
     """
 
-    def __init__(self, model: ACRKN, pd: PD) -> None:
+    def __init__(self, model: ACRKN, pd: PD, leak: float = 0.05, action_to_torque: Any = None) -> None:
+        if not 0.0 <= leak <= 1.0:
+            raise ValueError(f"leak must be in [0, 1], got {leak}")
+        self.leak = float(leak)
         if not model.config.inverse:
             raise ValueError("InverseFeedForward needs a model with an inverse head (config.inverse=True)")
         self.tracker = BeliefTracker(model, (pd.action_low + pd.action_high) / 2)
-        self._inner = FeedForwardPD(pd, self._feedforward)
+        self._low, self._high = pd.action_low, pd.action_high
+        self._ff: np.ndarray | None = None  # the last feed-forward term (None: none yet)
+        self._inner = FeedForwardPD(pd, self._feedforward, action_to_torque)
         self.lookahead = max(1, pd.lookahead)
 
     @classmethod
     def for_robot(cls, robot: Any, model: ACRKN) -> InverseFeedForward:
-        """With the robot's stated PD gains (``PD.for_robot``)."""
-        return cls(model, PD.for_robot(robot))
+        """With the robot's stated PD gains (``PD.for_robot``), summed in torque space where the
+        robot has an actuator map (as ``ComputedTorque.for_robot``)."""
+        return cls(model, PD.for_robot(robot), action_to_torque=getattr(robot, "action_to_torque", None))
 
     @property
     def diagnostics(self) -> dict[str, Any]:
@@ -43,13 +65,18 @@ class InverseFeedForward:
     def reset(self) -> None:
         self.tracker.reset()
         self._inner.reset()
+        self._ff = None
 
     @torch.no_grad()
     def _feedforward(self, obs: np.ndarray, reference: Any) -> np.ndarray:
         b = self.tracker.belief
         desired = reference_obs(np.asarray(reference.q[1:2]), np.asarray(reference.qd[1:2]), self.tracker.model.obs_dim)
-        a = self.tracker.model.action(b, torch.from_numpy(desired), torch.from_numpy(self.tracker.last_action[None]))
-        return a[0].numpy()
+        last = self.tracker.last_action
+        a = self.tracker.model.action(b, torch.from_numpy(desired), torch.from_numpy(last[None]))[0].numpy()
+        if self._ff is not None:
+            a = a - (1.0 - self.leak) * (last - self._ff)  # remove most of last step's feedback part
+        self._ff = np.clip(a, self._low, self._high)
+        return self._ff
 
     def act(self, obs: np.ndarray, reference: Any, valid: bool = True) -> np.ndarray:
         self.tracker.update(obs, valid)
