@@ -3,6 +3,7 @@ tests and the pretrained-model scripts share (it joins ``sim`` and ``learned_mod
 
 from __future__ import annotations
 
+import time
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
@@ -80,11 +81,18 @@ def collect_and_train(spec: RobotModelSpec, out_dir: str | Path, progress: bool 
     The checkpoint's metadata carries the robot's (``dt``, action limits, names), so
     ``acrkn_mpc.MPC(model)`` needs nothing else.
     """
+    if max(spec.ks) + 5 >= spec.window:  # k_step_rmse needs 5 steps of context: fail before training
+        raise ValueError(
+            f"k-step horizons {spec.ks} need windows longer than {max(spec.ks) + 5} steps (window {spec.window})"
+        )
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     data = out / f"{spec.robot}_seed{spec.data_seed}_{spec.episodes}x{spec.steps}.npz"
+    collect_s = None
     if not data.is_file():
+        t0 = time.perf_counter()
         collect_episodes(spec.robot, spec.episodes, spec.steps, spec.data_seed, data, progress=progress)
+        collect_s = time.perf_counter() - t0
     ckpt = out / f"{spec.robot}_{spec.model}_seed{spec.model_seed}.pt"
     episodes = load_episodes(data)
     split = split_episodes(episodes, seed=0)
@@ -113,7 +121,14 @@ def collect_and_train(spec: RobotModelSpec, out_dir: str | Path, progress: bool 
         model_name=spec.model,
         seed=spec.model_seed,
         test_rmse={str(k): v for k, v in score.rmse.items()},
-        train={"best_val": result.best_val, "best_epoch": result.best_epoch, "epochs_run": result.epochs_run},
+        train={
+            "best_val": result.best_val,
+            "best_epoch": result.best_epoch,
+            "epochs_run": result.epochs_run,
+            "stopped_by": result.stopped_by,
+            "seconds": result.seconds,
+            "collect_seconds": collect_s,
+        },
     )
     model.metadata.update(SequenceModel.load(ckpt).metadata)
     return TrainedModel(model, ckpt, data, result, score)

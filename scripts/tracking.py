@@ -16,7 +16,6 @@ import json
 import platform
 import sys
 import time
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -26,9 +25,9 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from acrkn_mpc import MPC, PD, ComputedTorque, InverseFeedForward, make_reference, make_robot, run_closed_loop  # noqa: E402
-from acrkn_mpc.pipeline import RobotModelSpec, collect_and_train  # noqa: E402
-from learned_models import ModelSizes  # noqa: E402
-from learned_models.train import TrainConfig  # noqa: E402
+from acrkn_mpc.pipeline import collect_and_train  # noqa: E402
+from acrkn_mpc.pretrained import PRETRAINED_SPECS, spec_for  # noqa: E402
+from learned_models.pretrained import load_card, load_pretrained  # noqa: E402
 
 CONTROLLERS = (
     "pd",
@@ -45,35 +44,28 @@ HORIZON = {"panda": 20, "pam": 15, "hydraulic": 15}
 # d step / d u is 0 and a plan resting there never left it (0.57 rad RMSE). The oracle therefore
 # linearises with the deadzone's outer slope (SimulatorDynamics, robot.linearize(smooth=True)).
 ORACLE_WARM_START: dict[str, str] = {}
-SPECS = {
-    "hydraulic": RobotModelSpec(robot="hydraulic"),
-    # pam: 60 x 200 steps and lod 16 gave a forward model too poor to plan on (MPC 0.33 rad);
-    # 200 x 200 steps, lod 32 and an equally weighted forward loss are what the MPC needs.
-    "pam": RobotModelSpec(
-        robot="pam",
-        episodes=200,
-        steps=200,
-        inverse_weight=1.0,
-        sizes=ModelSizes(lod=32, num_basis=15, encoder_hidden=(128,), decoder_hidden=(128,), control_hidden=(128, 128)),
-        train=TrainConfig(epochs=40, batch_size=32, lr=2e-3, imputation=0.5, max_minutes=14),
-    ),
-    "panda": RobotModelSpec(
-        robot="panda",
-        episodes=80,
-        steps=400,
-        window=60,
-        stride=30,
-        ks=(1, 10, 50),
-        sizes=ModelSizes(lod=24, num_basis=10, encoder_hidden=(96,), decoder_hidden=(96,), control_hidden=(64,)),
-        train=TrainConfig(epochs=20, batch_size=32, lr=3e-3, imputation=0.5, max_minutes=15),
-    ),
-}
 
 
-def model_specs(robot: str, smoke: bool) -> dict[str, RobotModelSpec]:
-    spec = SPECS[robot]
-    spec = spec.smoke() if smoke else spec
-    return {"acrkn": spec, "ffnn": replace(spec, model="ffnn", train=replace(spec.train, imputation=0.0))}
+def robot_models(robot: str, args) -> tuple[dict, dict]:
+    """The shipped pretrained ac-RKN and FFNN (``scripts/make_pretrained.py``); with --smoke, tiny
+    ones trained here on their specs' smoke variants."""
+    if not args.smoke:
+        models = {k: load_pretrained(robot, k) for k in ("acrkn", "ffnn")}
+        info = {
+            k: {"checkpoint": f"learned_models/pretrained/{robot}_{k}.pt", **_card_figures(robot, k)} for k in models
+        }
+        return models, info
+    out = args.cache / robot / "models"
+    trained = {k: collect_and_train(spec_for(robot, k).smoke(), out, progress=False) for k in ("acrkn", "ffnn")}
+    info = {
+        k: {"checkpoint": t.checkpoint.name, "test_rmse": t.model.metadata.get("test_rmse")} for k, t in trained.items()
+    }
+    return {k: t.model for k, t in trained.items()}, info
+
+
+def _card_figures(robot: str, kind: str) -> dict:
+    card = load_card(robot, kind)
+    return {"test_rmse": card["test_rmse"], "fresh_rmse": card["fresh"]["rmse"], "training": card["training"]}
 
 
 def make_controller(name: str, robot, models: dict, horizon: int):
@@ -142,21 +134,6 @@ def _joint_error(robot, result) -> np.ndarray:
     return np.abs(q - result.reference.q[: len(q)]).max(axis=1)
 
 
-def robot_models(robot: str, args) -> tuple[dict, dict]:
-    out = args.cache / robot / "models"
-    trained = {k: collect_and_train(s, out, progress=False) for k, s in model_specs(robot, args.smoke).items()}
-    info = {
-        k: {
-            "checkpoint": t.checkpoint.name,
-            "data": t.data.name,
-            "test_rmse": t.model.metadata.get("test_rmse"),
-            "train": t.model.metadata.get("train"),
-        }
-        for k, t in trained.items()
-    }
-    return {k: t.model for k, t in trained.items()}, info
-
-
 def plot_errors(robot: str, records: dict, dt: float, path: Path) -> None:
     import matplotlib
 
@@ -180,7 +157,7 @@ def plot_errors(robot: str, records: dict, dt: float, path: Path) -> None:
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--robots", nargs="+", default=["hydraulic", "pam", "panda"], choices=list(SPECS))
+    p.add_argument("--robots", nargs="+", default=["hydraulic", "pam", "panda"], choices=list(PRETRAINED_SPECS))
     p.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3, 4, 5])
     p.add_argument("--controllers", nargs="+", default=list(CONTROLLERS), choices=CONTROLLERS)
     p.add_argument("--waypoints", type=int, default=3)
@@ -262,7 +239,7 @@ def markdown(doc: dict) -> str:
         m = doc["models"][robot]["acrkn"]
         lines += [
             "",
-            f"ac-RKN model: `{m['checkpoint']}` trained on `{m['data']}`; test k-step RMSE over all "
+            f"ac-RKN model: `{m['checkpoint']}` (its model card beside it); test k-step RMSE over all "
             f"observation entries (positions in rad and velocities in rad/s) {m['test_rmse']}.",
             "",
         ]

@@ -1,0 +1,198 @@
+"""The shipped pretrained models: what each one is trained on (one :class:`RobotModelSpec` per
+robot), how it is rebuilt from nothing, and its model card.
+
+``scripts/make_pretrained.py`` calls :func:`build_pretrained`; ``learned_models.pretrained``
+loads the files (``load_pretrained``); ``tests/test_pretrained.py`` checks every shipped model
+against its card on freshly collected data (:func:`fresh_rmse`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import platform
+import shutil
+import tempfile
+import time
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from acrkn_mpc.pipeline import RobotModelSpec, collect_and_train
+from learned_models.base import SequenceModel
+from learned_models.data import load_episodes, make_windows
+from learned_models.evaluate import k_step_rmse
+from learned_models.pretrained import PRETRAINED_DIR, REBUILD, pretrained_path
+from learned_models.registry import ModelSizes
+from learned_models.train import TrainConfig
+from sim import collect_episodes, robot_config
+
+# Per robot, the ac-RKN (forward + inverse head) that the demo, the tracking table and the
+# inverse feed-forward use. The choices and why:
+# - hydraulic: the pipeline's defaults (60 x 200 steps, lod 16) already plan well.
+# - pam: 60 x 200 steps and lod 16 gave a forward model too poor to plan on (MPC 0.33 rad);
+#   200 x 200 steps, lod 32 and an equally weighted forward loss (lambda 1) are what MPC needs.
+# - panda: see docs/learned_models.md ("The panda model").
+PRETRAINED_SPECS: dict[str, RobotModelSpec] = {
+    "hydraulic": RobotModelSpec(robot="hydraulic"),
+    "pam": RobotModelSpec(
+        robot="pam",
+        episodes=200,
+        steps=200,
+        inverse_weight=1.0,
+        sizes=ModelSizes(lod=32, num_basis=15, encoder_hidden=(128,), decoder_hidden=(128,), control_hidden=(128, 128)),
+        train=TrainConfig(epochs=40, batch_size=32, lr=2e-3, imputation=0.5, max_minutes=14),
+    ),
+    "panda": RobotModelSpec(
+        robot="panda",
+        episodes=120,
+        steps=400,
+        window=60,
+        stride=30,
+        ks=(1, 10, 50),
+        inverse_weight=1.0,
+        sizes=ModelSizes(lod=32, num_basis=15, encoder_hidden=(128,), decoder_hidden=(128,), control_hidden=(128, 128)),
+        train=TrainConfig(epochs=40, batch_size=32, lr=2e-3, imputation=0.25, max_minutes=20),
+    ),
+}
+KINDS = ("acrkn", "ffnn")
+# Fresh data for the cards and the test: a seed the training data never used.
+FRESH_SEED = 1000
+FRESH_EPISODES = 30
+
+
+def spec_for(robot: str, kind: str = "acrkn") -> RobotModelSpec:
+    """The spec of a shipped model: ``kind`` ``acrkn`` (ac-RKN + inverse head) or ``ffnn`` (the
+    feed-forward baseline on the same data, same layer widths, no imputation)."""
+    if robot not in PRETRAINED_SPECS:
+        raise ValueError(f"no pretrained spec for robot {robot!r}; known: {sorted(PRETRAINED_SPECS)}")
+    spec = PRETRAINED_SPECS[robot]
+    if kind == "acrkn":
+        return spec
+    if kind == "ffnn":
+        return replace(spec, model="ffnn", train=replace(spec.train, imputation=0.0))
+    raise ValueError(f"unknown kind {kind!r}; known: {KINDS}")
+
+
+def fresh_rmse(
+    model: SequenceModel, spec: RobotModelSpec, seed: int = FRESH_SEED, episodes: int = FRESH_EPISODES
+) -> dict[int, float]:
+    """k-step RMSE (``spec.ks``) of ``model`` on ``episodes`` newly collected episodes (``seed``)."""
+    with tempfile.TemporaryDirectory() as tmp:
+        path = collect_episodes(spec.robot, episodes, spec.steps, seed, Path(tmp) / "fresh.npz", progress=False)
+        obs, act = make_windows(load_episodes(path), spec.window, spec.stride)
+    return {int(k): float(v) for k, v in k_step_rmse(model, obs, act, ks=spec.ks).rmse.items()}
+
+
+def build_pretrained(
+    robot: str, kind: str, cache: str | Path, out_dir: str | Path = PRETRAINED_DIR, progress: bool = True
+) -> dict[str, Any]:
+    """Collect, train (both cached in ``cache``), score on fresh data and write
+    ``<robot>_<kind>.pt`` with its cards into ``out_dir``. Returns the card."""
+    spec = spec_for(robot, kind)
+    t0 = time.perf_counter()
+    trained = collect_and_train(spec, Path(cache) / robot, progress=progress)
+    wall = time.perf_counter() - t0
+    fresh = fresh_rmse(trained.model, spec)
+    target = pretrained_path(robot, kind, out_dir)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    if trained.train is None and target.with_suffix(".json").is_file():  # reused checkpoint: keep its timing
+        wall = json.loads(target.with_suffix(".json").read_text()).get("rebuild_wall_s")
+    elif trained.train is None:
+        wall = None
+    shutil.copyfile(trained.checkpoint, target)
+    meta = trained.model.metadata
+    card = {
+        "name": f"{robot}_{kind}",
+        "file": target.name,
+        "model": spec.model,
+        "robot": robot,
+        "robot_parameters": dataclasses.asdict(robot_config(robot)),
+        "control_period_s": meta.get("dt"),
+        "obs_names": meta.get("obs_names"),
+        "action_names": meta.get("action_names"),
+        "data": {
+            "episodes": spec.episodes,
+            "steps_per_episode": spec.steps,
+            "seed": spec.data_seed,
+            "file": trained.data.name,
+            "command": f"acrkn-mpc collect --robot {robot} --episodes {spec.episodes} --steps {spec.steps} "
+            f"--seed {spec.data_seed}",
+            "split": "by episode 70/10/20, seed 0",
+            "windows": {"length": spec.window, "stride": spec.stride},
+        },
+        "sizes": dataclasses.asdict(spec.sizes),
+        "train_config": dataclasses.asdict(spec.train),
+        "inverse_weight": getattr(trained.model.config, "inverse_weight", None),
+        "model_seed": spec.model_seed,
+        "training": meta.get("train"),
+        "rebuild": REBUILD.format(robot=robot),
+        "rebuild_wall_s": wall,
+        "validation_loss": (meta.get("train") or {}).get("best_val"),
+        "test_rmse": {str(k): v for k, v in (meta.get("test_rmse") or {}).items()},
+        "fresh": {"seed": FRESH_SEED, "episodes": FRESH_EPISODES, "rmse": {str(k): v for k, v in fresh.items()}},
+        "size_bytes": target.stat().st_size,
+        "machine": f"{platform.node()} ({platform.system()} {platform.release()}, {platform.machine()})",
+        "versions": _versions(),
+    }
+    target.with_suffix(".json").write_text(json.dumps(card, indent=1) + "\n")
+    target.with_suffix(".md").write_text(card_markdown(card))
+    return card
+
+
+def card_markdown(card: dict[str, Any]) -> str:
+    """The model card for people (the ``.json`` beside it holds the same figures)."""
+    t, d = card.get("training") or {}, card["data"]
+    ks = list(card["test_rmse"])
+    lines = [
+        f"# {card['name']}: {card['model']} on the simulated `{card['robot']}`",
+        "",
+        f"- File: `{card['file']}` ({card['size_bytes'] / 1e3:.0f} kB), control period {card['control_period_s']} s.",
+        f"- Data: {d['episodes']} episodes x {d['steps_per_episode']} control steps, seed {d['seed']} "
+        f"(`{d['command']}`), split {d['split']}, windows of {d['windows']['length']} steps.",
+        f"- Robot parameters: the defaults of `sim.robot_config({card['robot']!r})` (in the JSON card).",
+        f"- Sizes: {_fmt(card['sizes'])}; inverse weight (lambda) {card['inverse_weight']}.",
+        f"- Training: {_fmt(card['train_config'])}; model seed {card['model_seed']}.",
+        f"- Ran {t.get('epochs_run')} epochs, best validation loss {_num(t.get('best_val'))} at epoch "
+        f"{t.get('best_epoch')} (stopped by {t.get('stopped_by', '?')}, "
+        f"{_num(t.get('seconds'), '.0f')} s of training).",
+        f"- Rebuild from nothing: `{card['rebuild']}`"
+        + (f" ({card['rebuild_wall_s'] / 60:.1f} min here)." if card.get("rebuild_wall_s") else "."),
+        f"- Machine: {card['machine']}; {_fmt(card['versions'])}.",
+        "",
+        "k-step RMSE over all observation dimensions (positions rad, velocities rad/s), k in control steps:",
+        "",
+        "| data | " + " | ".join(f"k={k}" for k in ks) + " |",
+        "|---|" + "---|" * len(ks),
+        "| test split (20 % of the training collection) | " + " | ".join(_num(card["test_rmse"][k]) for k in ks) + " |",
+        f"| fresh: {card['fresh']['episodes']} new episodes, seed {card['fresh']['seed']} | "
+        + " | ".join(_num(card["fresh"]["rmse"][k]) for k in ks)
+        + " |",
+        "",
+        "`tests/test_pretrained.py` collects other fresh episodes and checks the model stays within 1.5x of the",
+        "fresh figures above.",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def _num(v: Any, fmt: str = ".4g") -> str:
+    return "n/a" if v is None else format(float(v), fmt)
+
+
+def _fmt(d: dict[str, Any]) -> str:
+    return ", ".join(f"{k} {v}" for k, v in d.items() if k not in ("progress",))
+
+
+def _versions() -> dict[str, str]:
+    import mujoco
+    import torch
+
+    return {
+        "python": platform.python_version(),
+        "torch": torch.__version__,
+        "mujoco": mujoco.__version__,
+        "numpy": np.__version__,
+    }

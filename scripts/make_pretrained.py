@@ -1,0 +1,61 @@
+"""Rebuild the shipped pretrained models from nothing: collect data on each simulated robot,
+train the ac-RKN (forward + inverse) and the FFNN baseline, score them on fresh episodes, and
+write ``learned_models/pretrained/<robot>_<kind>.{pt,json,md}``.
+
+    python scripts/make_pretrained.py                      # all robots (about an hour on 2 cores)
+    python scripts/make_pretrained.py --robots hydraulic   # one robot
+    python scripts/make_pretrained.py --smoke --out /tmp/p # tiny models, checks the pipeline only
+
+Data and checkpoints are cached in --cache (delete a file there to redo that step).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+import acrkn_mpc.pretrained as pretrained  # noqa: E402
+from learned_models.pretrained import PRETRAINED_DIR  # noqa: E402
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument(
+        "--robots", nargs="+", default=list(pretrained.PRETRAINED_SPECS), choices=list(pretrained.PRETRAINED_SPECS)
+    )
+    p.add_argument("--kinds", nargs="+", default=list(pretrained.KINDS), choices=pretrained.KINDS)
+    p.add_argument("--cache", type=Path, default=ROOT / ".cache" / "pretrained")
+    p.add_argument("--out", type=Path, default=PRETRAINED_DIR)
+    p.add_argument("--smoke", action="store_true", help="tiny data and models (seconds), for the tests")
+    args = p.parse_args(argv)
+    torch.set_num_threads(1)
+    if args.smoke:
+        smoke = {r: s.smoke() for r, s in pretrained.PRETRAINED_SPECS.items()}
+        pretrained.PRETRAINED_SPECS.update(smoke)
+        pretrained.FRESH_EPISODES = 2
+        args.cache = args.cache.parent / (args.cache.name + "_smoke")
+    t_all = time.perf_counter()
+    for robot in args.robots:
+        for kind in args.kinds:
+            t0 = time.perf_counter()
+            print(f"{robot} {kind}: collect, train, score ...", flush=True)
+            card = pretrained.build_pretrained(robot, kind, args.cache, args.out, progress=not args.smoke)
+            fresh = ", ".join(f"k={k} {v:.4f}" for k, v in card["fresh"]["rmse"].items())
+            print(
+                f"{robot} {kind}: wrote {args.out / card['file']} ({card['size_bytes'] / 1e3:.0f} kB); "
+                f"fresh RMSE {fresh}; {time.perf_counter() - t0:.0f} s",
+                flush=True,
+            )
+    print(f"all done in {(time.perf_counter() - t_all) / 60:.1f} min")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

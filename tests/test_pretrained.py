@@ -1,0 +1,60 @@
+"""The shipped pretrained models: each loads, carries its robot's metadata, drives the MPC, and
+still predicts freshly collected data (a seed neither training nor the card used) within 1.5x
+of its card's figures. Missing or corrupted files give errors that say how to rebuild them."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from acrkn_mpc import MPC, load_pretrained, make_reference, make_robot
+from acrkn_mpc.pretrained import FRESH_SEED, fresh_rmse, spec_for
+from learned_models.errors import CheckpointError
+from learned_models.pretrained import available, load_card
+
+SHIPPED = [tuple(name.split("_", 1)) for name in available()]
+TEST_SEED = 2026  # differs from the training data (0) and the card's fresh data (FRESH_SEED)
+
+
+def test_every_robot_ships_an_acrkn_and_an_ffnn():
+    assert {r for r, k in SHIPPED if k == "acrkn"} == {"hydraulic", "pam", "panda"}
+    assert {r for r, k in SHIPPED if k == "ffnn"} == {"hydraulic", "pam", "panda"}
+
+
+@pytest.mark.mujoco
+@pytest.mark.parametrize(("robot", "kind"), SHIPPED)
+def test_shipped_model_predicts_fresh_data_within_its_card(robot, kind):
+    model = load_pretrained(robot, kind)
+    card = load_card(robot, kind)
+    assert card["file"] == f"{robot}_{kind}.pt" and card["size_bytes"] < 3e6
+    assert TEST_SEED not in (FRESH_SEED, card["data"]["seed"])
+    sim_robot = make_robot(robot)
+    assert model.metadata["dt"] == pytest.approx(sim_robot.dt)
+    np.testing.assert_allclose(model.metadata["action_low"], sim_robot.action_low)
+    np.testing.assert_allclose(model.metadata["action_high"], sim_robot.action_high)
+    rmse = fresh_rmse(model, spec_for(robot, kind), seed=TEST_SEED, episodes=10)
+    for k, stated in card["fresh"]["rmse"].items():
+        assert rmse[int(k)] <= 1.5 * stated, (robot, kind, k, rmse[int(k)], stated)
+
+
+@pytest.mark.mujoco
+@pytest.mark.parametrize("robot", ["hydraulic", "pam", "panda"])
+def test_mpc_needs_nothing_but_the_pretrained_model(robot):
+    sim_robot = make_robot(robot)
+    mpc = MPC(load_pretrained(robot), horizon=5)
+    obs = sim_robot.reset(0)
+    action = mpc.act(obs, make_reference(sim_robot, seed=1).window(0, mpc.lookahead))
+    assert np.all(np.isfinite(action))
+    assert np.all(action >= sim_robot.action_low - 1e-9) and np.all(action <= sim_robot.action_high + 1e-9)
+
+
+def test_missing_model_names_the_file_and_the_rebuild_command(tmp_path):
+    with pytest.raises(CheckpointError, match=r"make_pretrained\.py --robots panda") as info:
+        load_pretrained("panda", directory=tmp_path)
+    assert str(tmp_path / "panda_acrkn.pt") in str(info.value)
+
+
+def test_corrupted_model_names_the_file_and_the_rebuild_command(tmp_path):
+    (tmp_path / "panda_acrkn.pt").write_bytes(b"not a checkpoint")
+    with pytest.raises(CheckpointError, match=r"(?s)corrupted.*make_pretrained\.py --robots panda"):
+        load_pretrained("panda", directory=tmp_path)
