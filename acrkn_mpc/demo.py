@@ -1,0 +1,139 @@
+"""The main job: classical controllers against the ac-RKN MPC on one seeded Ruckig reference,
+with a shipped pretrained model (no training). ``acrkn-mpc demo`` is a thin shell around
+:func:`run_demo`."""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from acrkn_mpc.feedforward import InverseFeedForward
+from acrkn_mpc.mpc import MPC
+from controllers import PD, ComputedTorque
+from learned_models.base import SequenceModel
+from learned_models.errors import CheckpointError
+from learned_models.pretrained import load_pretrained
+from sim import make_reference, make_robot, run_closed_loop
+from sim.plots import plot_comparison
+
+DEMO_CONTROLLERS = ("pd", "pd_rbd_ff", "pd_acrkn_ff", "mpc")
+LABELS = {
+    "pd": "PD",
+    "pd_rbd_ff": "PD + rigid-body feed-forward",
+    "pd_acrkn_ff": "PD + ac-RKN inverse feed-forward",
+    "mpc": "ac-RKN MPC",
+}
+# The horizon that the tracking table uses: 20 panda steps (0.1 s), 15 pam / hydraulic steps (0.15 s).
+DEFAULT_HORIZON = {"panda": 20, "pam": 15, "hydraulic": 15}
+
+
+@dataclass(frozen=True)
+class DemoConfig:
+    """What the demo runs; the CLI's flags map one to one."""
+
+    robot: str = "panda"
+    controllers: tuple[str, ...] = DEMO_CONTROLLERS
+    seed: int = 1
+    waypoints: int = 3
+    horizon: int | None = None  # None: DEFAULT_HORIZON[robot]
+    solver: str = "ilqr"
+    out: Path = Path("runs/demo")
+    video: bool = True
+    model: Path | None = None  # a checkpoint instead of the shipped model
+    n_steps: int | None = None  # stop early (tests)
+
+
+def make_demo_controller(name: str, robot: Any, model: SequenceModel, horizon: int, solver: str) -> Any:
+    """A controller by its table key (:data:`DEMO_CONTROLLERS`)."""
+    if name == "pd":
+        return PD.for_robot(robot)
+    if name == "pd_rbd_ff":
+        return ComputedTorque.for_robot(robot)
+    if name == "pd_acrkn_ff":
+        return InverseFeedForward.for_robot(robot, model)
+    if name == "mpc":
+        return MPC(model, horizon=horizon, solver=solver)
+    raise ValueError(f"unknown controller {name!r}; choose from {DEMO_CONTROLLERS}")
+
+
+def run_demo(config: DemoConfig, log=print) -> dict[str, Any]:
+    """Run every controller of ``config`` on the same reference; write ``summary.json``,
+    ``tracking.png`` (reference against actual joints, error over time) and, when a GL backend
+    exists, ``mpc.gif`` into ``config.out``. Returns the summary (rows keyed by controller)."""
+    unknown = set(config.controllers) - set(DEMO_CONTROLLERS)
+    if unknown:
+        raise ValueError(f"unknown controller(s) {sorted(unknown)}; choose from {DEMO_CONTROLLERS}")
+    robot = make_robot(config.robot)
+    model = SequenceModel.load(config.model) if config.model else load_pretrained(config.robot)
+    if model.metadata.get("robot") not in (None, config.robot):
+        raise CheckpointError(
+            f"{config.model}: the model was trained on {model.metadata['robot']!r}, not on {config.robot!r}"
+        )
+    horizon = config.horizon or DEFAULT_HORIZON[config.robot]
+    ref = make_reference(robot, n_waypoints=config.waypoints, seed=config.seed)
+    n = len(ref) - 1 if config.n_steps is None else min(config.n_steps, len(ref) - 1)
+    log(
+        f"{config.robot}: Ruckig reference seed {config.seed}, {config.waypoints} waypoints, {n} control steps "
+        f"of {robot.dt * 1e3:.0f} ms ({n * robot.dt:.1f} s); model {model.metadata.get('model_name', model.model_type)}"
+    )
+    results, rows = {}, {}
+    for name in config.controllers:
+        controller = make_demo_controller(name, robot, model, horizon, config.solver)
+        label = LABELS[name] + (f" ({config.solver}, horizon {horizon})" if name == "mpc" else "")
+        t0 = time.perf_counter()
+        res = run_closed_loop(robot, controller, ref, seed=config.seed, n_steps=config.n_steps, progress=label)
+        m = res.metrics
+        rows[name] = {
+            "label": label,
+            "rmse": m["rmse"],
+            "max_error": m["max_error"],
+            "solve_ms_p50": m["solve_ms_p50"],
+            "solve_ms_p99": m["solve_ms_p99"],
+            "missed_period_share": m["missed_period_share"],
+            "violations": int(m["joint_limit_violations"]),
+            "diverged": res.error,
+            "wall_s": time.perf_counter() - t0,
+        }
+        results[name] = res
+        log(f"  {label}: RMSE {m['rmse']:.4f} rad ({rows[name]['wall_s']:.0f} s)")
+    out = Path(config.out)
+    out.mkdir(parents=True, exist_ok=True)
+    title = f"{config.robot}, reference seed {config.seed}: reference (dashed) against actual joints"
+    plot = plot_comparison({rows[k]["label"]: r for k, r in results.items()}, out / "tracking.png", title=title)
+    video = None
+    if config.video and "mpc" in results:
+        video = out / "mpc.gif"
+        if not results["mpc"].save_video(video):
+            video = None
+    summary = {
+        "robot": config.robot,
+        "seed": config.seed,
+        "horizon": horizon,
+        "solver": config.solver,
+        "steps": n,
+        "dt": robot.dt,
+        "rows": rows,
+        "plot": str(plot),
+        "video": None if video is None else str(video),
+    }
+    (out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
+    return summary
+
+
+def format_table(summary: dict[str, Any]) -> str:
+    """The summary's rows as a Markdown table."""
+    lines = [
+        "| controller | joint RMSE (rad) | max error (rad) | solve p50 (ms) | solve p99 (ms) | missed periods |",
+        "|---|---|---|---|---|---|",
+    ]
+    for row in summary["rows"].values():
+        flag = " (diverged)" if row["diverged"] else ""
+        missed = row["missed_period_share"]
+        lines.append(
+            f"| {row['label']}{flag} | {row['rmse']:.4f} | {row['max_error']:.4f} | {row['solve_ms_p50']:.2f} | "
+            f"{row['solve_ms_p99']:.2f} | {'n/a' if missed != missed else f'{missed:.0%}'} |"
+        )
+    return "\n".join(lines)

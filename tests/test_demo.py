@@ -1,0 +1,47 @@
+"""``acrkn-mpc demo`` on a shipped model: the table, plot and summary it promises, its flags and
+its errors (short runs: the full demo is the README's first command)."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from acrkn_mpc.cli import main
+from acrkn_mpc.demo import DEMO_CONTROLLERS, DemoConfig, format_table, run_demo
+
+pytestmark = pytest.mark.mujoco
+
+
+def test_demo_runs_every_controller_and_writes_plot_and_summary(tmp_path):
+    summary = run_demo(DemoConfig(robot="hydraulic", n_steps=60, out=tmp_path, video=False), log=lambda _: None)
+    assert list(summary["rows"]) == list(DEMO_CONTROLLERS)
+    assert summary["steps"] == 60 and summary["horizon"] == 15
+    for row in summary["rows"].values():
+        assert row["diverged"] is None and 0 <= row["rmse"] <= row["max_error"]
+    assert (tmp_path / "tracking.png").stat().st_size > 10_000
+    assert json.loads((tmp_path / "summary.json").read_text())["rows"]["mpc"]["label"].startswith("ac-RKN MPC")
+    table = format_table(summary)
+    assert table.count("\n") == len(DEMO_CONTROLLERS) + 1 and "PD + rigid-body feed-forward" in table
+
+
+def test_demo_command_line_flags(tmp_path, capsys):
+    argv = ["demo", "--robot", "pam", "--controllers", "pd", "mpc", "--solver", "qp", "--horizon", "5"]
+    assert main([*argv, "--seed", "3", "--steps", "20", "--out", str(tmp_path), "--no-video"]) == 0
+    out = capsys.readouterr().out
+    assert "ac-RKN MPC (qp, horizon 5)" in out and "| PD |" in out
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert (summary["robot"], summary["seed"], summary["solver"], list(summary["rows"])) == (
+        "pam",
+        3,
+        "qp",
+        ["pd", "mpc"],
+    )
+
+
+def test_demo_refuses_a_model_of_another_robot(tmp_path, capsys):
+    from learned_models.pretrained import pretrained_path
+
+    model = pretrained_path("hydraulic")
+    assert main(["demo", "--robot", "pam", "--model", str(model), "--steps", "5", "--out", str(tmp_path)]) == 1
+    assert "trained on 'hydraulic'" in capsys.readouterr().err
