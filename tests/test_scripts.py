@@ -89,3 +89,34 @@ def test_make_results_assembles_fragments(tmp_path, monkeypatch):
     mod.main()
     text = (tmp_path / "docs" / "RESULTS.md").read_text()
     assert text.index("## P") < text.index("## T") and "## S" not in text
+
+
+@pytest.mark.mujoco
+def test_sim_prediction_script_smoke(tmp_path):
+    common = ["--out", tmp_path, "--cache", tmp_path / "cache", "--data-cache", tmp_path / "data"]
+    _run(
+        [SCRIPTS / "sim_prediction.py", "--smoke", "--robots", "hydraulic", "panda", "--seeds", "0", *common], tmp_path
+    )
+    doc = json.loads((tmp_path / "results" / "sim_prediction_smoke.json").read_text())
+    assert set(doc["robots"]) == {"hydraulic", "panda"}
+    for robot in doc["robots"].values():
+        assert set(robot["models"]) == {"acrkn", "rkn", "lstm", "gru", "ffnn", "nominal_rbd"}
+    inv = json.loads((tmp_path / "results" / "inverse_smoke.json").read_text())["robots"]["panda"]["models"]
+    assert set(inv) == {"acrkn_inverse", "acrkn_inverse_no_feedback", "lstm_inverse", "ffnn_inverse", "rbd_inverse"}
+    assert all(len(m["rmse_per_joint"]) == 7 for m in inv.values())
+
+
+@pytest.mark.mujoco
+def test_make_pretrained_script_smoke(tmp_path):
+    out = tmp_path / "pretrained"
+    _run(
+        [SCRIPTS / "make_pretrained.py", "--smoke", "--robots", "hydraulic", "--out", out, "--cache", tmp_path / "c"],
+        tmp_path,
+    )
+    from learned_models.pretrained import load_card, load_pretrained
+
+    for kind in ("acrkn", "ffnn"):
+        card = load_card("hydraulic", kind, directory=out)
+        assert card["data"]["command"].startswith("acrkn-mpc collect --robot hydraulic")
+        assert set(card["fresh"]["rmse"]) == set(card["test_rmse"]) and (out / f"hydraulic_{kind}.md").is_file()
+        assert load_pretrained("hydraulic", kind, directory=out).metadata["robot"] == "hydraulic"
