@@ -16,7 +16,7 @@ COMMANDS = {
     "collect": "collect episodes from a simulated robot",
     "train": "train a learned dynamics model",
     "evaluate": "k-step prediction RMSE of a trained model",
-    "bench": "benchmarks (training throughput, MPC step time)",
+    "bench": "MPC step time of a shipped model on this machine (per horizon and solver)",
 }
 
 

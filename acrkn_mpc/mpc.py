@@ -117,6 +117,8 @@ def solution_diagnostics(sol: MPCSolution | None, t0: float) -> dict[str, Any]:
         "iterations": None if sol is None else sol.iterations,
         "cost": None if sol is None else float(sol.cost),
         "predicted_outputs": None if sol is None else sol.outputs,
+        # the solver's own time split, e.g. linearize_s / backward_s / forward_s for iLQR
+        "timing": {} if sol is None else {k: v for k, v in sol.info.items() if k.endswith("_s")},
     }
 
 

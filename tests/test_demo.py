@@ -45,3 +45,13 @@ def test_demo_refuses_a_model_of_another_robot(tmp_path, capsys):
     model = pretrained_path("hydraulic")
     assert main(["demo", "--robot", "pam", "--model", str(model), "--steps", "5", "--out", str(tmp_path)]) == 1
     assert "trained on 'hydraulic'" in capsys.readouterr().err
+
+
+def test_bench_command_reports_every_solver_and_horizon(tmp_path, capsys):
+    out = tmp_path / "bench.json"
+    assert main(["bench", "--robot", "hydraulic", "--horizons", "3", "6", "--steps", "5", "--json", str(out)]) == 0
+    rows = json.loads(out.read_text())["rows"]
+    assert [(r["solver"], r["horizon"]) for r in rows] == [("ilqr", 3), ("ilqr", 6), ("qp", 3), ("qp", 6)]
+    assert all(0 < r["p50_ms"] <= r["p99_ms"] for r in rows)
+    assert all(r["linearize_p50_ms"] > 0 for r in rows if r["solver"] == "ilqr")
+    assert "| ilqr | 6 |" in capsys.readouterr().out
