@@ -135,9 +135,12 @@ def collect_and_train(spec: RobotModelSpec, out_dir: str | Path, progress: bool 
 
 
 def model_for_example(robot: str, checkpoint: str | Path | None, out_dir: str | Path, smoke: bool) -> SequenceModel:
-    """The examples' model: ``checkpoint`` if given, else collect and train one (tiny if ``smoke``)."""
+    """The examples' model: ``checkpoint`` if given, else the shipped pretrained model of
+    ``robot``; with ``smoke`` a tiny one collected and trained in seconds (checks the pipeline)."""
     if checkpoint:
         return SequenceModel.load(checkpoint)
-    spec = RobotModelSpec(robot=robot)
-    spec = spec.smoke() if smoke else spec
-    return collect_and_train(spec, Path(out_dir) / ("smoke" if smoke else robot)).model
+    if not smoke:
+        from learned_models.pretrained import load_pretrained
+
+        return load_pretrained(robot)
+    return collect_and_train(RobotModelSpec(robot=robot).smoke(), Path(out_dir) / "smoke").model

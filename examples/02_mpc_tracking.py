@@ -2,7 +2,7 @@
 
     python examples/02_mpc_tracking.py --robot panda --model runs/example01/panda/panda_acrkn_inverse_seed0.pt
     python examples/02_mpc_tracking.py --smoke
-Without --model it trains a small model first (example 1's pipeline).
+Without --model it uses the shipped pretrained model of the robot (`load_pretrained`).
 """
 
 import argparse

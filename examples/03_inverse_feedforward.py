@@ -1,7 +1,7 @@
 """Example 3: the ac-RKN's inverse model as a feed-forward term (PD + inverse head) against PD.
 
-python examples/03_inverse_feedforward.py --robot hydraulic \
-        --model runs/example01/hydraulic/hydraulic_acrkn_inverse_seed0.pt
+python examples/03_inverse_feedforward.py --robot hydraulic        # the shipped pretrained model
+python examples/03_inverse_feedforward.py --robot hydraulic --model my_model.pt  # e.g. from example 1
 python examples/03_inverse_feedforward.py --smoke
 """
 

@@ -1,8 +1,8 @@
 """Example 4: MPC when the sensor drops observations (10 %, 30 %, 50 %): the ac-RKN predicts
 through the gaps; PD holds the last observation.
 
-    python examples/04_sensor_dropout.py --robot hydraulic \
-        --model runs/example01/hydraulic/hydraulic_acrkn_inverse_seed0.pt
+    python examples/04_sensor_dropout.py --robot hydraulic        # the shipped pretrained model
+    python examples/04_sensor_dropout.py --robot hydraulic --model my_model.pt  # e.g. from example 1
     python examples/04_sensor_dropout.py --smoke
 """
 
