@@ -34,7 +34,8 @@ from sim import collect_episodes, robot_config
 # - hydraulic: the pipeline's defaults (60 x 200 steps, lod 16) already plan well.
 # - pam: 60 x 200 steps and lod 16 gave a forward model too poor to plan on (MPC 0.33 rad);
 #   200 x 200 steps, lod 32 and an equally weighted forward loss (lambda 1) are what MPC needs.
-# - panda: see docs/learned_models.md ("The panda model").
+# - panda: the best of five trained variants, still not good enough to plan on: see
+#   docs/learned_models.md ("The panda model"). It stops early (epoch 48 of 80 here, ~13 min).
 PRETRAINED_SPECS: dict[str, RobotModelSpec] = {
     "hydraulic": RobotModelSpec(robot="hydraulic"),
     "pam": RobotModelSpec(
@@ -47,14 +48,14 @@ PRETRAINED_SPECS: dict[str, RobotModelSpec] = {
     ),
     "panda": RobotModelSpec(
         robot="panda",
-        episodes=120,
+        episodes=240,
         steps=400,
         window=60,
         stride=30,
         ks=(1, 10, 50),
         inverse_weight=1.0,
         sizes=ModelSizes(lod=32, num_basis=15, encoder_hidden=(128,), decoder_hidden=(128,), control_hidden=(128, 128)),
-        train=TrainConfig(epochs=40, batch_size=32, lr=2e-3, imputation=0.25, max_minutes=20),
+        train=TrainConfig(epochs=80, batch_size=32, lr=2e-3, imputation=0.75, max_minutes=30),
     ),
 }
 KINDS = ("acrkn", "ffnn")
