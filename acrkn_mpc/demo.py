@@ -34,7 +34,9 @@ DEFAULT_HORIZON = {"panda": 20, "pam": 15, "hydraulic": 15}
 class DemoConfig:
     """What the demo runs; the CLI's flags map one to one."""
 
-    robot: str = "panda"
+    # The hydraulic arm, where the shipped ac-RKN plans well; the shipped panda model does not yet
+    # beat PD (docs/learned_models.md, "The panda model"), so it is not the first thing to show.
+    robot: str = "hydraulic"
     controllers: tuple[str, ...] = DEMO_CONTROLLERS
     seed: int = 1
     waypoints: int = 3
@@ -106,7 +108,7 @@ def run_demo(config: DemoConfig, log=print) -> dict[str, Any]:
     video = None
     if config.video and "mpc" in results:
         video = out / "mpc.gif"
-        if not results["mpc"].save_video(video):
+        if not results["mpc"].save_video(video, fps=15):  # 15 fps: software EGL renders ~5 frames/s
             video = None
     summary = {
         "robot": config.robot,

@@ -4,6 +4,7 @@
 ``learned_models``, ``controllers`` or ``acrkn_mpc``.
 """
 
+import sim._gl  # noqa: F401  (first: sets the headless MUJOCO_GL default before mujoco is imported)
 from sim.collect import CollectConfig, collect_episodes
 from sim.episodes import read_episodes, write_episodes
 from sim.errors import ActionError, OverrideError, SimError, SimulationError, UnknownRobotError
