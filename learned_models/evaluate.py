@@ -88,10 +88,12 @@ def plot_predictions(
     context: int = 10,
     n_windows: int = 3,
     names: Sequence[str] | None = None,
+    columns: Sequence[int] | None = None,
 ) -> Path:
     """Plot open-loop predictions after ``context`` observed steps against the truth, with the
     predicted 2-sigma band where the model has a variance decoder (the band grows with the
-    horizon because the variances of the predicted differences add up)."""
+    horizon because the variances of the predicted differences add up). ``columns``: which
+    observation entries to draw (default all)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -109,11 +111,12 @@ def plot_predictions(
         var = np.where(np.arange(T)[None, :, None] >= context - 1, var, 0.0)
         std = np.sqrt(np.cumsum(var, axis=1))
     names = list(names) if names else [f"obs {j}" for j in range(d)]
-    fig, axes = plt.subplots(len(o), d, figsize=(3.2 * d, 2.4 * len(o)), squeeze=False)
+    cols = list(columns) if columns is not None else list(range(d))
+    fig, axes = plt.subplots(len(o), len(cols), figsize=(3.2 * len(cols), 2.4 * len(o)), squeeze=False)
     t_true, t_pred = np.arange(T), np.arange(1, T + 1)
     for i in range(len(o)):
-        for j in range(d):
-            ax = axes[i, j]
+        for c, j in enumerate(cols):
+            ax = axes[i, c]
             ax.plot(t_true, obs[i, :, j], "k-", lw=1.2, label="true")
             ax.plot(t_pred[context - 1 :], pred[i, context - 1 :, j], "C0-", lw=1.2, label="predicted")
             if std is not None:

@@ -420,8 +420,34 @@ def write_markdown(path: Path, rows, rat, details, args, machine_str, command) -
     path.write_text("\n".join(lines))
 
 
+def plot_timing(rows: list[dict], path: Path) -> Path:
+    """p50 (line) and p99 (dashed) step time against horizon per solver, log scale, with the
+    10 ms (100 Hz) line."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.5, 4))
+    for i, solver in enumerate(dict.fromkeys(r["solver"] for r in rows)):
+        rs = sorted((r for r in rows if r["solver"] == solver), key=lambda r: r["horizon"])
+        h = [r["horizon"] for r in rs]
+        ax.semilogy(h, [r["p50_ms"] for r in rs], "o-", color=f"C{i}", label=f"{solver} p50")
+        ax.semilogy(h, [r["p99_ms"] for r in rs], "--", color=f"C{i}", lw=0.8, label=f"{solver} p99")
+    ax.axhline(10.0, color="k", lw=0.8, ls=":", label="10 ms (100 Hz)")
+    ax.set_xlabel("horizon (control steps)")
+    ax.set_ylabel("MPC step time (ms)")
+    ax.set_title("linearise + solve, panda-sized ac-RKN (lod 30)")
+    ax.legend(fontsize=7, ncol=2)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
 def main(argv=None) -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--plot-only", action="store_true", help="only redraw docs/mpc_timing.png from the JSON")
     p.add_argument("--horizons", type=int, nargs="+", default=[10, 20, 50])
     p.add_argument("--steps", type=int, default=50, help="timed closed-loop steps per solver and horizon")
     p.add_argument("--warmup", type=int, default=5)
@@ -438,6 +464,10 @@ def main(argv=None) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", type=Path, default=ROOT / "docs" / "results" / "mpc_timing")
     args = p.parse_args(argv)
+    plot_path = ROOT / "docs" / "mpc_timing.png"
+    if args.plot_only:
+        print(plot_timing(json.loads(args.out.with_suffix(".json").read_text())["rows"], plot_path))
+        return
     torch.set_num_threads(1)
     model = make_model(args.seed)
     dyn = ACRKNDynamics(model)
@@ -453,6 +483,7 @@ def main(argv=None) -> None:
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.with_suffix(".json").write_text(json.dumps({"machine": machine_str, "rows": rows}, indent=2) + "\n")
     write_markdown(args.out.with_suffix(".md"), rows, rat, details, args, machine_str, command.strip())
+    plot_timing(rows, plot_path)
     for item in rat:
         print(item)
 

@@ -6,6 +6,9 @@ table can be regenerated without rerunning the others:
     python scripts/pam_prediction.py --workers 2      # docs/results/pam_prediction.{md,json}
     python scripts/bench_train_throughput.py          # docs/results/train_throughput.{md,json}
     python scripts/sim_baselines.py                   # docs/results/sim_baselines.{md,json}
+    python scripts/sim_prediction.py                  # docs/results/sim_prediction.*, inverse.*
+    python scripts/tracking.py                        # docs/results/tracking.{md,json}
+    python scripts/bench_mpc.py                       # docs/results/mpc_timing.{md,json}
     python scripts/make_results.py                    # docs/RESULTS.md
 """
 
@@ -19,6 +22,8 @@ ORDER = [
     "pam_prediction_action_cumsum_partial",
     "train_throughput",
     "sim_baselines",
+    "sim_prediction",
+    "inverse",
     "tracking",
     "mpc_timing",
 ]

@@ -32,6 +32,7 @@ sys.path.insert(0, str(ROOT))
 
 from acrkn_mpc.pretrained import PRETRAINED_SPECS  # noqa: E402
 from learned_models.data import load_episodes, make_windows, split_episodes  # noqa: E402
+from learned_models.evaluate import plot_predictions  # noqa: E402
 from learned_models.experiment import RunSpec, load_run, run_cached  # noqa: E402
 from learned_models.registry import ModelSizes  # noqa: E402
 from learned_models.train import TrainConfig  # noqa: E402
@@ -206,6 +207,12 @@ def main(argv=None) -> int:
             "protocol": "k-step RMSE over all observation entries (q rad, qd rad/s); nominal_rbd on the first "
             f"{len(test[0][sub])} test windows, every {NOMINAL_STARTS}th context",
         }
+        names = make_robot(robot).metadata().get("obs_names")
+        plot = args.out / f"sim_prediction_{robot}{'_smoke' if args.smoke else ''}.png"
+        model = load_run(args.cache / robot, "acrkn", args.seeds[0])
+        n_plot = min(4, test[0].shape[-1] // 2)  # the first joints' positions and velocities
+        cols = list(range(n_plot)) + [test[0].shape[-1] // 2 + j for j in range(n_plot)]
+        plot_predictions(model, test[0][:2], test[1][:2], plot, context=10, n_windows=2, names=names, columns=cols)
         if robot == "panda" and not args.no_inverse:
             per = {}
             for n in INVERSE:
