@@ -30,7 +30,7 @@ ORDER = [
 
 HEADER = """# Results
 
-Every table below is written by a script in `scripts/` (named under each table, with the
+Paths of plots are relative to `docs/`. Every table below is written by a script in `scripts/` (named under each table, with the
 machine, versions and seeds it ran with); `python scripts/make_results.py` puts the fragments
 in `docs/results/*.md` together into this page. The same numbers are in `docs/results/*.json`.
 Machines here are shared and noisy: timings are medians, and comparisons are made in one run.

@@ -253,6 +253,8 @@ def forward_markdown(doc: dict) -> str:
         lines += [
             f"### {robot} (dt {r['dt']} s; {r['data']}; {r['protocol']})",
             "",
+            f"![ac-RKN open-loop prediction with 2-sigma bands](sim_prediction_{robot}.png)",
+            "",
             "| model | " + " | ".join(f"k={k}" for k in ks) + " |",
             "|---|" + "---|" * len(ks),
         ]

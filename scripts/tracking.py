@@ -227,6 +227,8 @@ def markdown(doc: dict) -> str:
         lines += [
             f"### {robot}",
             "",
+            f"![max joint error over time, first reference](tracking_{robot}.png)",
+            "",
             "| controller | RMSE | max error | p50 ms | p99 ms | missed | violations | limit hits |",
             "|---|---|---|---|---|---|---|---|",
         ]
