@@ -29,7 +29,8 @@ class InverseFeedForward:
     ``1 - leak`` times last step's feedback part. ``leak = 0`` (the pure chain) sums up the head's
     errors and drifted away (0.19 rad over the tracking table's five hydraulic references);
     ``leak = 1`` is the integrating form. 0.05 was chosen on hydraulic references 11-13
-    (0.028 / 0.032 / 0.092 / 0.134 rad for 0.03 / 0.05 / 0.1 / 0.15), not on the table's.
+    (0.028 / 0.032 / 0.092 / 0.134 rad for 0.03 / 0.05 / 0.1 / 0.15), not on the table's, with
+    the sum in action space (before the torque-space sum below was added).
 
     Args:
         model: a trained ac-RKN with an inverse head.
