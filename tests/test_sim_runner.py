@@ -157,3 +157,19 @@ def test_save_video_degrades_gracefully(tmp_path):
     res = run_closed_loop(robot, PD(robot), ref, n_steps=20)
     ok = res.save_video(tmp_path / "run.gif")
     assert ok == (tmp_path / "run.gif").exists()
+
+
+@pytest.mark.parametrize("preset", [None, "osmesa"])
+def test_headless_gl_default_picks_egl_only_when_nothing_is_set(preset):
+    import ctypes.util
+    import os
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "DISPLAY")}
+    if preset:
+        env["MUJOCO_GL"] = preset
+    code = "import os, sim; print(os.environ.get('MUJOCO_GL'))"
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
+    expected = preset or ("egl" if ctypes.util.find_library("EGL") else "None")
+    assert out.stdout.strip() == expected
