@@ -80,6 +80,24 @@ def run_cached(
     return record
 
 
+def aggregate_runs(records: list[dict], name: str, ks) -> dict:
+    """Mean (and std) over seeds of the :func:`run_cached` records of model ``name``: k-step
+    RMSE, MAE and worst-1 % share per k, with the seeds, epochs, stop reasons and train times."""
+    rows = [r for r in records if r["model"] == name]
+    rmse = {str(k): [r["rmse"][str(k)] for r in rows] for k in ks}
+    return {
+        "rmse": {k: float(np.mean(v)) for k, v in rmse.items()},
+        "rmse_std": {k: float(np.std(v)) for k, v in rmse.items()},
+        "mae": {str(k): float(np.mean([r["mae"][str(k)] for r in rows])) for k in ks},
+        "worst_1pct_share": {str(k): float(np.mean([r["worst_share"][str(k)] for r in rows])) for k in ks},
+        "seeds": [r["seed"] for r in rows],
+        "epochs_run": [r["train"]["epochs_run"] for r in rows],
+        "stopped_by": [r["train"]["stopped_by"] for r in rows],
+        "train_seconds": [round(r["train"]["seconds"], 1) for r in rows],
+        "parameters": rows[0]["parameters"],
+    }
+
+
 def load_run(cache: Path, model: str, seed: int) -> SequenceModel:
     """The checkpoint of a cached run."""
     return SequenceModel.load(cache / f"{model}_seed{seed}.pt")

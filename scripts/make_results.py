@@ -30,9 +30,10 @@ ORDER = [
 
 HEADER = """# Results
 
-Paths of plots are relative to `docs/`. Every table below is written by a script in `scripts/` (named under each table, with the
+Every table below is written by a script in `scripts/` (named under each table, with the
 machine, versions and seeds it ran with); `python scripts/make_results.py` puts the fragments
-in `docs/results/*.md` together into this page. The same numbers are in `docs/results/*.json`.
+in `docs/results/*.md` together into this page. The same numbers are in `docs/results/*.json`;
+plot paths are relative to `docs/`.
 Machines here are shared and noisy: timings are medians, and comparisons are made in one run.
 """
 

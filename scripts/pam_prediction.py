@@ -27,7 +27,7 @@ sys.path.insert(0, str(ROOT))
 
 from learned_models.data import load_pam, make_windows, split_episodes  # noqa: E402
 from learned_models.evaluate import k_step_rmse, plot_predictions  # noqa: E402
-from learned_models.experiment import RunSpec, load_run, run_cached  # noqa: E402
+from learned_models.experiment import RunSpec, aggregate_runs, load_run, run_cached  # noqa: E402
 from learned_models.registry import ModelSizes, build_model  # noqa: E402
 from learned_models.train import TrainConfig  # noqa: E402
 
@@ -101,22 +101,6 @@ def specs(args) -> list[RunSpec]:
     return out
 
 
-def aggregate(records: list[dict], name: str) -> dict:
-    rows = [r for r in records if r["model"] == name]
-    rmse = {str(k): [r["rmse"][str(k)] for r in rows] for k in KS}
-    return {
-        "rmse": {k: float(np.mean(v)) for k, v in rmse.items()},
-        "rmse_std": {k: float(np.std(v)) for k, v in rmse.items()},
-        "mae": {str(k): float(np.mean([r["mae"][str(k)] for r in rows])) for k in KS},
-        "worst_1pct_share": {str(k): float(np.mean([r["worst_share"][str(k)] for r in rows])) for k in KS},
-        "seeds": [r["seed"] for r in rows],
-        "epochs_run": [r["train"]["epochs_run"] for r in rows],
-        "stopped_by": [r["train"]["stopped_by"] for r in rows],
-        "train_seconds": [round(r["train"]["seconds"], 1) for r in rows],
-        "parameters": rows[0]["parameters"],
-    }
-
-
 def anchor_copy_last(args) -> dict:
     """Copy-last under the authors' windowing (evaluation.md): checks our evaluator against the
     published copy-last figures (0.0203, 0.0607, 0.1003, 0.1390, 0.1957)."""
@@ -143,8 +127,8 @@ def machine() -> str:
 
 
 def write_outputs(args, split, windows, records, command: str) -> None:
-    models = {n: aggregate(records, n) for n in MODELS if any(r["model"] == n for r in records)}
-    ablation = {k: aggregate(records, n) for k, n in ABLATION.items() if any(r["model"] == n for r in records)}
+    models = {n: aggregate_runs(records, n, KS) for n in MODELS if any(r["model"] == n for r in records)}
+    ablation = {k: aggregate_runs(records, n, KS) for k, n in ABLATION.items() if any(r["model"] == n for r in records)}
     anchor = None if args.smoke else anchor_copy_last(args)
     doc = {
         "action_input": args.action_input,

@@ -33,7 +33,7 @@ sys.path.insert(0, str(ROOT))
 from acrkn_mpc.pretrained import PRETRAINED_SPECS  # noqa: E402
 from learned_models.data import load_episodes, make_windows, split_episodes  # noqa: E402
 from learned_models.evaluate import plot_predictions  # noqa: E402
-from learned_models.experiment import RunSpec, load_run, run_cached  # noqa: E402
+from learned_models.experiment import RunSpec, aggregate_runs, load_run, run_cached  # noqa: E402
 from learned_models.registry import ModelSizes  # noqa: E402
 from learned_models.train import TrainConfig  # noqa: E402
 from sim import collect_episodes, make_robot  # noqa: E402
@@ -153,19 +153,6 @@ def rbd_inverse_per_joint(robot_name: str, obs: np.ndarray, act: np.ndarray) -> 
     return np.sqrt(np.mean(np.square(err), axis=0))
 
 
-def aggregate(recs: list[dict], name: str, ks) -> dict:
-    rows = [r for r in recs if r["model"] == name]
-    return {
-        "rmse": {str(k): float(np.mean([r["rmse"][str(k)] for r in rows])) for k in ks},
-        "rmse_std": {str(k): float(np.std([r["rmse"][str(k)] for r in rows])) for k in ks},
-        "seeds": [r["seed"] for r in rows],
-        "epochs_run": [r["train"]["epochs_run"] for r in rows],
-        "stopped_by": [r["train"]["stopped_by"] for r in rows],
-        "train_seconds": [round(r["train"]["seconds"], 1) for r in rows],
-        "parameters": rows[0]["parameters"],
-    }
-
-
 def machine() -> str:
     import torch
 
@@ -195,7 +182,7 @@ def main(argv=None) -> int:
         spec = robot_spec(robot, args.smoke)
         split, (_, _, test) = windows(robot, args)
         recs = [rec for r, rec in done if r == robot]
-        models = {n: aggregate(recs, n, spec.ks) for n in FORWARD}
+        models = {n: aggregate_runs(recs, n, spec.ks) for n in FORWARD}
         sub = slice(None, 8) if args.smoke else slice(None, 200)
         models["nominal_rbd"] = {"rmse": nominal_kstep(robot, test[0][sub], test[1][sub], spec.ks)}
         fwd["robots"][robot] = {
