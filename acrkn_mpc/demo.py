@@ -26,7 +26,8 @@ LABELS = {
     "pd_acrkn_ff": "PD + ac-RKN inverse feed-forward",
     "mpc": "ac-RKN MPC",
 }
-# The horizon that the tracking table uses: 20 panda steps (0.1 s), 15 pam / hydraulic steps (0.15 s).
+# The MPC horizon of the demo and of the tracking table (scripts/tracking.py):
+# 20 panda steps (0.1 s), 15 pam / hydraulic steps (0.15 s).
 DEFAULT_HORIZON = {"panda": 20, "pam": 15, "hydraulic": 15}
 
 

@@ -24,7 +24,8 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from acrkn_mpc import MPC, PD, ComputedTorque, InverseFeedForward, make_reference, make_robot, run_closed_loop  # noqa: E402
+from acrkn_mpc import MPC, make_reference, make_robot, run_closed_loop  # noqa: E402
+from acrkn_mpc.demo import DEFAULT_HORIZON, make_demo_controller  # noqa: E402
 from acrkn_mpc.pipeline import collect_and_train  # noqa: E402
 from acrkn_mpc.pretrained import PRETRAINED_SPECS, spec_for  # noqa: E402
 from learned_models.pretrained import load_card, load_pretrained  # noqa: E402
@@ -39,7 +40,7 @@ CONTROLLERS = (
     "mpc_ffnn",
     "oracle",
 )
-HORIZON = {"panda": 20, "pam": 15, "hydraulic": 15}
+HORIZON = DEFAULT_HORIZON
 # The oracle plans with the simulator's Jacobians; inside the hydraulic valve's deadzone the exact
 # d step / d u is 0 and a plan resting there never left it (0.57 rad RMSE). The oracle therefore
 # linearises with the deadzone's outer slope (SimulatorDynamics, robot.linearize(smooth=True)).
@@ -69,17 +70,12 @@ def _card_figures(robot: str, kind: str) -> dict:
 
 
 def make_controller(name: str, robot, models: dict, horizon: int):
+    """The demo's controllers by the same keys, plus the MPC variants of the table."""
     acrkn, ffnn = models["acrkn"], models["ffnn"]
-    if name == "pd":
-        return PD.for_robot(robot)
-    if name == "pd_rbd_ff":
-        return ComputedTorque.for_robot(robot)
-    if name == "pd_acrkn_ff":
-        return InverseFeedForward.for_robot(robot, acrkn)
-    if name == "mpc_ilqr":
-        return MPC(acrkn, horizon=horizon, solver="ilqr")
-    if name == "mpc_qp":
-        return MPC(acrkn, horizon=horizon, solver="qp")
+    if name in ("pd", "pd_rbd_ff", "pd_acrkn_ff"):
+        return make_demo_controller(name, robot, acrkn, horizon, "ilqr")
+    if name in ("mpc_ilqr", "mpc_qp"):
+        return make_demo_controller("mpc", robot, acrkn, horizon, name.removeprefix("mpc_"))
     if name == "mpc_ilqr_no_inverse_warm_start":
         return MPC(acrkn, horizon=horizon, solver="ilqr", warm_start="shift")
     if name == "mpc_ffnn":
