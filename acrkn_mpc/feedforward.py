@@ -48,6 +48,8 @@ class InverseFeedForward:
         if not model.config.inverse:
             raise ValueError("InverseFeedForward needs a model with an inverse head (config.inverse=True)")
         self.tracker = BeliefTracker(model, (pd.action_low + pd.action_high) / 2)
+        # an absolute head's output is the feed-forward itself; a difference head's is chained
+        self._chained = getattr(model.config, "inverse_target", "difference") == "difference"
         self._low, self._high = pd.action_low, pd.action_high
         self._ff: np.ndarray | None = None  # the last feed-forward term (None: none yet)
         self._inner = FeedForwardPD(pd, self._feedforward, action_to_torque)
@@ -74,7 +76,7 @@ class InverseFeedForward:
         desired = reference_obs(np.asarray(reference.q[1:2]), np.asarray(reference.qd[1:2]), self.tracker.model.obs_dim)
         last = self.tracker.last_action
         a = self.tracker.model.action(b, torch.from_numpy(desired), torch.from_numpy(last[None]))[0].numpy()
-        if self._ff is not None:
+        if self._ff is not None and self._chained:
             a = a - (1.0 - self.leak) * (last - self._ff)  # remove most of last step's feedback part
         self._ff = np.clip(a, self._low, self._high)
         return self._ff

@@ -31,6 +31,8 @@ class RobotModelSpec:
         ks: k-step horizons scored on the test split.
         inverse_weight: for ac-RKN inverse models, lambda of the forward term (None: the config's
             default 0.158; planning needs a good forward model, so MPC may want more).
+        inverse_target: for ac-RKN inverse models, "difference" (the paper's, None = default)
+            or "absolute" (see ``ACRKNConfig.inverse_target``).
     """
 
     robot: str = "hydraulic"
@@ -47,6 +49,7 @@ class RobotModelSpec:
     train: TrainConfig = field(default_factory=lambda: TrainConfig(epochs=30, batch_size=32, lr=3e-3, imputation=0.5))
     ks: tuple[int, ...] = (1, 10, 20)
     inverse_weight: float | None = None
+    inverse_target: str | None = None
 
     def smoke(self) -> RobotModelSpec:
         """A tiny variant (seconds to collect and train) that only checks a pipeline runs."""
@@ -100,11 +103,11 @@ def collect_and_train(spec: RobotModelSpec, out_dir: str | Path, progress: bool 
     if ckpt.is_file():
         return TrainedModel(SequenceModel.load(ckpt), ckpt, data, None, None)
     torch.manual_seed(spec.model_seed)
-    options = (
-        {}
-        if spec.inverse_weight is None or not spec.model.startswith("acrkn")
-        else {"inverse_weight": spec.inverse_weight}
-    )
+    options = {}
+    if spec.model.startswith("acrkn"):
+        options = {
+            k: v for k, v in (("inverse_weight", spec.inverse_weight), ("inverse_target", spec.inverse_target)) if v
+        }
     model = build_model(spec.model, episodes.obs_dim, episodes.act_dim, spec.sizes, **options)
     cfg = TrainConfig(**{**asdict(spec.train), "seed": spec.model_seed, "progress": progress})
     result = train_model(model, windows[0], windows[1], cfg)

@@ -37,6 +37,9 @@ from learned_models.nets import elup1, mlp
 R_FLOOR = 1e-4  # added to the encoder's observation variance r_t (avoids division trouble)
 
 
+INVERSE_TARGETS = ("difference", "absolute")
+
+
 @dataclass(frozen=True)
 class ACRKNConfig:
     """Sizes and options of an ac-RKN (defaults: the paper's pneumatic-arm forward model).
@@ -54,6 +57,10 @@ class ACRKNConfig:
         inverse: add the inverse head (target encoder + action decoder).
         action_decoder_hidden: hidden layers of the action decoder.
         inverse_weight: lambda in ``L = RMSE(action diffs) + lambda * L_fwd``.
+        inverse_target: what the action decoder predicts: "difference" (the paper's
+            ``a_t - a_{t-1}``, the head returns ``a_{t-1} + delta``) or "absolute" (``a_t``
+            itself; the loss is then the RMSE of normalised actions). An absolute head gives
+            a feed-forward term that does not have to be summed up over time.
         initial_cov: initial ``s_u = s_l``.
         noise_init: initial transition noise.
     """
@@ -72,6 +79,7 @@ class ACRKNConfig:
     inverse: bool = False
     action_decoder_hidden: tuple[int, ...] = (240,)
     inverse_weight: float = 0.158
+    inverse_target: str = "difference"
     initial_cov: float = 10.0
     noise_init: float = 0.1
 
@@ -80,6 +88,8 @@ class ACRKNConfig:
             raise ValueError(
                 f"control_model must be one of {ControlModel.KINDS + ('none',)}, got {self.control_model!r}"
             )
+        if self.inverse_target not in INVERSE_TARGETS:
+            raise ValueError(f"inverse_target must be one of {INVERSE_TARGETS}, got {self.inverse_target!r}")
         if min(self.obs_dim, self.act_dim, self.lod, self.num_basis) < 1 or self.bandwidth < 0:
             raise ValueError(f"sizes must be positive: {self}")
 
@@ -238,17 +248,21 @@ class ACRKN(SequenceModel):
         return self.action_decoder(torch.cat([latent.mean, w_star], dim=-1))
 
     def action(self, belief: Belief, desired_next_obs: torch.Tensor, last_action: torch.Tensor) -> torch.Tensor:
-        """Inverse head: ``a_t = a_{t-1} + denorm(MLP_act([z+_t ; w*_t]))``, ``(B, d_a)``.
+        """Inverse head: ``a_t = a_{t-1} + denorm(MLP_act([z+_t ; w*_t]))``, ``(B, d_a)``
+        (``inverse_target="absolute"``: ``a_t = denorm(MLP_act([z+_t ; w*_t]))``).
 
         Args:
             belief: posterior of the current step (after :meth:`filter`).
             desired_next_obs: ``(B, d_o)`` the observation wanted at the next step.
-            last_action: ``(B, d_a)`` the action applied at the previous step.
+            last_action: ``(B, d_a)`` the action applied at the previous step (unused by an
+                absolute head).
         """
         if not self.config.inverse:
             raise ShapeError("this ac-RKN has no inverse head (config.inverse=False)")
-        diff = self._action_diff(belief.latent, belief.mem, desired_next_obs)
-        return last_action + self.normalizer.denorm("act_diff", diff)
+        out = self._action_diff(belief.latent, belief.mem, desired_next_obs)
+        if self.config.inverse_target == "absolute":
+            return self.normalizer.denorm("act", out)
+        return last_action + self.normalizer.denorm("act_diff", out)
 
     # ------------------------------------------------------------------ sequences
     def forward(self, obs: torch.Tensor, act: torch.Tensor, valid: torch.Tensor | None = None) -> SequenceOutput:
@@ -290,6 +304,9 @@ class ACRKN(SequenceModel):
         mem = torch.cat([clean[:, :1], pred_obs[:, :-1]], 1)  # memory after filtering step t
         mem = torch.where(valid[..., None], clean, mem)
         desired = torch.cat([obs[:, 1:], obs[:, -1:]], 1)  # o_{t+1}; the last step has none
-        act_diff = self._action_diff(LatentBelief(post_mean, None, None, None), mem, torch.nan_to_num(desired))
+        out = self._action_diff(LatentBelief(post_mean, None, None, None), mem, torch.nan_to_num(desired))
         last = torch.cat([act[:, :1], act[:, :-1]], dim=1)
-        return SequenceOutput(pred_obs, diff, var, last + self.normalizer.denorm("act_diff", act_diff), act_diff)
+        if c.inverse_target == "absolute":
+            action = self.normalizer.denorm("act", out)
+            return SequenceOutput(pred_obs, diff, var, action, self.normalizer.norm("act_diff", action - last))
+        return SequenceOutput(pred_obs, diff, var, last + self.normalizer.denorm("act_diff", out), out)

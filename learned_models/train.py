@@ -72,7 +72,8 @@ def sequence_loss(
     model: SequenceModel, out: SequenceOutput, obs: torch.Tensor, act: torch.Tensor, variance_weight: float = 0.0
 ) -> torch.Tensor:
     """The paper's loss: RMSE of the normalised next-step differences over all steps; with an
-    inverse head ``RMSE(normalised action differences) + lambda * forward loss``.
+    inverse head ``RMSE(normalised action differences) + lambda * forward loss`` (for an ac-RKN
+    with ``inverse_target="absolute"``: the RMSE of the normalised actions).
 
     With ``variance_weight > 0`` and a variance decoder, adds ``variance_weight`` times the
     Gaussian NLL of the detached residual under the predicted variance: it trains the variance
@@ -86,8 +87,11 @@ def sequence_loss(
         fwd = fwd + variance_weight * 0.5 * torch.mean(torch.log(var) + residual.detach() ** 2 / var)
     if out.pred_action_diff is None:
         return fwd
-    act_target = model.normalizer.norm("act_diff", act[:, 1:-1] - act[:, :-2])  # steps 1..T-2
-    inv = torch.sqrt(torch.mean((out.pred_action_diff[:, 1:-1] - act_target) ** 2))
+    if getattr(model.config, "inverse_target", "difference") == "absolute":  # steps 1..T-2, as below
+        residual = model.normalizer.norm("act", out.pred_action[:, 1:-1]) - model.normalizer.norm("act", act[:, 1:-1])
+    else:
+        residual = out.pred_action_diff[:, 1:-1] - model.normalizer.norm("act_diff", act[:, 1:-1] - act[:, :-2])
+    inv = torch.sqrt(torch.mean(residual**2))
     return inv + getattr(model.config, "inverse_weight", 0.0) * fwd  # inverse-only baselines: no forward term
 
 

@@ -26,17 +26,27 @@ def _data(B=4, T=12, seed=0):
     return obs, act, valid
 
 
-def _fitted(name: str, seed: int = 0) -> SequenceModel:
+def _fitted(name: str, seed: int = 0, **options) -> SequenceModel:
     torch.manual_seed(seed)
-    model = build_model(name, D_O, D_A, SMALL)
+    model = build_model(name, D_O, D_A, SMALL, **options)
     obs, act, _ = _data(B=16, T=20, seed=seed + 1)
     model.normalizer.fit(obs.numpy(), act.numpy())
     return model.eval()
 
 
-@pytest.mark.parametrize("name", ["acrkn", "acrkn_locally_linear", "acrkn_linear", "rkn", "acrkn_inverse"])
-def test_step_api_gives_the_fused_sequence_numbers(name):
-    model = _fitted(name)
+@pytest.mark.parametrize(
+    "name, options",
+    [
+        ("acrkn", {}),
+        ("acrkn_locally_linear", {}),
+        ("acrkn_linear", {}),
+        ("rkn", {}),
+        ("acrkn_inverse", {}),
+        ("acrkn_inverse", {"inverse_target": "absolute"}),
+    ],
+)
+def test_step_api_gives_the_fused_sequence_numbers(name, options):
+    model = _fitted(name, **options)
     obs, act, valid = _data()
     out = model(obs, act, valid)
     belief = model.initial_belief(obs.shape[0])
@@ -161,6 +171,35 @@ def test_nan_observation_is_treated_as_missing_never_propagated():
     loss = sequence_loss(model, model(nan_obs, act, valid), obs, act)  # targets: the true values
     loss.backward()
     assert all(torch.isfinite(p.grad).all() for p in model.parameters() if p.grad is not None)
+
+
+def test_absolute_inverse_head_ignores_the_last_action_and_a_difference_head_adds_it():
+    obs, act, _ = _data()
+    for target in ("difference", "absolute"):
+        model = _fitted("acrkn_inverse", inverse_target=target)
+        belief = model.filter(model.initial_belief(4), obs[:, 0])
+        with torch.no_grad():
+            a0 = model.action(belief, obs[:, 1], act[:, 0])
+            a1 = model.action(belief, obs[:, 1], act[:, 0] + 1.0)
+        shift = 0.0 if target == "absolute" else 1.0
+        torch.testing.assert_close(a1 - a0, torch.full_like(a0, shift))
+
+
+def test_absolute_inverse_loss_is_the_rmse_of_normalised_actions():
+    """Against a hand computation from the fitted statistics (numpy), not the code's own norm()."""
+    model = _fitted("acrkn_inverse", inverse_target="absolute", inverse_weight=0.0)
+    obs, act, valid = _data()
+    out = model(obs, act, valid)
+    mean, std = model.normalizer.act_mean.numpy(), model.normalizer.act_std.numpy()
+    pred = (out.pred_action.detach().numpy()[:, 1:-1] - mean) / std
+    true = (act.numpy()[:, 1:-1] - mean) / std
+    expected = np.sqrt(np.mean((pred - true) ** 2))
+    assert float(sequence_loss(model, out, obs, act)) == pytest.approx(expected, rel=1e-5)
+
+
+def test_unknown_inverse_target_is_rejected():
+    with pytest.raises(ValueError, match="inverse_target"):
+        ACRKNConfig(obs_dim=2, act_dim=1, inverse=True, inverse_target="relative")
 
 
 def test_inverse_head_requires_an_inverse_model():
