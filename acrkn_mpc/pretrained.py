@@ -31,13 +31,20 @@ from sim import collect_episodes, robot_config
 
 # Per robot, the ac-RKN (forward + inverse head) that the demo, the tracking table and the
 # inverse feed-forward use. The choices and why:
-# - hydraulic: the pipeline's defaults (60 x 200 steps, lod 16) already plan well.
+# - hydraulic: the pipeline's defaults (60 x 200 steps, lod 16) already plan well. Its inverse
+#   head predicts the absolute action (inverse_target="absolute"), not the paper's action
+#   difference, which has to be summed up into a feed-forward term and drifts (docs/mpc.md,
+#   "The inverse head as a feed-forward term"): PD + feed-forward 0.0053 rad against 0.048 over
+#   references 1-5, with the same MPC tracking (iLQR 0.0037 against 0.0035).
 # - pam: 60 x 200 steps and lod 16 gave a forward model too poor to plan on (MPC 0.33 rad);
 #   200 x 200 steps, lod 32 and an equally weighted forward loss (lambda 1) are what MPC needs.
+#   An absolute inverse head on the same spec gave a better feed-forward (0.062 against 0.207
+#   rad, PD 0.040) but a forward model that plans worse (MPC QP 0.046 / iLQR 0.076 against
+#   0.014 / 0.024), so pam keeps the paper's difference head.
 # - panda: the best of five trained variants, still not good enough to plan on: see
 #   docs/learned_models.md ("The panda model"). It stops early (epoch 48 of 80 here, ~13 min).
 PRETRAINED_SPECS: dict[str, RobotModelSpec] = {
-    "hydraulic": RobotModelSpec(robot="hydraulic"),
+    "hydraulic": RobotModelSpec(robot="hydraulic", inverse_target="absolute"),
     "pam": RobotModelSpec(
         robot="pam",
         episodes=200,
@@ -127,6 +134,7 @@ def build_pretrained(
         "sizes": dataclasses.asdict(spec.sizes),
         "train_config": dataclasses.asdict(spec.train),
         "inverse_weight": getattr(trained.model.config, "inverse_weight", None),
+        "inverse_target": getattr(trained.model.config, "inverse_target", None),
         "model_seed": spec.model_seed,
         "training": meta.get("train"),
         "rebuild": REBUILD.format(robot=robot),
@@ -154,7 +162,8 @@ def card_markdown(card: dict[str, Any]) -> str:
         f"- Data: {d['episodes']} episodes x {d['steps_per_episode']} control steps, seed {d['seed']} "
         f"(`{d['command']}`), split {d['split']}, windows of {d['windows']['length']} steps.",
         f"- Robot parameters: the defaults of `sim.robot_config({card['robot']!r})` (in the JSON card).",
-        f"- Sizes: {_fmt(card['sizes'])}; inverse weight (lambda) {card['inverse_weight']}.",
+        f"- Sizes: {_fmt(card['sizes'])}; inverse weight (lambda) {card['inverse_weight']}"
+        + (f", inverse head predicts the {card['inverse_target']} action." if card.get("inverse_target") else "."),
         f"- Training: {_fmt(card['train_config'])}; model seed {card['model_seed']}.",
         f"- Ran {t.get('epochs_run')} epochs, best validation loss {_num(t.get('best_val'))} at epoch "
         f"{t.get('best_epoch')} (stopped by {t.get('stopped_by', '?')}, "

@@ -12,6 +12,7 @@ runs are cached in --cache (outside git).
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import platform
 import sys
@@ -89,8 +90,24 @@ def make_controller(name: str, robot, models: dict, horizon: int):
     raise ValueError(name)
 
 
+# Which model a controller runs on: its cached runs are keyed by that model's weights, so a
+# rebuilt model is never scored with the runs of the one before.
+MODEL_OF = {"pd_acrkn_ff": "acrkn", "mpc_ilqr": "acrkn", "mpc_qp": "acrkn", "mpc_ilqr_no_inverse_warm_start": "acrkn"}
+MODEL_OF["mpc_ffnn"] = "ffnn"
+
+
+def model_tag(model) -> str:
+    """The first 10 hex digits of the SHA-256 of a model's weights."""
+    h = hashlib.sha256()
+    for key, value in sorted(model.state_dict().items()):
+        h.update(key.encode())
+        h.update(value.detach().cpu().numpy().tobytes())
+    return h.hexdigest()[:10]
+
+
 def run_one(robot_name: str, name: str, seed: int, models: dict, args) -> dict:
-    path = args.cache / robot_name / f"{name}_ref{seed}.json"
+    tag = f"_{model_tag(models[MODEL_OF[name]])}" if name in MODEL_OF else ""
+    path = args.cache / robot_name / f"{name}_ref{seed}{tag}.json"
     if path.is_file():
         return json.loads(path.read_text())
     robot = make_robot(robot_name)
