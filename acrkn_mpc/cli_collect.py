@@ -21,6 +21,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="KEY=VALUE",
         help="physical override, e.g. payload_kg=1.0 (repeatable)",
     )
+    # excitation (sim.collect.CollectConfig); unset flags keep its defaults
+    parser.add_argument("--noise-frac", type=float, help="command noise std, share of the half action range")
+    parser.add_argument("--noise-cutoff-hz", type=float, help="low-pass cutoff of the command noise (Hz)")
+    parser.add_argument("--open-loop-share", type=float, help="share of open-loop segments")
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
 
 
@@ -37,6 +41,17 @@ def _overrides(items: list[str]) -> dict:
 def run(args: argparse.Namespace) -> int:
     """Collect and print the written path."""
     from sim import collect_episodes
+    from sim.collect import CollectConfig
+
+    excitation = {
+        k: v
+        for k, v in (
+            ("noise_frac", args.noise_frac),
+            ("noise_cutoff_hz", args.noise_cutoff_hz),
+            ("open_loop_share", args.open_loop_share),
+        )
+        if v is not None
+    }
 
     path = collect_episodes(
         args.robot,
@@ -47,6 +62,7 @@ def run(args: argparse.Namespace) -> int:
         overrides=_overrides(args.override),
         workers=args.workers,
         progress=not args.no_progress,
+        config=CollectConfig(**excitation),
     )
     print(path)
     return 0

@@ -10,11 +10,47 @@ from pathlib import Path
 import torch
 
 from learned_models.base import SequenceModel
-from learned_models.data import load_episodes, make_windows, split_episodes
+from learned_models.data import Episodes, Split, load_episodes, make_windows, split_episodes
 from learned_models.evaluate import KStepResult, k_step_rmse
 from learned_models.registry import ModelSizes, build_model
 from learned_models.train import TrainConfig, TrainResult, train_model
 from sim import collect_episodes
+from sim.collect import CollectConfig
+
+
+@dataclass(frozen=True)
+class FineTune:
+    """A second training stage: continue from the first stage's weights (normaliser kept) on the
+    first stage's data plus more data sets collected with other excitation (``CollectConfig``),
+    each ``spec.episodes x spec.steps``. Every data set is split by episode on its own (seed 0)
+    and the splits are joined, so no test episode of the first stage is trained on.
+
+    Attributes:
+        collections: ``(seed, CollectConfig)`` per extra data set.
+        train: the second stage's settings.
+    """
+
+    collections: tuple[tuple[int, CollectConfig], ...]
+    train: TrainConfig
+
+
+def collection_name(robot: str, seed: int, episodes: int, steps: int, config: CollectConfig | None = None) -> str:
+    """The data file's name; a non-default excitation is spelled out in it."""
+    name = f"{robot}_seed{seed}_{episodes}x{steps}"
+    if config is not None and config != CollectConfig():
+        name += f"_noise{config.noise_frac:g}_{config.noise_cutoff_hz:g}hz_open{config.open_loop_share:g}"
+    return name + ".npz"
+
+
+def collect_command(robot: str, seed: int, episodes: int, steps: int, config: CollectConfig | None = None) -> str:
+    """The ``acrkn-mpc collect`` command that writes the same data."""
+    cmd = f"acrkn-mpc collect --robot {robot} --episodes {episodes} --steps {steps} --seed {seed}"
+    if config is not None and config != CollectConfig():
+        cmd += (
+            f" --noise-frac {config.noise_frac:g} --noise-cutoff-hz {config.noise_cutoff_hz:g}"
+            f" --open-loop-share {config.open_loop_share:g}"
+        )
+    return cmd
 
 
 @dataclass(frozen=True)
@@ -50,9 +86,11 @@ class RobotModelSpec:
     ks: tuple[int, ...] = (1, 10, 20)
     inverse_weight: float | None = None
     inverse_target: str | None = None
+    finetune: FineTune | None = None
 
     def smoke(self) -> RobotModelSpec:
         """A tiny variant (seconds to collect and train) that only checks a pipeline runs."""
+        finetune = self.finetune and replace(self.finetune, train=replace(self.finetune.train, epochs=1))
         return replace(
             self,
             episodes=6,
@@ -62,6 +100,7 @@ class RobotModelSpec:
             ks=(1,),
             sizes=SMOKE_SIZES,
             train=replace(self.train, epochs=1),
+            finetune=finetune,
         )
 
 
@@ -70,6 +109,10 @@ SMOKE_SIZES = ModelSizes(lod=4, num_basis=2, encoder_hidden=(8,), decoder_hidden
 
 @dataclass
 class TrainedModel:
+    """What :func:`collect_and_train` made: ``data`` is the first data file (a fine-tuning stage's
+    are in the checkpoint's ``finetune_data``); ``train`` / ``test`` are None when the
+    checkpoint was reused."""
+
     model: SequenceModel
     checkpoint: Path
     data: Path
@@ -77,8 +120,43 @@ class TrainedModel:
     test: KStepResult | None
 
 
+def _collect(spec: RobotModelSpec, out: Path, seed: int, config: CollectConfig | None, progress: bool):
+    """The data file of one collection (collected unless it exists) and its collect time."""
+    path = out / collection_name(spec.robot, seed, spec.episodes, spec.steps, config)
+    if path.is_file():
+        return path, None
+    t0 = time.perf_counter()
+    collect_episodes(
+        spec.robot, spec.episodes, spec.steps, seed, path, progress=progress, config=config or CollectConfig()
+    )
+    return path, time.perf_counter() - t0
+
+
+def _joined_split(sets: list[Episodes]) -> Split:
+    splits = [split_episodes(e, seed=0) for e in sets]
+
+    def join(part: str) -> Episodes:
+        parts = [getattr(sp, part) for sp in splits]
+        return Episodes(sum((p.obs for p in parts), []), sum((p.act for p in parts), []), parts[0].metadata)
+
+    return Split(join("train"), join("val"), join("test"), seed=0)
+
+
+def _result_meta(result: TrainResult, collect_s: float | None) -> dict:
+    return {
+        "best_val": result.best_val,
+        "best_epoch": result.best_epoch,
+        "epochs_run": result.epochs_run,
+        "stopped_by": result.stopped_by,
+        "seconds": result.seconds,
+        "collect_seconds": collect_s,
+    }
+
+
 def collect_and_train(spec: RobotModelSpec, out_dir: str | Path, progress: bool = True) -> TrainedModel:
     """Collect ``spec.episodes`` on the robot and train ``spec.model``; files in ``out_dir``.
+    With ``spec.finetune`` a second stage follows (see :class:`FineTune`); its checkpoint is the
+    result and the first stage's stays in ``out_dir``.
 
     An existing data file or checkpoint with the same name is reused (delete it to redo).
     The checkpoint's metadata carries the robot's (``dt``, action limits, names), so
@@ -90,18 +168,29 @@ def collect_and_train(spec: RobotModelSpec, out_dir: str | Path, progress: bool 
         )
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    data = out / f"{spec.robot}_seed{spec.data_seed}_{spec.episodes}x{spec.steps}.npz"
-    collect_s = None
-    if not data.is_file():
-        t0 = time.perf_counter()
-        collect_episodes(spec.robot, spec.episodes, spec.steps, spec.data_seed, data, progress=progress)
-        collect_s = time.perf_counter() - t0
+    data, collect_s = _collect(spec, out, spec.data_seed, None, progress)
     ckpt = out / f"{spec.robot}_{spec.model}_seed{spec.model_seed}.pt"
+    final = ckpt.with_name(ckpt.stem + "_finetuned.pt") if spec.finetune else ckpt
+    if final.is_file():
+        return TrainedModel(SequenceModel.load(final), final, data, None, None)
     episodes = load_episodes(data)
+    meta = {
+        k: episodes.metadata[k]
+        for k in ("robot", "dt", "action_low", "action_high", "obs_names", "action_names")
+        if k in episodes.metadata
+    }
+    if ckpt.is_file():  # a finished first stage (only reached with a fine-tuning stage to run)
+        model = SequenceModel.load(ckpt)
+    else:
+        model, result, score = _train_first_stage(spec, episodes, ckpt, meta, data, collect_s, progress)
+        if spec.finetune is None:
+            return TrainedModel(model, ckpt, data, result, score)
+    return _finetune(spec, model, episodes, out, final, meta, data, progress)
+
+
+def _train_first_stage(spec, episodes, ckpt, meta, data, collect_s, progress):
     split = split_episodes(episodes, seed=0)
     windows = [make_windows(p, spec.window, spec.stride) for p in (split.train, split.val, split.test)]
-    if ckpt.is_file():
-        return TrainedModel(SequenceModel.load(ckpt), ckpt, data, None, None)
     torch.manual_seed(spec.model_seed)
     options = {}
     if spec.model.startswith("acrkn"):
@@ -112,11 +201,6 @@ def collect_and_train(spec: RobotModelSpec, out_dir: str | Path, progress: bool 
     cfg = TrainConfig(**{**asdict(spec.train), "seed": spec.model_seed, "progress": progress})
     result = train_model(model, windows[0], windows[1], cfg)
     score = k_step_rmse(model, *windows[2], ks=spec.ks)
-    meta = {
-        k: episodes.metadata[k]
-        for k in ("robot", "dt", "action_low", "action_high", "obs_names", "action_names")
-        if k in episodes.metadata
-    }
     model.save(
         ckpt,
         **meta,
@@ -124,17 +208,41 @@ def collect_and_train(spec: RobotModelSpec, out_dir: str | Path, progress: bool 
         model_name=spec.model,
         seed=spec.model_seed,
         test_rmse={str(k): v for k, v in score.rmse.items()},
-        train={
-            "best_val": result.best_val,
-            "best_epoch": result.best_epoch,
-            "epochs_run": result.epochs_run,
-            "stopped_by": result.stopped_by,
-            "seconds": result.seconds,
-            "collect_seconds": collect_s,
-        },
+        train=_result_meta(result, collect_s),
     )
     model.metadata.update(SequenceModel.load(ckpt).metadata)
-    return TrainedModel(model, ckpt, data, result, score)
+    return model, result, score
+
+
+def _finetune(spec, model, episodes, out, final, meta, data, progress) -> TrainedModel:
+    extra, collect_s = [], 0.0
+    for seed, config in spec.finetune.collections:
+        path, seconds = _collect(spec, out, seed, config, progress)
+        extra.append(path)
+        collect_s += seconds or 0.0
+    split = _joined_split([episodes] + [load_episodes(p) for p in extra])
+    windows = [make_windows(p, spec.window, spec.stride) for p in (split.train, split.val, split.test)]
+    first = {"test_rmse": model.metadata.get("test_rmse"), "train": model.metadata.get("train")}
+    model.train()
+    cfg = TrainConfig(**{**asdict(spec.finetune.train), "seed": spec.model_seed, "progress": progress})
+    result = train_model(model, windows[0], windows[1], cfg, fit_normalizer=False)
+    score = k_step_rmse(model, *windows[2], ks=spec.ks)
+    base_test = make_windows(split_episodes(episodes, seed=0).test, spec.window, spec.stride)
+    base_score = k_step_rmse(model, *base_test, ks=spec.ks)
+    model.save(
+        final,
+        **meta,
+        data=str(data.name),
+        finetune_data=[p.name for p in extra],
+        model_name=spec.model,
+        seed=spec.model_seed,
+        test_rmse={str(k): v for k, v in score.rmse.items()},
+        test_rmse_first_data={str(k): v for k, v in base_score.rmse.items()},
+        first_stage=first,
+        train=_result_meta(result, collect_s or None),
+    )
+    model.metadata.update(SequenceModel.load(final).metadata)
+    return TrainedModel(model, final, data, result, score)
 
 
 def model_for_example(robot: str, checkpoint: str | Path | None, out_dir: str | Path, smoke: bool) -> SequenceModel:

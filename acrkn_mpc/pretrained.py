@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from acrkn_mpc.pipeline import RobotModelSpec, collect_and_train
+from acrkn_mpc.pipeline import RobotModelSpec, collect_and_train, collect_command, collection_name
 from learned_models.base import SequenceModel
 from learned_models.data import load_episodes, make_windows
 from learned_models.evaluate import k_step_rmse
@@ -126,8 +126,7 @@ def build_pretrained(
             "steps_per_episode": spec.steps,
             "seed": spec.data_seed,
             "file": trained.data.name,
-            "command": f"acrkn-mpc collect --robot {robot} --episodes {spec.episodes} --steps {spec.steps} "
-            f"--seed {spec.data_seed}",
+            "command": collect_command(robot, spec.data_seed, spec.episodes, spec.steps),
             "split": "by episode 70/10/20, seed 0",
             "windows": {"length": spec.window, "stride": spec.stride},
         },
@@ -137,6 +136,7 @@ def build_pretrained(
         "inverse_target": getattr(trained.model.config, "inverse_target", None),
         "model_seed": spec.model_seed,
         "training": meta.get("train"),
+        "finetune": _finetune_card(spec, meta),
         "rebuild": REBUILD.format(robot=robot),
         "rebuild_wall_s": wall,
         "validation_loss": (meta.get("train") or {}).get("best_val"),
@@ -149,6 +149,42 @@ def build_pretrained(
     target.with_suffix(".json").write_text(json.dumps(card, indent=1) + "\n")
     target.with_suffix(".md").write_text(card_markdown(card))
     return card
+
+
+def _finetune_card(spec: RobotModelSpec, meta: dict[str, Any]) -> dict[str, Any] | None:
+    """The second training stage of a card: extra data sets, settings, both stages' figures."""
+    if spec.finetune is None:
+        return None
+    return {
+        "collections": [
+            {
+                "seed": seed,
+                "excitation": dataclasses.asdict(config),
+                "file": collection_name(spec.robot, seed, spec.episodes, spec.steps, config),
+                "command": collect_command(spec.robot, seed, spec.episodes, spec.steps, config),
+            }
+            for seed, config in spec.finetune.collections
+        ],
+        "train_config": dataclasses.asdict(spec.finetune.train),
+        "first_stage": meta.get("first_stage"),
+        "test_rmse_first_data": meta.get("test_rmse_first_data"),
+    }
+
+
+def _finetune_lines(card: dict[str, Any]) -> list[str]:
+    ft = card.get("finetune")
+    if not ft:
+        return []
+    first = (ft.get("first_stage") or {}).get("train") or {}
+    lines = [
+        f"- Two stages. First: the data above, {first.get('epochs_run')} epochs (best validation loss "
+        f"{_num(first.get('best_val'))}, stopped by {first.get('stopped_by', '?')}, "
+        f"{_num(first.get('seconds'), '.0f')} s). Then, from those weights with the normaliser kept, on that "
+        f"data plus {len(ft['collections'])} more collections with stronger excitation:",
+    ]
+    lines += [f"  - `{c['command']}`" for c in ft["collections"]]
+    lines.append(f"  with {_fmt(ft['train_config'])}. Each data set is split by episode on its own.")
+    return lines
 
 
 def card_markdown(card: dict[str, Any]) -> str:
@@ -165,7 +201,9 @@ def card_markdown(card: dict[str, Any]) -> str:
         f"- Sizes: {_fmt(card['sizes'])}; inverse weight (lambda) {card['inverse_weight']}"
         + (f", inverse head predicts the {card['inverse_target']} action." if card.get("inverse_target") else "."),
         f"- Training: {_fmt(card['train_config'])}; model seed {card['model_seed']}.",
-        f"- Ran {t.get('epochs_run')} epochs, best validation loss {_num(t.get('best_val'))} at epoch "
+        *_finetune_lines(card),
+        f"- {'The last stage ran' if card.get('finetune') else 'Ran'} {t.get('epochs_run')} epochs, "
+        f"best validation loss {_num(t.get('best_val'))} at epoch "
         f"{t.get('best_epoch')} (stopped by {t.get('stopped_by', '?')}, "
         f"{_num(t.get('seconds'), '.0f')} s of training).",
         f"- Rebuild from nothing: `{card['rebuild']}`"
@@ -176,7 +214,10 @@ def card_markdown(card: dict[str, Any]) -> str:
         "",
         "| data | " + " | ".join(f"k={k}" for k in ks) + " |",
         "|---|" + "---|" * len(ks),
-        "| test split (20 % of the training collection) | " + " | ".join(_num(card["test_rmse"][k]) for k in ks) + " |",
+        "| test split (20 % of the training collections) | "
+        + " | ".join(_num(card["test_rmse"][k]) for k in ks)
+        + " |",
+        *_first_data_row(card, ks),
         f"| fresh: {card['fresh']['episodes']} new episodes, seed {card['fresh']['seed']} | "
         + " | ".join(_num(card["fresh"]["rmse"][k]) for k in ks)
         + " |",
@@ -186,6 +227,13 @@ def card_markdown(card: dict[str, Any]) -> str:
         "",
     ]
     return "\n".join(lines)
+
+
+def _first_data_row(card: dict[str, Any], ks: list[str]) -> list[str]:
+    first = (card.get("finetune") or {}).get("test_rmse_first_data")
+    if not first:
+        return []
+    return ["| test split of the first collection only | " + " | ".join(_num(first[k]) for k in ks) + " |"]
 
 
 def _num(v: Any, fmt: str = ".4g") -> str:
