@@ -81,6 +81,17 @@ class MPCConfig:
             raise ValueError(f"horizon must be >= 1, got {self.horizon}")
 
 
+def model_mpc_config(model: Any) -> MPCConfig:
+    """The :class:`MPCConfig` a model carries: the defaults, overridden by the fields in its
+    metadata's ``"mpc"`` entry (a shipped model stores the weights tuned for it there, see
+    ``acrkn_mpc.pretrained.PRETRAINED_MPC``); an unknown field is an error, not ignored."""
+    fields = dict(getattr(model, "metadata", {}).get("mpc") or {})
+    unknown = set(fields) - set(MPCConfig.__dataclass_fields__)
+    if unknown:
+        raise ValueError(f"the model's metadata 'mpc' has unknown MPCConfig fields {sorted(unknown)}")
+    return MPCConfig(**fields)
+
+
 def tracking_cost(config: MPCConfig, obs_dim: int, action_low: np.ndarray, action_high: np.ndarray) -> TrackingCost:
     """The MPC's tracking-cost weights (shared by :class:`MPC` and the oracle MPC).
 
@@ -142,7 +153,8 @@ class MPC:
             learned model" baseline, a :class:`~learned_models.baselines.FFNN`); its metadata
             supplies the action limits and control period unless given here.
         horizon, solver, warm_start: shortcuts for the :class:`MPCConfig` fields.
-        config: full settings (``horizon``/``solver``/``warm_start`` override it when given).
+        config: full settings (``horizon``/``solver``/``warm_start`` override it when given);
+            default: the settings the model carries (:func:`model_mpc_config`).
         action_low, action_high: ``(d_a,)`` actuator limits (default: ``model.metadata``).
         fallback: optional controller used when a solve fails and no previous plan exists.
     """
@@ -158,7 +170,7 @@ class MPC:
         action_high: Any = None,
         fallback: Any = None,
     ) -> None:
-        base = config or MPCConfig()
+        base = config or model_mpc_config(model)
         overrides = {k: v for k, v in (("horizon", horizon), ("solver", solver), ("warm_start", warm_start)) if v}
         self.config = MPCConfig(**{**base.__dict__, **overrides})
         if self.config.warm_start == "inverse" and not getattr(model.config, "inverse", False):

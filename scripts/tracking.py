@@ -17,6 +17,7 @@ import json
 import platform
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -27,6 +28,7 @@ sys.path.insert(0, str(ROOT))
 
 from acrkn_mpc import MPC, make_reference, make_robot, run_closed_loop  # noqa: E402
 from acrkn_mpc.demo import DEFAULT_HORIZON, make_demo_controller  # noqa: E402
+from acrkn_mpc.mpc import model_mpc_config  # noqa: E402
 from acrkn_mpc.pipeline import collect_and_train  # noqa: E402
 from acrkn_mpc.pretrained import PRETRAINED_SPECS, spec_for  # noqa: E402
 from learned_models.pretrained import load_card, load_pretrained  # noqa: E402
@@ -81,11 +83,11 @@ def make_controller(name: str, robot, models: dict, horizon: int):
         return MPC(acrkn, horizon=horizon, solver="ilqr", warm_start="shift")
     if name == "mpc_ffnn":
         return MPC(ffnn, horizon=horizon, solver="ilqr", warm_start="shift")
-    if name == "oracle":
-        from acrkn_mpc.mpc import MPCConfig
+    if name == "oracle":  # the learned-model MPC's cost (the settings its model carries), on the simulator
         from acrkn_mpc.oracle import OracleMPC
 
-        config = MPCConfig(horizon=horizon, warm_start=ORACLE_WARM_START.get(robot.name, "shift"))
+        warm = ORACLE_WARM_START.get(robot.name, "shift")
+        config = replace(model_mpc_config(acrkn), horizon=horizon, warm_start=warm)
         return OracleMPC.for_robot(robot, config=config, solver="ilqr")
     raise ValueError(name)
 
@@ -107,6 +109,9 @@ def model_tag(model) -> str:
 
 def run_one(robot_name: str, name: str, seed: int, models: dict, args) -> dict:
     tag = f"_{model_tag(models[MODEL_OF[name]])}" if name in MODEL_OF else ""
+    settings = models["acrkn"].metadata.get("mpc")
+    if name == "oracle" and settings:  # the oracle plans with the model's MPC settings
+        tag = "_" + hashlib.sha256(json.dumps(settings, sort_keys=True).encode()).hexdigest()[:10]
     path = args.cache / robot_name / f"{name}_ref{seed}{tag}.json"
     if path.is_file():
         return json.loads(path.read_text())

@@ -100,6 +100,21 @@ def test_mpc_input_checks():
         MPC(model, horizon=5)
 
 
+def test_mpc_uses_the_settings_a_model_carries_unless_given_a_config():
+    from acrkn_mpc.mpc import MPCConfig
+
+    model = _model()
+    model.metadata["mpc"] = {"rate_weight": 7.0, "position_weight": 3.0}
+    mpc = MPC(model, horizon=5)
+    assert (mpc.config.rate_weight, mpc.config.position_weight, mpc.config.horizon) == (7.0, 3.0, 5)
+    # the cost really carries it: rate weight / (half range 1)^2
+    np.testing.assert_allclose(mpc.cost.rate_weight, 7.0)
+    assert MPC(model, config=MPCConfig(horizon=5)).config.rate_weight == MPCConfig().rate_weight
+    model.metadata["mpc"] = {"rate_wieght": 7.0}
+    with pytest.raises(ValueError, match="rate_wieght"):
+        MPC(model, horizon=5)
+
+
 def test_inverse_feedforward_adds_the_inverse_heads_action_to_pd():
     model = _model()
     pd = PD(np.ones(N_J), np.zeros(N_J), slice(0, N_J), slice(N_J, 2 * N_J), None, -np.ones(N_J) * 5, np.ones(N_J) * 5)
