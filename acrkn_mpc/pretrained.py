@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from acrkn_mpc.pipeline import RobotModelSpec, collect_and_train, collect_command, collection_name
+from acrkn_mpc.pipeline import FineTune, RobotModelSpec, collect_and_train, collect_command, collection_name
 from learned_models.base import SequenceModel
 from learned_models.data import load_episodes, make_windows
 from learned_models.evaluate import k_step_rmse
@@ -28,6 +28,7 @@ from learned_models.pretrained import PRETRAINED_DIR, REBUILD, pretrained_path
 from learned_models.registry import ModelSizes
 from learned_models.train import TrainConfig
 from sim import collect_episodes, robot_config
+from sim.collect import CollectConfig
 
 # Per robot, the ac-RKN (forward + inverse head) that the demo, the tracking table and the
 # inverse feed-forward use. The choices and why:
@@ -41,8 +42,11 @@ from sim import collect_episodes, robot_config
 #   An absolute inverse head on the same spec gave a better feed-forward (0.062 against 0.207
 #   rad, PD 0.040) but a forward model that plans worse (MPC QP 0.046 / iLQR 0.076 against
 #   0.014 / 0.024), so pam keeps the paper's difference head.
-# - panda: the best of five trained variants, still not good enough to plan on: see
-#   docs/learned_models.md ("The panda model"). It stops early (epoch 48 of 80 here, ~13 min).
+# - panda: two stages. The first is the best of five variants trained on the default excitation
+#   (stops early, epoch 48 of 80 here, ~13 min), which alone is not good enough to plan on: the
+#   plans leave the training data (docs/learned_models.md, "The panda model"). The second
+#   continues on that data plus 240 episodes with 3x stronger, 10 Hz command noise (~18 min):
+#   QP-MPC on references 11-13 (800 steps) 0.10 rad against 0.52 with the first stage alone.
 PRETRAINED_SPECS: dict[str, RobotModelSpec] = {
     "hydraulic": RobotModelSpec(robot="hydraulic", inverse_target="absolute"),
     "pam": RobotModelSpec(
@@ -63,8 +67,19 @@ PRETRAINED_SPECS: dict[str, RobotModelSpec] = {
         inverse_weight=1.0,
         sizes=ModelSizes(lod=32, num_basis=15, encoder_hidden=(128,), decoder_hidden=(128,), control_hidden=(128, 128)),
         train=TrainConfig(epochs=80, batch_size=32, lr=2e-3, imputation=0.75, max_minutes=30),
+        finetune=FineTune(
+            collections=((7, CollectConfig(noise_frac=0.15, noise_cutoff_hz=10.0, open_loop_share=0.1)),),
+            train=TrainConfig(epochs=60, batch_size=32, lr=1e-3, imputation=0.75, max_minutes=25),
+        ),
     ),
 }
+# MPC settings a shipped model carries (metadata "mpc", read by ``MPC(model)`` unless a config
+# is given), for both kinds so that the FFNN baseline plans with the same cost. Tuned on
+# references 11-13, not on the tables' 1-5.
+# - panda: rate_weight 100 (default 0.1): QP-MPC on the first 800 steps of references 11-13
+#   0.0153 rad against 0.0335 at 10x and 0.102 at the default (PD 0.038); without it the plan
+#   is bang-bang at the torque limits, far outside the training data.
+PRETRAINED_MPC: dict[str, dict[str, Any]] = {"panda": {"rate_weight": 100.0}}
 KINDS = ("acrkn", "ffnn")
 # Fresh data for the cards and the test: a seed the training data never used.
 FRESH_SEED = 1000
@@ -80,7 +95,8 @@ def spec_for(robot: str, kind: str = "acrkn") -> RobotModelSpec:
     if kind == "acrkn":
         return spec
     if kind == "ffnn":
-        return replace(spec, model="ffnn", train=replace(spec.train, imputation=0.0))
+        finetune = spec.finetune and replace(spec.finetune, train=replace(spec.finetune.train, imputation=0.0))
+        return replace(spec, model="ffnn", train=replace(spec.train, imputation=0.0), finetune=finetune)
     raise ValueError(f"unknown kind {kind!r}; known: {KINDS}")
 
 
@@ -106,11 +122,17 @@ def build_pretrained(
     fresh = fresh_rmse(trained.model, spec)
     target = pretrained_path(robot, kind, out_dir)
     target.parent.mkdir(parents=True, exist_ok=True)
-    if trained.train is None and target.with_suffix(".json").is_file():  # reused checkpoint: keep its timing
+    if spec.finetune is not None:  # the wall time may cover the second stage only: count what was recorded
+        meta = trained.model.metadata
+        stages = [(meta.get("first_stage") or {}).get("train") or {}, meta.get("train") or {}]
+        wall = sum((st.get("seconds") or 0.0) + (st.get("collect_seconds") or 0.0) for st in stages)
+    elif trained.train is None and target.with_suffix(".json").is_file():  # reused checkpoint: keep its timing
         wall = json.loads(target.with_suffix(".json").read_text()).get("rebuild_wall_s")
     elif trained.train is None:
         wall = None
     shutil.copyfile(trained.checkpoint, target)
+    if robot in PRETRAINED_MPC:
+        SequenceModel.load(target).save(target, mpc=PRETRAINED_MPC[robot])
     meta = trained.model.metadata
     card = {
         "name": f"{robot}_{kind}",
@@ -137,6 +159,7 @@ def build_pretrained(
         "model_seed": spec.model_seed,
         "training": meta.get("train"),
         "finetune": _finetune_card(spec, meta),
+        "mpc": PRETRAINED_MPC.get(robot),
         "rebuild": REBUILD.format(robot=robot),
         "rebuild_wall_s": wall,
         "validation_loss": (meta.get("train") or {}).get("best_val"),
@@ -180,7 +203,7 @@ def _finetune_lines(card: dict[str, Any]) -> list[str]:
         f"- Two stages. First: the data above, {first.get('epochs_run')} epochs (best validation loss "
         f"{_num(first.get('best_val'))}, stopped by {first.get('stopped_by', '?')}, "
         f"{_num(first.get('seconds'), '.0f')} s). Then, from those weights with the normaliser kept, on that "
-        f"data plus {len(ft['collections'])} more collections with stronger excitation:",
+        f"data plus {len(ft['collections'])} more collection(s) with stronger excitation:",
     ]
     lines += [f"  - `{c['command']}`" for c in ft["collections"]]
     lines.append(f"  with {_fmt(ft['train_config'])}. Each data set is split by episode on its own.")
@@ -199,22 +222,35 @@ def card_markdown(card: dict[str, Any]) -> str:
         f"(`{d['command']}`), split {d['split']}, windows of {d['windows']['length']} steps.",
         f"- Robot parameters: the defaults of `sim.robot_config({card['robot']!r})` (in the JSON card).",
         f"- Sizes: {_fmt(card['sizes'])}; inverse weight (lambda) {card['inverse_weight']}"
-        + (f", inverse head predicts the {card['inverse_target']} action." if card.get("inverse_target") else "."),
+        + (
+            f"; inverse head target: {INVERSE_TARGET_WORDS[card['inverse_target']]}."
+            if card.get("inverse_target")
+            else "."
+        ),
         f"- Training: {_fmt(card['train_config'])}; model seed {card['model_seed']}.",
         *_finetune_lines(card),
         f"- {'The last stage ran' if card.get('finetune') else 'Ran'} {t.get('epochs_run')} epochs, "
         f"best validation loss {_num(t.get('best_val'))} at epoch "
         f"{t.get('best_epoch')} (stopped by {t.get('stopped_by', '?')}, "
         f"{_num(t.get('seconds'), '.0f')} s of training).",
+        *(
+            [f"- Carries MPC settings (used by `MPC(model)` unless a config is given): {_fmt(card['mpc'])}."]
+            if card.get("mpc")
+            else []
+        ),
         f"- Rebuild from nothing: `{card['rebuild']}`"
-        + (f" ({card['rebuild_wall_s'] / 60:.1f} min here)." if card.get("rebuild_wall_s") else "."),
+        + (
+            f" ({card['rebuild_wall_s'] / 60:.1f} min here{_STAGES if card.get('finetune') else ''})."
+            if card.get("rebuild_wall_s")
+            else "."
+        ),
         f"- Machine: {card['machine']}; {_fmt(card['versions'])}.",
         "",
         "k-step RMSE over all observation dimensions (positions rad, velocities rad/s), k in control steps:",
         "",
         "| data | " + " | ".join(f"k={k}" for k in ks) + " |",
         "|---|" + "---|" * len(ks),
-        "| test split (20 % of the training collections) | "
+        f"| test split (20 % of the training collection{'s' if card.get('finetune') else ''}) | "
         + " | ".join(_num(card["test_rmse"][k]) for k in ks)
         + " |",
         *_first_data_row(card, ks),
@@ -227,6 +263,10 @@ def card_markdown(card: dict[str, Any]) -> str:
         "",
     ]
     return "\n".join(lines)
+
+
+_STAGES = ", collection and training of both stages"
+INVERSE_TARGET_WORDS = {"difference": "action differences (the paper's)", "absolute": "absolute actions"}
 
 
 def _first_data_row(card: dict[str, Any], ks: list[str]) -> list[str]:

@@ -194,7 +194,7 @@ def test_absolute_inverse_loss_is_the_rmse_of_normalised_actions():
     pred = (out.pred_action.detach().numpy()[:, 1:-1] - mean) / std
     true = (act.numpy()[:, 1:-1] - mean) / std
     expected = np.sqrt(np.mean((pred - true) ** 2))
-    assert float(sequence_loss(model, out, obs, act)) == pytest.approx(expected, rel=1e-5)
+    assert float(sequence_loss(model, out, obs, act).detach()) == pytest.approx(expected, rel=1e-5)
 
 
 def test_unknown_inverse_target_is_rejected():

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from acrkn_mpc import MPC, load_pretrained, make_reference, make_robot
-from acrkn_mpc.pretrained import FRESH_SEED, fresh_rmse, spec_for
+from acrkn_mpc.pretrained import FRESH_SEED, PRETRAINED_MPC, fresh_rmse, spec_for
 from learned_models.errors import CheckpointError
 from learned_models.pretrained import available, load_card
 
@@ -46,6 +46,9 @@ def test_mpc_needs_nothing_but_the_pretrained_model(robot):
     action = mpc.act(obs, make_reference(sim_robot, seed=1).window(0, mpc.lookahead))
     assert np.all(np.isfinite(action))
     assert np.all(action >= sim_robot.action_low - 1e-9) and np.all(action <= sim_robot.action_high + 1e-9)
+    # the shipped file carries the MPC settings its spec tunes, and MPC(model) uses them
+    for field, value in PRETRAINED_MPC.get(robot, {}).items():
+        assert getattr(mpc.config, field) == value, field
 
 
 def test_missing_model_names_the_file_and_the_rebuild_command(tmp_path):
