@@ -35,9 +35,9 @@ DEFAULT_HORIZON = {"panda": 20, "pam": 15, "hydraulic": 15}
 class DemoConfig:
     """What the demo runs; the CLI's flags map one to one."""
 
-    # The hydraulic arm, where the shipped ac-RKN plans well; the shipped panda model does not yet
-    # beat PD (docs/learned_models.md, "The panda model"), so it is not the first thing to show.
-    robot: str = "hydraulic"
+    # The simulated Panda: its shipped ac-RKN MPC tracks better than PD, not yet better than computed
+    # torque (docs/learned_models.md, "The panda model"); --robot hydraulic shows it beating both.
+    robot: str = "panda"
     controllers: tuple[str, ...] = DEMO_CONTROLLERS
     seed: int = 1
     waypoints: int = 3

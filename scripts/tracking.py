@@ -56,7 +56,12 @@ def robot_models(robot: str, args) -> tuple[dict, dict]:
     if not args.smoke:
         models = {k: load_pretrained(robot, k) for k in ("acrkn", "ffnn")}
         info = {
-            k: {"checkpoint": f"learned_models/pretrained/{robot}_{k}.pt", **_card_figures(robot, k)} for k in models
+            k: {
+                "checkpoint": f"learned_models/pretrained/{robot}_{k}.pt",
+                "mpc": models[k].metadata.get("mpc"),
+                **_card_figures(robot, k),
+            }
+            for k in models
         }
         return models, info
     out = args.cache / robot / "models"
@@ -257,10 +262,17 @@ def markdown(doc: dict) -> str:
                 f"| {r['missed_period_share']:.0%} | {r['violations']} | {r['limit_hits']} |"
             )
         m = doc["models"][robot]["acrkn"]
+        settings = m.get("mpc")
         lines += [
             "",
             f"ac-RKN model: `{m['checkpoint']}` (its model card beside it); test k-step RMSE over all "
-            f"observation entries (positions in rad and velocities in rad/s) {m['test_rmse']}.",
+            f"observation entries (positions in rad and velocities in rad/s) {m['test_rmse']}."
+            + (
+                f" Its MPC settings {settings} (carried by the model) apply to every MPC row here, the "
+                "FFNN's and the oracle's included."
+                if settings
+                else ""
+            ),
             "",
         ]
     lines += [f"Machine: {doc['machine']}. Command: `{doc['command']}`", ""]

@@ -25,6 +25,12 @@ def test_demo_runs_every_controller_and_writes_plot_and_summary(tmp_path):
     assert table.count("\n") == len(DEMO_CONTROLLERS) + 1 and "PD + rigid-body feed-forward" in table
 
 
+def test_default_demo_is_the_panda(tmp_path):
+    summary = run_demo(DemoConfig(controllers=("mpc",), n_steps=30, out=tmp_path, video=False), log=lambda _: None)
+    assert (summary["robot"], summary["horizon"], summary["solver"]) == ("panda", 20, "ilqr")
+    assert summary["rows"]["mpc"]["diverged"] is None and summary["rows"]["mpc"]["rmse"] < 0.05
+
+
 def test_demo_command_line_flags(tmp_path, capsys):
     argv = ["demo", "--robot", "pam", "--controllers", "pd", "mpc", "--solver", "qp", "--horizon", "5"]
     assert main([*argv, "--seed", "3", "--steps", "20", "--out", str(tmp_path), "--no-video"]) == 0
