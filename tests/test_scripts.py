@@ -120,3 +120,15 @@ def test_make_pretrained_script_smoke(tmp_path):
         assert card["data"]["command"].startswith("acrkn-mpc collect --robot hydraulic")
         assert set(card["fresh"]["rmse"]) == set(card["test_rmse"]) and (out / f"hydraulic_{kind}.md").is_file()
         assert load_pretrained("hydraulic", kind, directory=out).metadata["robot"] == "hydraulic"
+
+
+@pytest.mark.mujoco
+def test_tune_mpc_script_runs_each_variant(tmp_path):
+    out = _run(
+        [SCRIPTS / "tune_mpc.py", "--robot", "hydraulic", "--seeds", "11", "--steps", "20", "--horizon", "4"]
+        + ["--set", "-", "--set", "rate_weight=10,solver=ilqr"],
+        tmp_path,
+    )
+    lines = [line.strip() for line in out.splitlines()]
+    assert any(line.startswith("MPC rate_weight=10,solver=ilqr") for line in lines), out
+    assert sum(line.startswith(("PD", "computed torque", "MPC")) for line in lines) == 4, out

@@ -1,0 +1,85 @@
+"""MPC settings on tuning references (not the tables' 1-5): joint RMSE of MPC variants, with PD
+and computed torque for scale. This is how the shipped models' MPC settings were chosen
+(``acrkn_mpc.pretrained.PRETRAINED_MPC``; numbers in docs/learned_models.md, "The panda model").
+
+Each ``--set`` is one variant, ``field=value,field=value`` of ``acrkn_mpc.mpc.MPCConfig`` on
+top of the settings the model carries (``-`` alone: those settings unchanged):
+
+    python scripts/tune_mpc.py --robot panda --steps 800 --set - --set rate_weight=10 --set rate_weight=100
+    python scripts/tune_mpc.py --robot panda --model .cache/pretrained/panda/panda_acrkn_inverse_seed0.pt \\
+        --set rate_weight=100      # the first-stage model alone
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import torch
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from acrkn_mpc import MPC, PD, ComputedTorque, make_reference, make_robot, run_closed_loop  # noqa: E402
+from acrkn_mpc.mpc import model_mpc_config  # noqa: E402
+from learned_models.base import SequenceModel  # noqa: E402
+from learned_models.pretrained import load_pretrained  # noqa: E402
+
+
+def parse_setting(text: str) -> dict:
+    """``"rate_weight=100,solver=qp"`` -> ``{"rate_weight": 100.0, "solver": "qp"}`` (``-``: {})."""
+    if text.strip() == "-":
+        return {}
+    out = {}
+    for item in text.split(","):
+        key, sep, value = item.partition("=")
+        if not sep:
+            raise SystemExit(f"--set expects field=value[,field=value], got {item!r}")
+        try:
+            out[key.strip()] = json.loads(value)
+        except json.JSONDecodeError:
+            out[key.strip()] = value.strip()
+    return out
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--robot", default="panda")
+    p.add_argument("--model", type=Path, default=None, help="a checkpoint (default: the shipped ac-RKN)")
+    p.add_argument("--seeds", type=int, nargs="+", default=[11, 12, 13], help="tuning reference seeds")
+    p.add_argument("--steps", type=int, default=None, help="control steps per reference (default: all)")
+    p.add_argument("--horizon", type=int, default=None, help="default: 20 panda, 15 others")
+    p.add_argument("--solver", default="qp", choices=("ilqr", "qp"))
+    p.add_argument("--set", dest="settings", action="append", default=None, help="one MPC variant (repeatable)")
+    args = p.parse_args(argv)
+    torch.set_num_threads(1)
+    from acrkn_mpc.demo import DEFAULT_HORIZON
+
+    robot = make_robot(args.robot)
+    model = SequenceModel.load(args.model) if args.model else load_pretrained(args.robot)
+    horizon = args.horizon or DEFAULT_HORIZON[args.robot]
+    refs = [make_reference(robot, n_waypoints=3, seed=s) for s in args.seeds]
+    variants = {"PD": lambda: PD.for_robot(robot), "computed torque": lambda: ComputedTorque.for_robot(robot)}
+    for text in args.settings or ["-"]:
+        fields = {"horizon": horizon, "solver": args.solver, **parse_setting(text)}
+        config = replace(model_mpc_config(model), **fields)
+        variants[f"MPC {text}"] = lambda c=config: MPC(model, config=c)
+    print(f"{args.robot}, references {args.seeds}, {args.steps or 'all'} steps, horizon {horizon}, {args.solver}")
+    for name, make in variants.items():
+        t0 = time.perf_counter()
+        rmse = [
+            run_closed_loop(robot, make(), ref, seed=s, n_steps=args.steps, record_states=False).metrics["rmse"]
+            for s, ref in zip(args.seeds, refs, strict=True)
+        ]
+        per = " / ".join(f"{r:.4f}" for r in rmse)
+        print(f"  {name:32s} mean {np.mean(rmse):.4f} rad ({per}) {time.perf_counter() - t0:.0f} s", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
