@@ -77,7 +77,7 @@ PRETRAINED_SPECS: dict[str, RobotModelSpec] = {
 # is given), for both kinds so that the FFNN baseline plans with the same cost. Tuned on
 # references 11-13, not on the tables' 1-5.
 # - panda: rate_weight 100 (default 0.1): QP-MPC on the first 800 steps of references 11-13
-#   0.0153 rad against 0.0335 at 10x and 0.102 at the default (PD 0.038); without it the plan
+#   0.0153 rad against 0.0335 at rate_weight 10 and 0.102 at the default (PD 0.038); without it the plan
 #   is bang-bang at the torque limits, far outside the training data.
 PRETRAINED_MPC: dict[str, dict[str, Any]] = {"panda": {"rate_weight": 100.0}}
 KINDS = ("acrkn", "ffnn")
