@@ -265,7 +265,7 @@ def card_markdown(card: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-_STAGES = ", collection and training of both stages"
+_STAGES = ", the recorded collection and training times of both stages"
 INVERSE_TARGET_WORDS = {"difference": "action differences (the paper's)", "absolute": "absolute actions"}
 
 
