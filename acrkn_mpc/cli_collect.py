@@ -25,6 +25,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--noise-frac", type=float, help="command noise std, share of the half action range")
     parser.add_argument("--noise-cutoff-hz", type=float, help="low-pass cutoff of the command noise (Hz)")
     parser.add_argument("--open-loop-share", type=float, help="share of open-loop segments")
+    parser.add_argument(
+        "--speed", type=float, nargs=2, metavar=("LO", "HI"), help="reference speed range, share of the limits"
+    )
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
 
 
@@ -49,6 +52,7 @@ def run(args: argparse.Namespace) -> int:
             ("noise_frac", args.noise_frac),
             ("noise_cutoff_hz", args.noise_cutoff_hz),
             ("open_loop_share", args.open_loop_share),
+            ("speed", None if args.speed is None else tuple(args.speed)),
         )
         if v is not None
     }

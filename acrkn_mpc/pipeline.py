@@ -36,9 +36,13 @@ class FineTune:
 
 def collection_name(robot: str, seed: int, episodes: int, steps: int, config: CollectConfig | None = None) -> str:
     """The data file's name; a non-default excitation is spelled out in it."""
+    if config is not None and config.segment_s != CollectConfig().segment_s:
+        raise ValueError("a non-default CollectConfig.segment_s has no place in the file name or the collect command")
     name = f"{robot}_seed{seed}_{episodes}x{steps}"
     if config is not None and config != CollectConfig():
         name += f"_noise{config.noise_frac:g}_{config.noise_cutoff_hz:g}hz_open{config.open_loop_share:g}"
+        if config.speed != CollectConfig().speed:
+            name += f"_speed{config.speed[0]:g}-{config.speed[1]:g}"
     return name + ".npz"
 
 
@@ -50,6 +54,8 @@ def collect_command(robot: str, seed: int, episodes: int, steps: int, config: Co
             f" --noise-frac {config.noise_frac:g} --noise-cutoff-hz {config.noise_cutoff_hz:g}"
             f" --open-loop-share {config.open_loop_share:g}"
         )
+        if config.speed != CollectConfig().speed:
+            cmd += f" --speed {config.speed[0]:g} {config.speed[1]:g}"
     return cmd
 
 
@@ -69,6 +75,8 @@ class RobotModelSpec:
             default 0.158; planning needs a good forward model, so MPC may want more).
         inverse_target: for ac-RKN inverse models, "difference" (the paper's, None = default)
             or "absolute" (see ``ACRKNConfig.inverse_target``).
+        collect: the first collection's excitation (None: ``CollectConfig()``, the defaults).
+        finetune: an optional second stage (:class:`FineTune`).
     """
 
     robot: str = "hydraulic"
@@ -87,6 +95,7 @@ class RobotModelSpec:
     inverse_weight: float | None = None
     inverse_target: str | None = None
     finetune: FineTune | None = None
+    collect: CollectConfig | None = None
 
     def smoke(self) -> RobotModelSpec:
         """A tiny variant (seconds to collect and train) that only checks a pipeline runs."""
@@ -168,11 +177,11 @@ def collect_and_train(spec: RobotModelSpec, out_dir: str | Path, progress: bool 
         )
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    data, collect_s = _collect(spec, out, spec.data_seed, None, progress)
+    data, collect_s = _collect(spec, out, spec.data_seed, spec.collect, progress)
     ckpt = out / f"{spec.robot}_{spec.model}_seed{spec.model_seed}.pt"
     final = ckpt.with_name(ckpt.stem + "_finetuned.pt") if spec.finetune else ckpt
     if final.is_file():
-        return TrainedModel(SequenceModel.load(final), final, data, None, None)
+        return TrainedModel(_cached(final, data), final, data, None, None)
     episodes = load_episodes(data)
     meta = {
         k: episodes.metadata[k]
@@ -180,12 +189,23 @@ def collect_and_train(spec: RobotModelSpec, out_dir: str | Path, progress: bool 
         if k in episodes.metadata
     }
     if ckpt.is_file():  # a finished first stage (only reached with a fine-tuning stage to run)
-        model = SequenceModel.load(ckpt)
+        model = _cached(ckpt, data)
     else:
         model, result, score = _train_first_stage(spec, episodes, ckpt, meta, data, collect_s, progress)
         if spec.finetune is None:
             return TrainedModel(model, ckpt, data, result, score)
     return _finetune(spec, model, episodes, out, final, meta, data, progress)
+
+
+def _cached(path: Path, data: Path) -> SequenceModel:
+    """A checkpoint from an earlier run, if it was trained on ``data`` (else an error: the file
+    name does not say which excitation a stale checkpoint saw)."""
+    model = SequenceModel.load(path)
+    if model.metadata.get("data") != data.name:
+        raise ValueError(
+            f"{path} was trained on {model.metadata.get('data')!r}, not {data.name!r}: delete it to retrain"
+        )
+    return model
 
 
 def _train_first_stage(spec, episodes, ckpt, meta, data, collect_s, progress):

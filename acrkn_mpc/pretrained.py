@@ -148,7 +148,7 @@ def build_pretrained(
             "steps_per_episode": spec.steps,
             "seed": spec.data_seed,
             "file": trained.data.name,
-            "command": collect_command(robot, spec.data_seed, spec.episodes, spec.steps),
+            "command": collect_command(robot, spec.data_seed, spec.episodes, spec.steps, spec.collect),
             "split": "by episode 70/10/20, seed 0",
             "windows": {"length": spec.window, "stride": spec.stride},
         },

@@ -52,6 +52,33 @@ def test_collect_command_spells_out_a_non_default_excitation():
     assert collection_name("panda", 3, 10, 20, STRONG) == "panda_seed3_10x20_noise0.3_20hz_open0.1.npz"
 
 
+def test_collect_command_writes_the_data_its_name_describes(tmp_path):
+    """The card's command, run through the CLI, collects with exactly the spec's excitation."""
+    from dataclasses import asdict
+
+    from acrkn_mpc.cli import main
+
+    config = CollectConfig(speed=(0.1, 0.3), noise_frac=0.2, noise_cutoff_hz=8.0, open_loop_share=0.0)
+    name = collection_name("hydraulic", 3, 1, 30, config)
+    assert name == "hydraulic_seed3_1x30_noise0.2_8hz_open0_speed0.1-0.3.npz"
+    cmd = collect_command("hydraulic", 3, 1, 30, config)
+    assert cmd.startswith("acrkn-mpc collect ") and cmd.endswith("--speed 0.1 0.3")
+    out = tmp_path / name
+    assert main([*cmd.split()[1:], "--out", str(out), "--no-progress"]) == 0
+    written = load_episodes(out).metadata["collection"]
+    assert written == {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(config).items()}
+    with pytest.raises(ValueError, match="segment_s"):
+        collection_name("hydraulic", 3, 1, 30, CollectConfig(segment_s=(0.2, 0.4)))
+
+
+def test_a_cached_checkpoint_of_other_data_is_not_reused(tmp_path):
+    spec = RobotModelSpec(robot="hydraulic").smoke()
+    collect_and_train(spec, tmp_path, progress=False)
+    other = RobotModelSpec(robot="hydraulic", collect=STRONG).smoke()  # same checkpoint name, other data
+    with pytest.raises(ValueError, match="delete it to retrain"):
+        collect_and_train(other, tmp_path, progress=False)
+
+
 def test_collect_cli_writes_the_excitation_it_was_given(tmp_path):
     from acrkn_mpc.cli import main
 
