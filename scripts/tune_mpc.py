@@ -25,7 +25,15 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from acrkn_mpc import MPC, PD, ComputedTorque, make_reference, make_robot, run_closed_loop  # noqa: E402
+from acrkn_mpc import (  # noqa: E402
+    MPC,
+    PD,
+    ComputedTorque,
+    InverseFeedForward,
+    make_reference,
+    make_robot,
+    run_closed_loop,
+)
 from acrkn_mpc.mpc import model_mpc_config  # noqa: E402
 from learned_models.base import SequenceModel  # noqa: E402
 from learned_models.pretrained import load_pretrained  # noqa: E402
@@ -56,6 +64,7 @@ def main(argv=None) -> int:
     p.add_argument("--horizon", type=int, default=None, help="default: 20 panda, 15 others")
     p.add_argument("--solver", default="qp", choices=("ilqr", "qp"))
     p.add_argument("--set", dest="settings", action="append", default=None, help="one MPC variant (repeatable)")
+    p.add_argument("--feedforward", action="store_true", help="also PD + the model's inverse head")
     args = p.parse_args(argv)
     torch.set_num_threads(1)
     from acrkn_mpc.demo import DEFAULT_HORIZON
@@ -65,6 +74,8 @@ def main(argv=None) -> int:
     horizon = args.horizon or DEFAULT_HORIZON[args.robot]
     refs = [make_reference(robot, n_waypoints=3, seed=s) for s in args.seeds]
     variants = {"PD": lambda: PD.for_robot(robot), "computed torque": lambda: ComputedTorque.for_robot(robot)}
+    if args.feedforward:
+        variants["PD + inverse head"] = lambda: InverseFeedForward.for_robot(robot, model)
     for text in args.settings or ["-"]:
         fields = {"horizon": horizon, "solver": args.solver, **parse_setting(text)}
         config = replace(model_mpc_config(model), **fields)

@@ -126,9 +126,10 @@ def test_make_pretrained_script_smoke(tmp_path):
 def test_tune_mpc_script_runs_each_variant(tmp_path):
     out = _run(
         [SCRIPTS / "tune_mpc.py", "--robot", "hydraulic", "--seeds", "11", "--steps", "20", "--horizon", "4"]
-        + ["--set", "-", "--set", "rate_weight=10,solver=ilqr"],
+        + ["--set", "-", "--set", "rate_weight=10,solver=ilqr", "--feedforward"],
         tmp_path,
     )
     lines = [line.strip() for line in out.splitlines()]
     assert any(line.startswith("MPC rate_weight=10,solver=ilqr") for line in lines), out
-    assert sum(line.startswith(("PD", "computed torque", "MPC")) for line in lines) == 4, out
+    assert any(line.startswith("PD + inverse head") for line in lines), out
+    assert sum(line.startswith(("PD", "computed torque", "MPC")) for line in lines) == 5, out
