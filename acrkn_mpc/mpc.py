@@ -50,6 +50,10 @@ class MPCConfig:
         position_weight, velocity_weight: output weights (1/rad^2, 1/(rad/s)^2).
         terminal_factor: terminal output weight = factor x stage weight.
         effort_weight, rate_weight: on normalised ``u - u_ref`` and ``u_k - u_{k-1}``.
+        rate_limit: hard bound on ``|u_k - u_{k-1}|`` per control step (the first step against
+            the last applied action) as a share of each action's half range; None = no bound.
+            A learned model knows little about fast torque changes its data never had, and a
+            plan that uses them can chatter (docs/learned_models.md, "The panda model").
         max_iterations: iLQR iterations per step. 1 (the default) is the real-time-iteration
             scheme: one Gauss-Newton step per control step, warm-started from the shifted plan;
             measured on the hydraulic arm it tracks as well as 10 iterations.
@@ -67,6 +71,7 @@ class MPCConfig:
     terminal_factor: float = 5.0
     effort_weight: float = 1e-2
     rate_weight: float = 1e-1
+    rate_limit: float | None = None
     max_iterations: int = 1
     sqp_iterations: int = 1
     time_budget_s: float | None = None
@@ -79,6 +84,15 @@ class MPCConfig:
             raise ValueError(f"warm_start must be one of {WARM_STARTS}, got {self.warm_start!r}")
         if self.horizon < 1:
             raise ValueError(f"horizon must be >= 1, got {self.horizon}")
+        if self.rate_limit is not None and not self.rate_limit > 0:
+            raise ValueError(f"rate_limit must be > 0 (share of the half action range) or None, got {self.rate_limit}")
+
+
+def action_bounds(config: MPCConfig, low: np.ndarray, high: np.ndarray) -> Bounds:
+    """The hard actuator bounds, with ``config.rate_limit`` as a per-step rate bound (shared by
+    :class:`MPC` and the oracle MPC)."""
+    rate = None if config.rate_limit is None else config.rate_limit * (np.asarray(high) - np.asarray(low)) / 2
+    return Bounds(low, high, rate_max=rate)
 
 
 def model_mpc_config(model: Any) -> MPCConfig:
@@ -186,7 +200,7 @@ class MPC:
             raise TypeError(f"MPC plans on an ACRKN or FFNN model, got {type(model).__name__}")
         self.fallback = fallback
         self.lookahead = self.config.horizon
-        self.bounds = Bounds(self.low, self.high)
+        self.bounds = action_bounds(self.config, self.low, self.high)
         self.solver = self._make_solver()
         self.cost = self._make_cost()
         self.receding = RecedingHorizon(self.bounds, self._fallback_action, deadline_s=None)

@@ -18,12 +18,11 @@ from typing import Any
 
 import numpy as np
 
-from acrkn_mpc.mpc import MPCConfig, horizon_reference, solution_diagnostics, tracking_cost
+from acrkn_mpc.mpc import MPCConfig, action_bounds, horizon_reference, solution_diagnostics, tracking_cost
 from controllers import (
     ILQR,
     OSQPMPC,
     PD,
-    Bounds,
     ILQRConfig,
     MPCSolution,
     NumpyDynamics,
@@ -126,7 +125,7 @@ class OracleMPC:
         self.dynamics = SimulatorDynamics(robot)
         self.fallback = fallback if fallback is not None else PD.for_robot(robot)
         self.lookahead = self.config.horizon
-        self.bounds = Bounds(self.low, self.high)
+        self.bounds = action_bounds(self.config, self.low, self.high)
         self.cost = tracking_cost(self.config, self.dynamics.output_dim, self.low, self.high)
         self.solver = self._make_solver()
         self.receding = RecedingHorizon(self.bounds, self._fallback_action, deadline_s=None)

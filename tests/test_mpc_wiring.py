@@ -89,6 +89,31 @@ def test_mpc_over_budget_returns_a_valid_action_with_a_status():
     assert mpc.diagnostics["status"] in ("time_budget", "fallback_shifted_plan", "failed_fallback")
 
 
+@pytest.mark.parametrize("solver", ["ilqr", "qp"])
+def test_mpc_rate_limit_bounds_every_action_change_and_binds(solver):
+    """With ``rate_limit`` no applied action moves more than that share of the half range per
+    step (the first against the neutral start), and a far reference makes the bound active."""
+    from acrkn_mpc.mpc import MPCConfig
+
+    model = _model()
+    model.metadata.update(action_low=[-2.0] * N_J, action_high=[2.0] * N_J)  # half range 2
+    free = MPC(model, config=MPCConfig(horizon=8, solver=solver))
+    limited = MPC(model, config=MPCConfig(horizon=8, solver=solver, rate_limit=0.05))
+    moves = {}
+    for name, mpc in (("free", free), ("limited", limited)):
+        obs, prev, steps = np.zeros(2 * N_J), np.zeros(N_J), []
+        for _ in range(8):
+            a = mpc.act(obs, _reference(8, 2.0), valid=True)
+            steps.append(np.abs(a - prev).max())
+            prev, obs = a, obs + 0.01
+        moves[name] = np.array(steps)
+    assert moves["free"].max() > 0.5, "the reference does not ask for fast changes: the test shows nothing"
+    assert moves["limited"].max() <= 0.05 * 2.0 + 1e-9
+    assert moves["limited"].max() >= 0.05 * 2.0 - 1e-6  # the bound binds
+    with pytest.raises(ValueError, match="rate_limit"):
+        MPCConfig(rate_limit=0.0)
+
+
 def test_mpc_input_checks():
     with pytest.raises(ValueError, match="inverse head"):
         MPC(_model("acrkn"), horizon=5, warm_start="inverse")
