@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from acrkn_mpc.pipeline import FineTune, RobotModelSpec, collect_and_train, collect_command, collection_name
+from acrkn_mpc.pipeline import RobotModelSpec, collect_and_train, collect_command, collection_name
 from learned_models.base import SequenceModel
 from learned_models.data import load_episodes, make_windows
 from learned_models.evaluate import k_step_rmse
@@ -42,11 +42,13 @@ from sim.collect import CollectConfig
 #   An absolute inverse head on the same spec gave a better feed-forward (0.062 against 0.207
 #   rad, PD 0.040) but a forward model that plans worse (MPC QP 0.046 / iLQR 0.076 against
 #   0.014 / 0.024), so pam keeps the paper's difference head.
-# - panda: two stages. The first is the best of five variants trained on the default excitation
-#   (stops early, epoch 48 of 80 here, ~13 min), which alone is not good enough to plan on: the
-#   plans leave the training data (docs/learned_models.md, "The panda model"). The second
-#   continues on that data plus 240 episodes with 3x stronger, 10 Hz command noise (~18 min):
-#   QP-MPC on references 11-13 (800 steps) 0.10 rad against 0.52 with the first stage alone.
+# - panda: one stage on data collected like the tracking it is used for: PD + gravity on
+#   references at 15-45 % of the limits with 15 % / 10 Hz command noise and no open-loop
+#   segments (which let the arm fall at 4-8 rad/s, far from any tracking task), and an absolute
+#   inverse head. On references 11-13 (full length) against the earlier two-stage model
+#   (default excitation, then 15 % / 10 Hz noise with open loop; difference head): QP-MPC
+#   0.0153 against 0.0215 rad, PD + inverse head 0.063 against 0.21 (PD 0.045, computed torque
+#   0.007); docs/learned_models.md, "The panda model".
 PRETRAINED_SPECS: dict[str, RobotModelSpec] = {
     "hydraulic": RobotModelSpec(robot="hydraulic", inverse_target="absolute"),
     "pam": RobotModelSpec(
@@ -61,25 +63,31 @@ PRETRAINED_SPECS: dict[str, RobotModelSpec] = {
         robot="panda",
         episodes=240,
         steps=400,
+        data_seed=21,
+        collect=CollectConfig(speed=(0.15, 0.45), noise_frac=0.15, noise_cutoff_hz=10.0, open_loop_share=0.0),
         window=60,
         stride=30,
         ks=(1, 10, 50),
         inverse_weight=1.0,
+        inverse_target="absolute",
         sizes=ModelSizes(lod=32, num_basis=15, encoder_hidden=(128,), decoder_hidden=(128,), control_hidden=(128, 128)),
-        train=TrainConfig(epochs=80, batch_size=32, lr=2e-3, imputation=0.75, max_minutes=30),
-        finetune=FineTune(
-            collections=((7, CollectConfig(noise_frac=0.15, noise_cutoff_hz=10.0, open_loop_share=0.1)),),
-            train=TrainConfig(epochs=60, batch_size=32, lr=1e-3, imputation=0.75, max_minutes=25),
-        ),
+        # all 80 epochs ran in 21 min here, inside the 25 min cap (a slower machine may hit it)
+        train=TrainConfig(epochs=80, batch_size=32, lr=2e-3, imputation=0.75, max_minutes=25),
     ),
 }
 # MPC settings a shipped model carries (metadata "mpc", read by ``MPC(model)`` unless a config
 # is given), for both kinds so that the FFNN baseline plans with the same cost. Tuned on
 # references 11-13, not on the tables' 1-5.
-# - panda: rate_weight 100 (default 0.1): QP-MPC on the first 800 steps of references 11-13
-#   0.0153 rad against 0.0335 at rate_weight 10 and 0.102 at the default (PD 0.038); without it the plan
-#   is bang-bang at the torque limits, far outside the training data.
-PRETRAINED_MPC: dict[str, dict[str, Any]] = {"panda": {"rate_weight": 100.0}}
+# - panda: position_weight 1e5 (default 1e4), terminal_factor 1 (5), rate_weight 100 (0.1).
+#   QP-MPC on references 11-13 (full length, PD 0.045, computed torque 0.0073): 0.0088 rad,
+#   against 0.0153 at rate 10 with the other defaults and 0.0096 at rate 10 with position 1e5;
+#   iLQR 0.0087. A lower velocity weight (3 / 1) helped the QP (0.0076 / 0.0075) but made
+#   iLQR worse (0.0093) or diverge on reference 13 (1 and, for the QP, 0.1), so it stays at 10.
+#   Without a heavy rate weight the plan is bang-bang at the torque limits, far outside the
+#   training data (docs/learned_models.md, "The panda model").
+PRETRAINED_MPC: dict[str, dict[str, Any]] = {
+    "panda": {"position_weight": 1e5, "terminal_factor": 1.0, "rate_weight": 100.0},
+}
 KINDS = ("acrkn", "ffnn")
 # Fresh data for the cards and the test: a seed the training data never used.
 FRESH_SEED = 1000
@@ -103,9 +111,13 @@ def spec_for(robot: str, kind: str = "acrkn") -> RobotModelSpec:
 def fresh_rmse(
     model: SequenceModel, spec: RobotModelSpec, seed: int = FRESH_SEED, episodes: int = FRESH_EPISODES
 ) -> dict[int, float]:
-    """k-step RMSE (``spec.ks``) of ``model`` on ``episodes`` newly collected episodes (``seed``)."""
+    """k-step RMSE (``spec.ks``) of ``model`` on ``episodes`` newly collected episodes (``seed``),
+    with the excitation of the spec's first collection."""
+    config = spec.collect or CollectConfig()
     with tempfile.TemporaryDirectory() as tmp:
-        path = collect_episodes(spec.robot, episodes, spec.steps, seed, Path(tmp) / "fresh.npz", progress=False)
+        path = collect_episodes(
+            spec.robot, episodes, spec.steps, seed, Path(tmp) / "fresh.npz", progress=False, config=config
+        )
         obs, act = make_windows(load_episodes(path), spec.window, spec.stride)
     return {int(k): float(v) for k, v in k_step_rmse(model, obs, act, ks=spec.ks).rmse.items()}
 
@@ -122,18 +134,20 @@ def build_pretrained(
     fresh = fresh_rmse(trained.model, spec)
     target = pretrained_path(robot, kind, out_dir)
     target.parent.mkdir(parents=True, exist_ok=True)
-    if spec.finetune is not None:  # the wall time may cover the second stage only: count what was recorded
-        meta = trained.model.metadata
-        stages = [(meta.get("first_stage") or {}).get("train") or {}, meta.get("train") or {}]
-        wall = sum((st.get("seconds") or 0.0) + (st.get("collect_seconds") or 0.0) for st in stages)
-    elif trained.train is None and target.with_suffix(".json").is_file():  # reused checkpoint: keep its timing
-        wall = json.loads(target.with_suffix(".json").read_text()).get("rebuild_wall_s")
-    elif trained.train is None:
-        wall = None
+    meta = trained.model.metadata
+    timing = None  # wall time of this run
+    if spec.finetune is not None or trained.train is None:  # (partly) cached: the times the checkpoint recorded
+        stages = [meta.get("train") or {}]
+        if spec.finetune is not None:
+            stages.insert(0, (meta.get("first_stage") or {}).get("train") or {})
+        wall = sum((st.get("seconds") or 0.0) + (st.get("collect_seconds") or 0.0) for st in stages) or None
+        untimed = any(st.get("collect_seconds") is None for st in stages)
+        timing = f"the recorded {'training' if untimed else 'collection and training'} times"
+        timing += " of both stages" if spec.finetune is not None else ""
+        timing += ", the collection not timed" if untimed else ""
     shutil.copyfile(trained.checkpoint, target)
     if robot in PRETRAINED_MPC:
         SequenceModel.load(target).save(target, mpc=PRETRAINED_MPC[robot])
-    meta = trained.model.metadata
     card = {
         "name": f"{robot}_{kind}",
         "file": target.name,
@@ -162,6 +176,7 @@ def build_pretrained(
         "mpc": PRETRAINED_MPC.get(robot),
         "rebuild": REBUILD.format(robot=robot),
         "rebuild_wall_s": wall,
+        "rebuild_timing": timing,
         "validation_loss": (meta.get("train") or {}).get("best_val"),
         "test_rmse": {str(k): v for k, v in (meta.get("test_rmse") or {}).items()},
         "fresh": {"seed": FRESH_SEED, "episodes": FRESH_EPISODES, "rmse": {str(k): v for k, v in fresh.items()}},
@@ -240,7 +255,9 @@ def card_markdown(card: dict[str, Any]) -> str:
         ),
         f"- Rebuild from nothing: `{card['rebuild']}`"
         + (
-            f" ({card['rebuild_wall_s'] / 60:.1f} min here{_STAGES if card.get('finetune') else ''})."
+            f" ({card['rebuild_wall_s'] / 60:.1f} min here"
+            + (f", {card['rebuild_timing']}" if card.get("rebuild_timing") else "")
+            + ")."
             if card.get("rebuild_wall_s")
             else "."
         ),
@@ -265,7 +282,6 @@ def card_markdown(card: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-_STAGES = ", the recorded collection and training times of both stages"
 INVERSE_TARGET_WORDS = {"difference": "action differences (the paper's)", "absolute": "absolute actions"}
 
 
