@@ -5,9 +5,9 @@ and computed torque for scale. This is how the shipped models' MPC settings were
 Each ``--set`` is one variant, ``field=value,field=value`` of ``acrkn_mpc.mpc.MPCConfig`` on
 top of the settings the model carries (``-`` alone: those settings unchanged):
 
-    python scripts/tune_mpc.py --robot panda --steps 800 --set - --set rate_weight=10 --set rate_weight=100
-    python scripts/tune_mpc.py --robot panda --model .cache/pretrained/panda/panda_acrkn_inverse_seed0.pt \\
-        --set rate_weight=100      # the first-stage model alone
+    python scripts/tune_mpc.py --robot panda --set - --set rate_weight=10 --feedforward
+    python scripts/tune_mpc.py --robot panda --model other.pt \
+        --set position_weight=1e5,terminal_factor=1,rate_weight=100   # the shipped panda settings
 """
 
 from __future__ import annotations
