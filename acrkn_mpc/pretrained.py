@@ -46,9 +46,10 @@ from sim.collect import CollectConfig
 #   references at 15-45 % of the limits with 15 % / 10 Hz command noise and no open-loop
 #   segments (which let the arm fall at 4-8 rad/s, far from any tracking task), and an absolute
 #   inverse head. On references 11-13 (full length) against the earlier two-stage model
-#   (default excitation, then 15 % / 10 Hz noise with open loop; difference head): QP-MPC
-#   0.0153 against 0.0215 rad, PD + inverse head 0.063 against 0.21 (PD 0.045, computed torque
-#   0.007); docs/learned_models.md, "The panda model".
+#   (default excitation, then 15 % / 10 Hz noise with open loop; difference head), each with
+#   its own MPC settings: QP-MPC 0.0088 against 0.0215 rad (0.0153 with the earlier settings),
+#   PD + inverse head 0.063 against 0.21 (PD 0.045, computed torque 0.007);
+#   docs/learned_models.md, "The panda model".
 PRETRAINED_SPECS: dict[str, RobotModelSpec] = {
     "hydraulic": RobotModelSpec(robot="hydraulic", inverse_target="absolute"),
     "pam": RobotModelSpec(
