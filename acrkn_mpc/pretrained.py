@@ -47,7 +47,7 @@ from sim.collect import CollectConfig
 #   segments (which let the arm fall at 4-8 rad/s, far from any tracking task), and an absolute
 #   inverse head. On references 11-13 (full length) against the earlier two-stage model
 #   (default excitation, then 15 % / 10 Hz noise with open loop; difference head), each with
-#   its own MPC settings: QP-MPC 0.0088 against 0.0215 rad (0.0153 with the earlier settings),
+#   its own MPC settings: QP-MPC 0.0088 against 0.0215 rad (0.0153-0.0162 with rate 10-100 alone),
 #   PD + inverse head 0.063 against 0.21 (PD 0.045, computed torque 0.007);
 #   docs/learned_models.md, "The panda model".
 PRETRAINED_SPECS: dict[str, RobotModelSpec] = {
