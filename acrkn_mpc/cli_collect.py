@@ -28,6 +28,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--speed", type=float, nargs=2, metavar=("LO", "HI"), help="reference speed range, share of the limits"
     )
+    # data aggregation: a trained model's own MPC in the loop (acrkn_mpc.mpc_collect)
+    parser.add_argument("--mpc-model", help="collect with this checkpoint's MPC in the loop instead of PD")
+    parser.add_argument("--references", type=int, help="with --mpc-model: number of seeded references")
+    parser.add_argument("--run-steps", type=int, help="with --mpc-model: control steps per reference")
+    parser.add_argument(
+        "--mpc", action="append", default=[], metavar="FIELD=VALUE", help="with --mpc-model: an MPCConfig field"
+    )
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
 
 
@@ -39,6 +46,27 @@ def _overrides(items: list[str]) -> dict:
             raise SystemExit(f"--override expects KEY=VALUE, got {item!r}")
         out[key] = json.loads(value)
     return out
+
+
+def _run_mpc(args: argparse.Namespace, excitation: dict) -> int:
+    from pathlib import Path
+
+    from acrkn_mpc.mpc_collect import MPCCollectConfig, collect_mpc_episodes, mpc_collection_name
+    from learned_models.base import SequenceModel
+
+    if args.override or args.open_loop_share is not None:
+        raise SystemExit("--mpc-model collects on the nominal robot in closed loop: no --override, --open-loop-share")
+    excitation.pop("open_loop_share", None)
+    sizes = {k: v for k, v in (("references", args.references), ("steps", args.run_steps)) if v is not None}
+    config = MPCCollectConfig(**excitation, **sizes, mpc=_overrides(args.mpc))
+    out = Path(args.out)
+    if out.suffix != ".npz":
+        kind = SequenceModel.load(args.mpc_model).metadata.get("model_name", "model")
+        out = out / mpc_collection_name(args.robot, kind, args.seed, args.steps, config)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    progress = not args.no_progress
+    print(collect_mpc_episodes(args.mpc_model, args.robot, args.seed, args.steps, out, config, args.workers, progress))
+    return 0
 
 
 def run(args: argparse.Namespace) -> int:
@@ -56,7 +84,10 @@ def run(args: argparse.Namespace) -> int:
         )
         if v is not None
     }
-
+    if args.mpc_model:
+        return _run_mpc(args, excitation)
+    if args.references is not None or args.run_steps is not None or args.mpc:
+        raise SystemExit("--references, --run-steps and --mpc need --mpc-model")
     path = collect_episodes(
         args.robot,
         args.episodes,

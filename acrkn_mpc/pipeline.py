@@ -9,6 +9,7 @@ from pathlib import Path
 
 import torch
 
+from acrkn_mpc.mpc_collect import MPCCollectConfig, collect_mpc_episodes, file_sha256, mpc_collection_name
 from learned_models.base import SequenceModel
 from learned_models.data import Episodes, Split, load_episodes, make_windows, split_episodes
 from learned_models.evaluate import KStepResult, k_step_rmse
@@ -21,16 +22,18 @@ from sim.collect import CollectConfig
 @dataclass(frozen=True)
 class FineTune:
     """A second training stage: continue from the first stage's weights (normaliser kept) on the
-    first stage's data plus more data sets collected with other excitation (``CollectConfig``),
-    each ``spec.episodes x spec.steps``. Every data set is split by episode on its own (seed 0)
+    first stage's data plus more data sets. A ``CollectConfig`` collection is
+    ``spec.episodes x spec.steps`` with other excitation; an ``MPCCollectConfig`` collection
+    runs the first stage's own MPC in the loop (data aggregation, :mod:`acrkn_mpc.mpc_collect`),
+    cut into episodes of ``spec.steps``. Every data set is split by episode on its own (seed 0)
     and the splits are joined, so no test episode of the first stage is trained on.
 
     Attributes:
-        collections: ``(seed, CollectConfig)`` per extra data set.
+        collections: ``(seed, CollectConfig | MPCCollectConfig)`` per extra data set.
         train: the second stage's settings.
     """
 
-    collections: tuple[tuple[int, CollectConfig], ...]
+    collections: tuple[tuple[int, CollectConfig | MPCCollectConfig], ...]
     train: TrainConfig
 
 
@@ -99,7 +102,14 @@ class RobotModelSpec:
 
     def smoke(self) -> RobotModelSpec:
         """A tiny variant (seconds to collect and train) that only checks a pipeline runs."""
-        finetune = self.finetune and replace(self.finetune, train=replace(self.finetune.train, epochs=1))
+        finetune = self.finetune and replace(
+            self.finetune,
+            collections=tuple(
+                (seed, replace(c, references=2, steps=360) if isinstance(c, MPCCollectConfig) else c)
+                for seed, c in self.finetune.collections
+            ),
+            train=replace(self.finetune.train, epochs=1),
+        )
         return replace(
             self,
             episodes=6,
@@ -194,7 +204,7 @@ def collect_and_train(spec: RobotModelSpec, out_dir: str | Path, progress: bool 
         model, result, score = _train_first_stage(spec, episodes, ckpt, meta, data, collect_s, progress)
         if spec.finetune is None:
             return TrainedModel(model, ckpt, data, result, score)
-    return _finetune(spec, model, episodes, out, final, meta, data, progress)
+    return _finetune(spec, model, episodes, out, ckpt, final, meta, data, progress)
 
 
 def _cached(path: Path, data: Path) -> SequenceModel:
@@ -234,10 +244,27 @@ def _train_first_stage(spec, episodes, ckpt, meta, data, collect_s, progress):
     return model, result, score
 
 
-def _finetune(spec, model, episodes, out, final, meta, data, progress) -> TrainedModel:
+def _collect_with_mpc(spec, out: Path, seed: int, config: MPCCollectConfig, first: Path, progress: bool):
+    """The data file of an MPC-in-the-loop collection with the first stage ``first`` (collected
+    unless it exists; an existing one made with another model is an error) and its time."""
+    path = out / mpc_collection_name(spec.robot, spec.model, seed, spec.steps, config)
+    if path.is_file():
+        made_with = load_episodes(path).metadata.get("collection", {}).get("model_sha256")
+        if made_with != file_sha256(first):
+            raise ValueError(f"{path} was collected with another model than {first}: delete it to recollect")
+        return path, None
+    t0 = time.perf_counter()
+    collect_mpc_episodes(first, spec.robot, seed, spec.steps, path, config, progress=progress)
+    return path, time.perf_counter() - t0
+
+
+def _finetune(spec, model, episodes, out, first, final, meta, data, progress) -> TrainedModel:
     extra, collect_s = [], 0.0
     for seed, config in spec.finetune.collections:
-        path, seconds = _collect(spec, out, seed, config, progress)
+        if isinstance(config, MPCCollectConfig):
+            path, seconds = _collect_with_mpc(spec, out, seed, config, first, progress)
+        else:
+            path, seconds = _collect(spec, out, seed, config, progress)
         extra.append(path)
         collect_s += seconds or 0.0
     split = _joined_split([episodes] + [load_episodes(p) for p in extra])

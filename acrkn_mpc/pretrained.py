@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from acrkn_mpc.mpc_collect import MPCCollectConfig, mpc_collect_command, mpc_collection_name
 from acrkn_mpc.pipeline import RobotModelSpec, collect_and_train, collect_command, collection_name
 from learned_models.base import SequenceModel
 from learned_models.data import load_episodes, make_windows
@@ -194,16 +195,25 @@ def _finetune_card(spec: RobotModelSpec, meta: dict[str, Any]) -> dict[str, Any]
     """The second training stage of a card: extra data sets, settings, both stages' figures."""
     if spec.finetune is None:
         return None
-    return {
-        "collections": [
-            {
+    first = f"{spec.robot}_{spec.model}_seed{spec.model_seed}.pt"  # the first stage's checkpoint
+
+    def collection(seed: int, config: CollectConfig | MPCCollectConfig) -> dict[str, Any]:
+        if isinstance(config, MPCCollectConfig):
+            return {
                 "seed": seed,
-                "excitation": dataclasses.asdict(config),
-                "file": collection_name(spec.robot, seed, spec.episodes, spec.steps, config),
-                "command": collect_command(spec.robot, seed, spec.episodes, spec.steps, config),
+                "excitation": dataclasses.asdict(config) | {"controller": "mpc", "model": first},
+                "file": mpc_collection_name(spec.robot, spec.model, seed, spec.steps, config),
+                "command": mpc_collect_command(spec.robot, first, seed, spec.steps, config),
             }
-            for seed, config in spec.finetune.collections
-        ],
+        return {
+            "seed": seed,
+            "excitation": dataclasses.asdict(config),
+            "file": collection_name(spec.robot, seed, spec.episodes, spec.steps, config),
+            "command": collect_command(spec.robot, seed, spec.episodes, spec.steps, config),
+        }
+
+    return {
+        "collections": [collection(seed, config) for seed, config in spec.finetune.collections],
         "train_config": dataclasses.asdict(spec.finetune.train),
         "first_stage": meta.get("first_stage"),
         "test_rmse_first_data": meta.get("test_rmse_first_data"),
@@ -219,7 +229,7 @@ def _finetune_lines(card: dict[str, Any]) -> list[str]:
         f"- Two stages. First: the data above, {first.get('epochs_run')} epochs (best validation loss "
         f"{_num(first.get('best_val'))}, stopped by {first.get('stopped_by', '?')}, "
         f"{_num(first.get('seconds'), '.0f')} s). Then, from those weights with the normaliser kept, on that "
-        f"data plus {len(ft['collections'])} more collection(s) with stronger excitation:",
+        f"data plus {len(ft['collections'])} more collection(s):",
     ]
     lines += [f"  - `{c['command']}`" for c in ft["collections"]]
     lines.append(f"  with {_fmt(ft['train_config'])}. Each data set is split by episode on its own.")

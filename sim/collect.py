@@ -51,7 +51,11 @@ def _long_reference(robot: Any, q0: np.ndarray, steps: int, speed: float, rng: n
     return ref
 
 
-def _band_limited(rng: np.random.Generator, steps: int, std: np.ndarray, dt: float, cutoff_hz: float) -> np.ndarray:
+def band_limited_noise(
+    rng: np.random.Generator, steps: int, std: np.ndarray, dt: float, cutoff_hz: float
+) -> np.ndarray:
+    """``(steps, len(std))`` Gaussian noise with stationary std ``std``, low-passed (first order,
+    ``cutoff_hz``) at sample time ``dt``."""
     alpha = float(np.exp(-2.0 * np.pi * cutoff_hz * dt))
     white = rng.standard_normal((steps, len(std))) * std * np.sqrt(1.0 - alpha**2)
     out = np.empty_like(white)
@@ -80,7 +84,7 @@ def collect_episode(
     n, dt = robot.n_joints, robot.dt
     ref = _long_reference(robot, obs[:n], steps, float(rng.uniform(*cfg.speed)), rng)
     half = 0.5 * (robot.action_high - robot.action_low)
-    noise = _band_limited(rng, steps, cfg.noise_frac * half, dt, cfg.noise_cutoff_hz)
+    noise = band_limited_noise(rng, steps, cfg.noise_frac * half, dt, cfg.noise_cutoff_hz)
     open_loop = _open_loop_mask(rng, steps, dt, cfg)
     out = {
         k: np.empty((steps, d))
