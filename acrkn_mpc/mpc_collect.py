@@ -7,7 +7,8 @@ those states into the data, and a fine-tuning stage on them (``pipeline.FineTune
 the model where the controller needs it.
 
 Each reference ``i`` draws its waypoints, speed and command noise from
-``SeedSequence([seed, i])``; the MPC (solver alternating iLQR / QP by reference) tracks it for
+``SeedSequence([seed, i])``; the MPC (solver alternating iLQR / QP by reference; warm-started
+from the inverse head where the model has one, else from the shifted plan) tracks it for
 ``steps`` control steps with band-limited noise added to its command (the filter is told the
 applied command), and the run is cut into episodes of ``episode_steps``. The data do not
 depend on the number of workers.
@@ -18,7 +19,7 @@ from __future__ import annotations
 import hashlib
 import os
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -104,6 +105,8 @@ def _run(args: tuple) -> tuple[int, dict[str, np.ndarray]]:
     ref = reference_from_waypoints(robot, waypoints, speed=float(rng.uniform(*cfg.speed)))
     model = SequenceModel.load(checkpoint)
     config = MPCConfig(**{**asdict(model_mpc_config(model)), **cfg.mpc, "solver": SOLVERS[index % 2]})
+    if config.warm_start == "inverse" and not getattr(model.config, "inverse", False):
+        config = replace(config, warm_start="shift")  # a model without an inverse head (FFNN)
     mpc = MPC(model, config=config)
     n = robot.n_joints
     steps = min(cfg.steps, len(ref) - 1)

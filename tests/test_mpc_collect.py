@@ -64,3 +64,16 @@ def test_mpc_collection_rejects_bad_sizes(tmp_path):
 
     with pytest.raises(ValueError, match="episode_steps"):
         collect_mpc_episodes(tmp_path / "none.pt", "hydraulic", 0, 500, tmp_path / "x.npz", MPCCollectConfig(steps=400))
+
+
+def test_mpc_collection_works_for_a_model_without_an_inverse_head(tmp_path):
+    """The FFNN baseline's fine-tuning stage collects with its own MPC (warm start: shifted plan)."""
+    spec = RobotModelSpec(
+        robot="hydraulic", model="ffnn", finetune=FineTune(collections=((4, DAGGER),), train=TrainConfig(epochs=1))
+    ).smoke()
+    tm = collect_and_train(spec, tmp_path, progress=False)
+    (name,) = SequenceModel.load(tm.checkpoint).metadata["finetune_data"]
+    assert name.startswith("hydraulic_mpc-ffnn_seed4_")
+    data = load_episodes(tmp_path / name)
+    assert data.metadata["collection"]["model_sha256"] == file_sha256(tmp_path / "hydraulic_ffnn_seed0.pt")
+    assert len(data.obs) == 6
