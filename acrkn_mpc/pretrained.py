@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 
 from acrkn_mpc.mpc_collect import MPCCollectConfig, mpc_collect_command, mpc_collection_name
-from acrkn_mpc.pipeline import RobotModelSpec, collect_and_train, collect_command, collection_name
+from acrkn_mpc.pipeline import FineTune, RobotModelSpec, collect_and_train, collect_command, collection_name
 from learned_models.base import SequenceModel
 from learned_models.data import load_episodes, make_windows
 from learned_models.evaluate import k_step_rmse
@@ -51,6 +51,7 @@ from sim.collect import CollectConfig
 #   its own MPC settings: QP-MPC 0.0088 against 0.0215 rad (0.0153-0.0162 with rate 10-100 alone),
 #   PD + inverse head 0.063 against 0.21 (PD 0.045, computed torque 0.007);
 #   docs/learned_models.md, "The panda model".
+PANDA_MPC = {"position_weight": 1e5, "terminal_factor": 1.0, "rate_weight": 100.0}  # see PRETRAINED_MPC
 PRETRAINED_SPECS: dict[str, RobotModelSpec] = {
     "hydraulic": RobotModelSpec(robot="hydraulic", inverse_target="absolute"),
     "pam": RobotModelSpec(
@@ -75,6 +76,12 @@ PRETRAINED_SPECS: dict[str, RobotModelSpec] = {
         sizes=ModelSizes(lod=32, num_basis=15, encoder_hidden=(128,), decoder_hidden=(128,), control_hidden=(128, 128)),
         # all 80 epochs ran in 21 min here, inside the 25 min cap (a slower machine may hit it)
         train=TrainConfig(epochs=80, batch_size=32, lr=2e-3, imputation=0.75, max_minutes=25),
+        # data aggregation: the first stage's own MPC (the shipped settings) in the loop on 16
+        # references, then 30 more epochs on both data sets (docs/learned_models.md, "The panda model")
+        finetune=FineTune(
+            collections=((31, MPCCollectConfig(references=16, steps=1600, mpc=PANDA_MPC)),),
+            train=TrainConfig(epochs=30, batch_size=32, lr=1e-3, imputation=0.75, max_minutes=25, patience=30),
+        ),
     ),
 }
 # MPC settings a shipped model carries (metadata "mpc", read by ``MPC(model)`` unless a config
@@ -88,7 +95,7 @@ PRETRAINED_SPECS: dict[str, RobotModelSpec] = {
 #   Without a heavy rate weight the plan is bang-bang at the torque limits, far outside the
 #   training data (docs/learned_models.md, "The panda model").
 PRETRAINED_MPC: dict[str, dict[str, Any]] = {
-    "panda": {"position_weight": 1e5, "terminal_factor": 1.0, "rate_weight": 100.0},
+    "panda": PANDA_MPC,
 }
 KINDS = ("acrkn", "ffnn")
 # Fresh data for the cards and the test: a seed the training data never used.
@@ -143,10 +150,13 @@ def build_pretrained(
         if spec.finetune is not None:
             stages.insert(0, (meta.get("first_stage") or {}).get("train") or {})
         wall = sum((st.get("seconds") or 0.0) + (st.get("collect_seconds") or 0.0) for st in stages) or None
-        untimed = any(st.get("collect_seconds") is None for st in stages)
-        timing = f"the recorded {'training' if untimed else 'collection and training'} times"
+        untimed = [st.get("collect_seconds") is None for st in stages]
+        timing = f"the recorded {'training' if all(untimed) else 'collection and training'} times"
         timing += " of both stages" if spec.finetune is not None else ""
-        timing += ", the collection not timed" if untimed else ""
+        if any(untimed) and not all(untimed):
+            timing += ", the first collection not timed" if untimed[0] else ", the second collection not timed"
+        elif all(untimed):
+            timing += ", the collection not timed"
     shutil.copyfile(trained.checkpoint, target)
     if robot in PRETRAINED_MPC:
         SequenceModel.load(target).save(target, mpc=PRETRAINED_MPC[robot])
