@@ -2,7 +2,7 @@
 train the ac-RKN (forward + inverse) and the FFNN baseline, score them on fresh episodes, and
 write ``learned_models/pretrained/<robot>_<kind>.{pt,json,md}``.
 
-    python scripts/make_pretrained.py                      # all robots (about an hour on 2 cores)
+    python scripts/make_pretrained.py                      # all robots (about 70 min on 2 cores)
     python scripts/make_pretrained.py --robots hydraulic   # one robot
     python scripts/make_pretrained.py --smoke --out /tmp/p # tiny models, checks the pipeline only
 
