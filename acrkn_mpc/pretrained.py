@@ -49,8 +49,10 @@ from sim.collect import CollectConfig
 #   inverse head. On references 11-13 (full length) against the earlier two-stage model
 #   (default excitation, then 15 % / 10 Hz noise with open loop; difference head), each with
 #   its own MPC settings: QP-MPC 0.0088 against 0.0215 rad (0.0153-0.0162 with rate 10-100 alone),
-#   PD + inverse head 0.063 against 0.21 (PD 0.045, computed torque 0.007);
-#   docs/learned_models.md, "The panda model".
+#   PD + inverse head 0.063 against 0.21 (PD 0.045, computed torque 0.007). Then a second
+#   stage on data collected with that model's own MPC in the loop (data aggregation): QP-MPC
+#   0.0059 on references 11-13, below computed torque's 0.0073; docs/learned_models.md,
+#   "The panda model".
 PANDA_MPC = {"position_weight": 1e5, "terminal_factor": 1.0, "rate_weight": 100.0}  # see PRETRAINED_MPC
 PRETRAINED_SPECS: dict[str, RobotModelSpec] = {
     "hydraulic": RobotModelSpec(robot="hydraulic", inverse_target="absolute"),
@@ -88,6 +90,7 @@ PRETRAINED_SPECS: dict[str, RobotModelSpec] = {
 # is given), for both kinds so that the FFNN baseline plans with the same cost. Tuned on
 # references 11-13, not on the tables' 1-5.
 # - panda: position_weight 1e5 (default 1e4), terminal_factor 1 (5), rate_weight 100 (0.1).
+#   Chosen on the first-stage model (the second stage kept them and gave 0.0059):
 #   QP-MPC on references 11-13 (full length, PD 0.045, computed torque 0.0073): 0.0088 rad,
 #   against 0.0153 at rate 10 with the other defaults and 0.0096 at rate 10 with position 1e5;
 #   iLQR 0.0087. A lower velocity weight (3 / 1) helped the QP (0.0076 / 0.0075) but made
