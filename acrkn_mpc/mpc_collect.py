@@ -59,7 +59,8 @@ class MPCCollectConfig:
     mpc: dict[str, Any] = field(default_factory=dict)
 
     def __hash__(self) -> int:  # ``mpc`` is a dict; frozen dataclasses hash their fields
-        return hash((self.references, self.steps, self.speed, self.noise_frac, self.noise_cutoff_hz, repr(self.mpc)))
+        mpc = tuple(sorted(self.mpc.items()))  # hash(1) == hash(1.0), as equality needs
+        return hash((self.references, self.steps, self.speed, self.noise_frac, self.noise_cutoff_hz, mpc))
 
 
 def _num(value: Any) -> str:
@@ -157,6 +158,9 @@ def collect_mpc_episodes(
     """
     if episode_steps < 1 or episode_steps > config.steps:
         raise ValueError(f"episode_steps must be in [1, {config.steps}], got {episode_steps}")
+    unknown = set(config.mpc) - set(MPCConfig.__dataclass_fields__)
+    if unknown:
+        raise ValueError(f"unknown MPCConfig fields in MPCCollectConfig.mpc: {sorted(unknown)}")
     checkpoint = Path(checkpoint)
     if workers is None:
         workers = min(2, os.cpu_count() or 1, config.references)

@@ -64,6 +64,11 @@ def test_mpc_collection_rejects_bad_sizes(tmp_path):
 
     with pytest.raises(ValueError, match="episode_steps"):
         collect_mpc_episodes(tmp_path / "none.pt", "hydraulic", 0, 500, tmp_path / "x.npz", MPCCollectConfig(steps=400))
+    with pytest.raises(ValueError, match="unknown MPCConfig fields.*'horizn'"):
+        collect_mpc_episodes(
+            tmp_path / "none.pt", "hydraulic", 0, 100, tmp_path / "x.npz", MPCCollectConfig(mpc={"horizn": 5})
+        )
+    assert hash(MPCCollectConfig(mpc={"horizon": 5})) == hash(MPCCollectConfig(mpc={"horizon": 5.0}))
 
 
 def test_mpc_collection_works_for_a_model_without_an_inverse_head(tmp_path):
