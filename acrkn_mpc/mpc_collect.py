@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import hashlib
 import os
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -29,7 +28,7 @@ from tqdm import tqdm
 
 from acrkn_mpc.mpc import MPC, MPCConfig, model_mpc_config
 from learned_models.base import SequenceModel
-from sim.collect import band_limited_noise
+from sim.collect import band_limited_noise, run_indexed_jobs
 from sim.episodes import write_episodes
 from sim.reference import random_waypoints, reference_from_waypoints
 from sim.registry import make_robot
@@ -165,19 +164,8 @@ def collect_mpc_episodes(
     if workers is None:
         workers = min(2, os.cpu_count() or 1, config.references)
     jobs = [(str(checkpoint), robot_name, seed, i, config) for i in range(config.references)]
-    runs: list[dict[str, np.ndarray] | None] = [None] * config.references
     bar = tqdm(total=config.references, desc=f"collect {robot_name} with MPC", unit="ref", disable=not progress)
-    if workers > 1:
-        with ProcessPoolExecutor(max_workers=workers) as pool:
-            for i, run in pool.map(_run, jobs):
-                runs[i] = run
-                bar.update()
-    else:
-        for job in jobs:
-            i, run = _run(job)
-            runs[i] = run
-            bar.update()
-    bar.close()
+    runs = run_indexed_jobs(_run, jobs, workers, bar)
     episodes: dict[str, list[np.ndarray]] = {k: [] for k in runs[0]}
     for run in runs:
         for start in range(0, len(run["obs"]) - episode_steps + 1, episode_steps):

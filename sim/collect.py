@@ -13,6 +13,7 @@ the number of workers.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -120,6 +121,24 @@ def _job(args: tuple) -> tuple[int, dict[str, np.ndarray]]:
     return index, collect_episode(_ROBOTS[key], steps, _episode_seed(seed, index), cfg)
 
 
+def run_indexed_jobs(fn: Callable[[tuple], tuple[int, Any]], jobs: list[tuple], workers: int, bar: tqdm) -> list:
+    """``fn(job) -> (index, result)`` for every job, in ``workers`` processes (> 1) or here;
+    the results in index order, whatever order they finish in. Ticks and closes ``bar``."""
+    results: list[Any] = [None] * len(jobs)
+    if workers > 1:
+        with ProcessPoolExecutor(max_workers=workers) as pool:
+            for i, result in pool.map(fn, jobs):
+                results[i] = result
+                bar.update()
+    else:
+        for job in jobs:
+            i, result = fn(job)
+            results[i] = result
+            bar.update()
+    bar.close()
+    return results
+
+
 def collect_episodes(
     robot_name: str,
     n_episodes: int,
@@ -152,20 +171,10 @@ def collect_episodes(
     if path.suffix != ".npz":
         path = path / f"{robot_name}_seed{seed}.npz"
     jobs = [(robot_name, overrides, steps_per_episode, seed, i, config) for i in range(n_episodes)]
-    episodes: list[dict[str, np.ndarray] | None] = [None] * n_episodes
-    bar = tqdm(total=n_episodes, desc=f"collect {robot_name}", unit="ep", disable=not progress)
-    if workers > 1:
-        with ProcessPoolExecutor(max_workers=workers) as pool:
-            for i, ep in pool.map(_job, jobs):
-                episodes[i] = ep
-                bar.update()
-    else:
+    if workers <= 1:
         _ROBOTS[(robot_name, repr(sorted(overrides.items())))] = robot
-        for job in jobs:
-            i, ep = _job(job)
-            episodes[i] = ep
-            bar.update()
-    bar.close()
+    bar = tqdm(total=n_episodes, desc=f"collect {robot_name}", unit="ep", disable=not progress)
+    episodes = run_indexed_jobs(_job, jobs, workers, bar)
     meta = robot.metadata() | {
         "seed": int(seed),
         "n_episodes": n_episodes,
