@@ -112,12 +112,20 @@ def model_tag(model) -> str:
     return h.hexdigest()[:10]
 
 
-def run_one(robot_name: str, name: str, seed: int, models: dict, args) -> dict:
+def cache_tag(name: str, models: dict) -> str:
+    """What a cached run depends on besides the reference: the weights of the model it runs on
+    and, for the MPC rows, the MPC settings that model carries (the oracle plans with the
+    ac-RKN's). Not the code: delete ``.cache/tracking`` after a change to a controller."""
     tag = f"_{model_tag(models[MODEL_OF[name]])}" if name in MODEL_OF else ""
-    settings = models["acrkn"].metadata.get("mpc")
-    if name == "oracle" and settings:  # the oracle plans with the model's MPC settings
-        tag = "_" + hashlib.sha256(json.dumps(settings, sort_keys=True).encode()).hexdigest()[:10]
-    path = args.cache / robot_name / f"{name}_ref{seed}{tag}.json"
+    if name.startswith("mpc") or name == "oracle":
+        settings = models[MODEL_OF.get(name, "acrkn")].metadata.get("mpc")
+        if settings:
+            tag += "_" + hashlib.sha256(json.dumps(settings, sort_keys=True).encode()).hexdigest()[:10]
+    return tag
+
+
+def run_one(robot_name: str, name: str, seed: int, models: dict, args) -> dict:
+    path = args.cache / robot_name / f"{name}_ref{seed}{cache_tag(name, models)}.json"
     if path.is_file():
         return json.loads(path.read_text())
     robot = make_robot(robot_name)

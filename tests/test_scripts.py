@@ -133,3 +133,34 @@ def test_tune_mpc_script_runs_each_variant(tmp_path):
     assert any(line.startswith("MPC rate_weight=10,solver=ilqr") for line in lines), out
     assert any(line.startswith("PD + inverse head") for line in lines), out
     assert sum(line.startswith(("PD", "computed torque", "MPC")) for line in lines) == 5, out
+
+
+def test_tracking_cache_key_follows_weights_and_mpc_settings():
+    """A cached tracking run is reused only for the same weights and, for the MPC rows, the
+    same carried MPC settings (a retuned model must not be scored with the old runs)."""
+    import importlib.util
+
+    import torch
+
+    spec = importlib.util.spec_from_file_location("tracking_script", SCRIPTS / "tracking.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+
+    class Model(torch.nn.Linear):
+        def __init__(self, mpc):
+            super().__init__(2, 2)
+            torch.nn.init.zeros_(self.weight)
+            torch.nn.init.zeros_(self.bias)
+            self.metadata = {"mpc": mpc}
+
+    def tags(mpc, bias=0.0):
+        models = {"acrkn": Model(mpc), "ffnn": Model(mpc)}
+        torch.nn.init.constant_(models["acrkn"].bias, bias)
+        return {n: mod.cache_tag(n, models) for n in mod.CONTROLLERS}
+
+    base, retuned, rebuilt = tags({"position_weight": 1e5}), tags({"position_weight": 5e5}), tags(None, 1.0)
+    assert base["pd"] == retuned["pd"] == "" and base["pd_rbd_ff"] == ""
+    assert base["pd_acrkn_ff"] == retuned["pd_acrkn_ff"] != rebuilt["pd_acrkn_ff"]
+    for name in ("mpc_ilqr", "mpc_qp", "mpc_ilqr_no_inverse_warm_start", "mpc_ffnn", "oracle"):
+        assert base[name] != retuned[name], name
+    assert base["mpc_ilqr"] != rebuilt["mpc_ilqr"]
