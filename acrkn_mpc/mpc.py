@@ -53,7 +53,9 @@ class MPCConfig:
         rate_limit: hard bound on ``|u_k - u_{k-1}|`` per control step (the first step against
             the last applied action) as a share of each action's half range; None = no bound.
             A learned model knows little about fast torque changes its data never had, and a
-            plan that uses them can chatter (docs/learned_models.md, "The panda model").
+            plan that uses them can chatter (docs/learned_models.md, "The panda model"). A
+            tight bound can itself destabilise the loop: on the panda, 0.05 turned the torques
+            into a rate-saturated oscillation that diverged (a rate_weight works better).
         max_iterations: iLQR iterations per step. 1 (the default) is the real-time-iteration
             scheme: one Gauss-Newton step per control step, warm-started from the shifted plan;
             measured on the hydraulic arm it tracks as well as 10 iterations.

@@ -53,7 +53,10 @@ from sim.collect import CollectConfig
 #   stage on data collected with that model's own MPC in the loop (data aggregation): QP-MPC
 #   0.0059 on references 11-13, below computed torque's 0.0073; docs/learned_models.md,
 #   "The panda model".
-PANDA_MPC = {"position_weight": 1e5, "terminal_factor": 1.0, "rate_weight": 100.0}  # see PRETRAINED_MPC
+# The MPC settings the panda second-stage data was collected with (the shipped settings then);
+# kept as they were so that the shipped model rebuilds bit-identically.
+PANDA_COLLECT_MPC = {"position_weight": 1e5, "terminal_factor": 1.0, "rate_weight": 100.0}
+PANDA_MPC = {"position_weight": 5e5, "terminal_factor": 1.0, "rate_weight": 100.0}  # see PRETRAINED_MPC
 PRETRAINED_SPECS: dict[str, RobotModelSpec] = {
     "hydraulic": RobotModelSpec(robot="hydraulic", inverse_target="absolute"),
     "pam": RobotModelSpec(
@@ -81,7 +84,7 @@ PRETRAINED_SPECS: dict[str, RobotModelSpec] = {
         # data aggregation: the first stage's own MPC (the shipped settings) in the loop on 16
         # references, then 30 more epochs on both data sets (docs/learned_models.md, "The panda model")
         finetune=FineTune(
-            collections=((31, MPCCollectConfig(references=16, steps=1600, mpc=PANDA_MPC)),),
+            collections=((31, MPCCollectConfig(references=16, steps=1600, mpc=PANDA_COLLECT_MPC)),),
             train=TrainConfig(epochs=30, batch_size=32, lr=1e-3, imputation=0.75, max_minutes=25, patience=30),
         ),
     ),
@@ -89,14 +92,16 @@ PRETRAINED_SPECS: dict[str, RobotModelSpec] = {
 # MPC settings a shipped model carries (metadata "mpc", read by ``MPC(model)`` unless a config
 # is given), for both kinds so that the FFNN baseline plans with the same cost. Tuned on
 # references 11-13, not on the tables' 1-5.
-# - panda: position_weight 1e5 (default 1e4), terminal_factor 1 (5), rate_weight 100 (0.1).
-#   Chosen on the first-stage model (the second stage kept them and gave 0.0059):
-#   QP-MPC on references 11-13 (full length, PD 0.045, computed torque 0.0073): 0.0088 rad,
-#   against 0.0153 at rate 10 with the other defaults and 0.0096 at rate 10 with position 1e5;
-#   iLQR 0.0087. A lower velocity weight (3 / 1) helped the QP (0.0076 / 0.0075) but made
-#   iLQR worse (0.0093) or diverge on reference 13 (1 and, for the QP, 0.1), so it stays at 10.
-#   Without a heavy rate weight the plan is bang-bang at the torque limits, far outside the
-#   training data (docs/learned_models.md, "The panda model").
+# - panda: position_weight 5e5 (default 1e4), terminal_factor 1 (5), rate_weight 100 (0.1).
+#   Terminal and rate weights were chosen on the first-stage model (QP on references 11-13,
+#   PD 0.045, computed torque 0.0073: 0.0088 rad, against 0.0153 at rate 10 with the other
+#   defaults); without a heavy rate weight the plan is bang-bang at the torque limits, far
+#   outside the training data (docs/learned_models.md, "The panda model"). The position weight
+#   was raised on the second-stage model (iLQR, references 11-13, ``scripts/tune_mpc.py``):
+#   1e5 0.0059, 3e5 0.0047, 5e5 0.0044, 1e6 0.0043 (QP 0.0043), 2e6 0.0090 (reference 13
+#   breaks, 0.0205), 3e6 0.0183. 5e5 keeps a factor 4 from that edge. At 1e5 a higher velocity
+#   or rate weight was worse (velocity 30 / 100: 0.0072 / 0.0107; rate 300 / 1000: 0.0064 /
+#   0.0074), a lower one a little better (velocity 3 / 1: 0.0052 / 0.0051; rate 30: 0.0055).
 PRETRAINED_MPC: dict[str, dict[str, Any]] = {
     "panda": PANDA_MPC,
 }
