@@ -51,8 +51,8 @@ from sim.collect import CollectConfig
 #   its own MPC settings: QP-MPC 0.0088 against 0.0215 rad (0.0153-0.0162 with rate 10-100 alone),
 #   PD + inverse head 0.063 against 0.21 (PD 0.045, computed torque 0.007). Then a second
 #   stage on data collected with that model's own MPC in the loop (data aggregation): QP-MPC
-#   0.0059 on references 11-13, below computed torque's 0.0073; docs/learned_models.md,
-#   "The panda model".
+#   0.0059 on references 11-13, below computed torque's 0.0073 (0.0046 with the position
+#   weight retuned on it, see PRETRAINED_MPC); docs/learned_models.md, "The panda model".
 # The MPC settings the panda second-stage data was collected with (the shipped settings then);
 # kept as they were so that the shipped model rebuilds bit-identically.
 PANDA_COLLECT_MPC = {"position_weight": 1e5, "terminal_factor": 1.0, "rate_weight": 100.0}
@@ -81,7 +81,7 @@ PRETRAINED_SPECS: dict[str, RobotModelSpec] = {
         sizes=ModelSizes(lod=32, num_basis=15, encoder_hidden=(128,), decoder_hidden=(128,), control_hidden=(128, 128)),
         # all 80 epochs ran in 21 min here, inside the 25 min cap (a slower machine may hit it)
         train=TrainConfig(epochs=80, batch_size=32, lr=2e-3, imputation=0.75, max_minutes=25),
-        # data aggregation: the first stage's own MPC (the shipped settings) in the loop on 16
+        # data aggregation: the first stage's own MPC (PANDA_COLLECT_MPC) in the loop on 16
         # references, then 30 more epochs on both data sets (docs/learned_models.md, "The panda model")
         finetune=FineTune(
             collections=((31, MPCCollectConfig(references=16, steps=1600, mpc=PANDA_COLLECT_MPC)),),
