@@ -3,6 +3,7 @@ the "inverse model as a feed-forward term" (Shaj et al. 2020, section 5)."""
 
 from __future__ import annotations
 
+import time
 from typing import Any
 
 import numpy as np
@@ -11,6 +12,8 @@ import torch
 from acrkn_mpc.belief import BeliefTracker, reference_obs
 from controllers import PD, FeedForwardPD
 from learned_models.acrkn import ACRKN
+
+BELIEFS = ("robot", "reference")
 
 
 class InverseFeedForward:
@@ -32,19 +35,35 @@ class InverseFeedForward:
     (0.028 / 0.032 / 0.092 / 0.134 rad for 0.03 / 0.05 / 0.1 / 0.15), not on the table's, with
     the sum in action space (before the torque-space sum below was added).
 
+    With ``belief="reference"`` the belief follows the *reference* instead: each step filters
+    the reference's current sample as if it were the observation and predicts with the
+    feed-forward action alone, so the term is a function of the reference only (like computed
+    torque's ``tau(q_ref, qd_ref, qdd_ref)``) and no feedback runs through the model; a
+    difference head is then chained on its own output (no leak). On references 11-13 this was
+    better on pam (0.024 against 0.203 rad, PD 0.040) and panda (0.051 against 0.069, PD
+    0.045), worse on the hydraulic arm (0.036 against 0.0057); a shipped model carries its
+    choice (metadata ``"feedforward"``, read by :meth:`for_robot`).
+
     Args:
         model: a trained ac-RKN with an inverse head.
         pd: the feedback part (gains, slices, actuator map and limits), e.g. ``PD.for_robot(robot)``.
-        leak: share of last step's feedback action that the feed-forward takes over, in [0, 1].
+        leak: share of last step's feedback action that the feed-forward takes over, in [0, 1]
+            (``belief="robot"`` with a difference head only).
+        belief: "robot" (filter the observations, action feedback = the applied action) or
+            "reference" (filter the reference, action feedback = the feed-forward term).
         action_to_torque: optional ``(action, obs) -> tau``: then feed-forward and PD are summed
             in torque space (see ``FeedForwardPD``), which nonlinear actuators need: on the
             muscle arm an action-space sum counts the co-contraction level twice.
     """
 
-    def __init__(self, model: ACRKN, pd: PD, leak: float = 0.05, action_to_torque: Any = None) -> None:
+    def __init__(
+        self, model: ACRKN, pd: PD, leak: float = 0.05, action_to_torque: Any = None, belief: str = "robot"
+    ) -> None:
         if not 0.0 <= leak <= 1.0:
             raise ValueError(f"leak must be in [0, 1], got {leak}")
-        self.leak = float(leak)
+        if belief not in BELIEFS:
+            raise ValueError(f"belief must be one of {BELIEFS}, got {belief!r}")
+        self.leak, self.belief = float(leak), belief
         if not model.config.inverse:
             raise ValueError("InverseFeedForward needs a model with an inverse head (config.inverse=True)")
         self.tracker = BeliefTracker(model, (pd.action_low + pd.action_high) / 2)
@@ -52,14 +71,20 @@ class InverseFeedForward:
         self._chained = getattr(model.config, "inverse_target", "difference") == "difference"
         self._low, self._high = pd.action_low, pd.action_high
         self._ff: np.ndarray | None = None  # the last feed-forward term (None: none yet)
+        self._ran = False  # whether this step's feed-forward ran (belief='reference')
         self._inner = FeedForwardPD(pd, self._feedforward, action_to_torque)
         self.lookahead = max(1, pd.lookahead)
 
     @classmethod
     def for_robot(cls, robot: Any, model: ACRKN) -> InverseFeedForward:
         """With the robot's stated PD gains (``PD.for_robot``), summed in torque space where the
-        robot has an actuator map (as ``ComputedTorque.for_robot``)."""
-        return cls(model, PD.for_robot(robot), action_to_torque=getattr(robot, "action_to_torque", None))
+        robot has an actuator map (as ``ComputedTorque.for_robot``), and the settings the model
+        carries (metadata ``"feedforward"``, e.g. ``{"belief": "reference"}``)."""
+        settings = dict(getattr(model, "metadata", {}).get("feedforward") or {})
+        unknown = set(settings) - {"belief", "leak"}
+        if unknown:
+            raise ValueError(f"the model's metadata 'feedforward' has unknown fields {sorted(unknown)}")
+        return cls(model, PD.for_robot(robot), action_to_torque=getattr(robot, "action_to_torque", None), **settings)
 
     @property
     def diagnostics(self) -> dict[str, Any]:
@@ -72,17 +97,29 @@ class InverseFeedForward:
 
     @torch.no_grad()
     def _feedforward(self, obs: np.ndarray, reference: Any) -> np.ndarray:
+        q, qd, d_o = np.asarray(reference.q), np.asarray(reference.qd), self.tracker.model.obs_dim
+        if self.belief == "reference":
+            self.tracker.update(reference_obs(q[:1], qd[:1], d_o)[0])
+            self._ran = True
         b = self.tracker.belief
-        desired = reference_obs(np.asarray(reference.q[1:2]), np.asarray(reference.qd[1:2]), self.tracker.model.obs_dim)
+        desired = reference_obs(q[1:2], qd[1:2], d_o)
         last = self.tracker.last_action
         a = self.tracker.model.action(b, torch.from_numpy(desired), torch.from_numpy(last[None]))[0].numpy()
-        if self._ff is not None and self._chained:
+        if self._ff is not None and self._chained and self.belief == "robot":
             a = a - (1.0 - self.leak) * (last - self._ff)  # remove most of last step's feedback part
         self._ff = np.clip(a, self._low, self._high)
         return self._ff
 
     def act(self, obs: np.ndarray, reference: Any, valid: bool = True) -> np.ndarray:
-        self.tracker.update(obs, valid)
-        action = self._inner.act(obs, reference, valid)
-        self.tracker.applied(action)
+        t0 = time.perf_counter()
+        if self.belief == "robot":
+            self.tracker.update(obs, valid)
+            action = self._inner.act(obs, reference, valid)
+            self.tracker.applied(action)
+        else:
+            self._ran = False
+            action = self._inner.act(obs, reference, valid)
+            if self._ran:  # the feed-forward ran (it does not before the first valid observation)
+                self.tracker.applied(self._ff)
+        self.diagnostics["solve_time_s"] = time.perf_counter() - t0  # the filter included
         return action

@@ -105,6 +105,15 @@ PRETRAINED_SPECS: dict[str, RobotModelSpec] = {
 PRETRAINED_MPC: dict[str, dict[str, Any]] = {
     "panda": PANDA_MPC,
 }
+# Feed-forward settings an ac-RKN carries (metadata "feedforward", read by
+# ``InverseFeedForward.for_robot``). Chosen on references 11-13 (PD + inverse head, joint RMSE):
+# pam 0.024 with the belief driven by the reference against 0.203 driven by the robot (PD 0.040),
+# panda 0.051 against 0.069 (PD 0.045); the hydraulic arm keeps the robot-driven belief (0.0057
+# against 0.036). See ``acrkn_mpc.feedforward.InverseFeedForward``.
+PRETRAINED_FEEDFORWARD: dict[str, dict[str, Any]] = {
+    "pam": {"belief": "reference"},
+    "panda": {"belief": "reference"},
+}
 KINDS = ("acrkn", "ffnn")
 # Fresh data for the cards and the test: a seed the training data never used.
 FRESH_SEED = 1000
@@ -166,8 +175,13 @@ def build_pretrained(
         elif all(untimed):
             timing += ", the collection not timed"
     shutil.copyfile(trained.checkpoint, target)
-    if robot in PRETRAINED_MPC:
-        SequenceModel.load(target).save(target, mpc=PRETRAINED_MPC[robot])
+    carried = {
+        "mpc": PRETRAINED_MPC.get(robot),
+        "feedforward": PRETRAINED_FEEDFORWARD.get(robot) if kind == "acrkn" else None,
+    }
+    carried = {k: v for k, v in carried.items() if v}
+    if carried:
+        SequenceModel.load(target).save(target, **carried)
     card = {
         "name": f"{robot}_{kind}",
         "file": target.name,
@@ -194,6 +208,7 @@ def build_pretrained(
         "training": meta.get("train"),
         "finetune": _finetune_card(spec, meta),
         "mpc": PRETRAINED_MPC.get(robot),
+        "feedforward": carried.get("feedforward"),
         "rebuild": REBUILD.format(robot=robot),
         "rebuild_wall_s": wall,
         "rebuild_timing": timing,
@@ -280,6 +295,11 @@ def card_markdown(card: dict[str, Any]) -> str:
         *(
             [f"- Carries MPC settings (used by `MPC(model)` unless a config is given): {_fmt(card['mpc'])}."]
             if card.get("mpc")
+            else []
+        ),
+        *(
+            [f"- Carries feed-forward settings (used by `InverseFeedForward.for_robot`): {_fmt(card['feedforward'])}."]
+            if card.get("feedforward")
             else []
         ),
         f"- Rebuild from nothing: `{card['rebuild']}`"

@@ -114,11 +114,13 @@ def model_tag(model) -> str:
 
 def cache_tag(name: str, models: dict) -> str:
     """What a cached run depends on besides the reference: the weights of the model it runs on
-    and, for the MPC rows, the MPC settings that model carries (the oracle plans with the
-    ac-RKN's). Not the code: delete ``.cache/tracking`` after a change to a controller."""
+    and the settings that model carries for the controller (``"mpc"`` for the MPC rows, the
+    oracle planning with the ac-RKN's; ``"feedforward"`` for the inverse feed-forward). Not the
+    code: delete ``.cache/tracking`` after a change to a controller."""
     tag = f"_{model_tag(models[MODEL_OF[name]])}" if name in MODEL_OF else ""
-    if name.startswith("mpc") or name == "oracle":
-        settings = models[MODEL_OF.get(name, "acrkn")].metadata.get("mpc")
+    key = "mpc" if name.startswith("mpc") or name == "oracle" else "feedforward" if name == "pd_acrkn_ff" else None
+    if key:
+        settings = models[MODEL_OF.get(name, "acrkn")].metadata.get(key)
         if settings:
             tag += "_" + hashlib.sha256(json.dumps(settings, sort_keys=True).encode()).hexdigest()[:10]
     return tag

@@ -48,3 +48,67 @@ def test_feedforward_does_not_sum_up_the_pd_term():
     res = run_closed_loop(robot, ctrl, ref, n_steps=150)
     jumps = np.abs(np.diff(res.actions, axis=0)).max()
     assert res.metrics["finite"] and jumps < 0.5, jumps
+
+
+def test_reference_driven_feedforward_beats_pd_on_the_muscle_arm():
+    """On pam the shipped model carries ``belief="reference"``; the robot-driven belief made the
+    feed-forward worse than PD there (0.20 against 0.04 rad on references 11-13)."""
+    robot = make_robot("pam")
+    model = load_pretrained("pam")
+    ref = make_reference(robot, n_waypoints=3, seed=2)
+    ctrl = InverseFeedForward.for_robot(robot, model)
+    assert ctrl.belief == "reference"
+    pd = run_closed_loop(robot, PD.for_robot(robot), ref, n_steps=400).metrics["rmse"]
+    ff = run_closed_loop(robot, ctrl, ref, n_steps=400).metrics
+    assert ff["finite"]
+    assert ff["rmse"] < 0.8 * pd, (ff["rmse"], pd)
+
+
+def test_reference_driven_feedforward_ignores_the_observations():
+    """With the belief filtered on the reference, the feed-forward term is the same whatever
+    the robot does, and a dropped (NaN) observation changes nothing in it."""
+    robot = make_robot("panda")
+    model = load_pretrained("panda")
+    ref = make_reference(robot, n_waypoints=2, seed=4)
+    a = InverseFeedForward(model, PD.for_robot(robot), belief="reference")
+    b = InverseFeedForward(model, PD.for_robot(robot), belief="reference")
+    rng = np.random.default_rng(0)
+    obs = robot.reset(0)
+    for k in range(30):
+        window = ref.window(k, a.lookahead)
+        noisy = obs + rng.normal(scale=0.05, size=obs.shape)
+        act_b = b.act(np.full_like(obs, np.nan) if k in (5, 6) else noisy, window, valid=k not in (5, 6))
+        act_a = a.act(obs, window)
+        assert np.all(np.isfinite(act_a)) and np.all(np.isfinite(act_b))
+        np.testing.assert_array_equal(a._ff, b._ff)
+        obs = robot.step(act_a)
+
+
+def test_feedforward_settings_are_checked():
+    robot = make_robot("hydraulic")
+    model = load_pretrained("hydraulic")
+    with pytest.raises(ValueError, match="belief must be one of"):
+        InverseFeedForward(model, PD.for_robot(robot), belief="plan")
+    model.metadata["feedforward"] = {"belief": "reference", "gain": 2}
+    with pytest.raises(ValueError, match="unknown fields \\['gain'\\]"):
+        InverseFeedForward.for_robot(robot, model)
+
+
+@pytest.mark.parametrize("belief", ["robot", "reference"])
+def test_feedforward_solve_time_includes_the_filter(belief):
+    """The reported step time covers the belief update too (it once covered only the PD and
+    the head, so the robot-driven filter step went uncounted)."""
+    import time
+
+    robot = make_robot("hydraulic")
+    ctrl = InverseFeedForward(load_pretrained("hydraulic"), PD.for_robot(robot), belief=belief)
+    update = ctrl.tracker.update
+
+    def slow_update(*args, **kwargs):
+        time.sleep(0.02)
+        return update(*args, **kwargs)
+
+    ctrl.tracker.update = slow_update
+    ref = make_reference(robot, n_waypoints=2, seed=1)
+    ctrl.act(robot.reset(0), ref.window(0, ctrl.lookahead))
+    assert ctrl.diagnostics["solve_time_s"] >= 0.02

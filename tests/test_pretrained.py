@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from acrkn_mpc import MPC, load_pretrained, make_reference, make_robot
-from acrkn_mpc.pretrained import FRESH_SEED, PRETRAINED_MPC, fresh_rmse, spec_for
+from acrkn_mpc.pretrained import FRESH_SEED, PRETRAINED_FEEDFORWARD, PRETRAINED_MPC, fresh_rmse, spec_for
 from learned_models.errors import CheckpointError
 from learned_models.pretrained import available, load_card
 
@@ -49,6 +49,15 @@ def test_mpc_needs_nothing_but_the_pretrained_model(robot):
     # the shipped file carries the MPC settings its spec tunes, and MPC(model) uses them
     for field, value in PRETRAINED_MPC.get(robot, {}).items():
         assert getattr(mpc.config, field) == value, field
+
+
+@pytest.mark.mujoco
+@pytest.mark.parametrize("robot", ["hydraulic", "pam", "panda"])
+def test_feedforward_uses_the_settings_the_model_carries(robot):
+    from acrkn_mpc import InverseFeedForward
+
+    ff = InverseFeedForward.for_robot(make_robot(robot), load_pretrained(robot))
+    assert ff.belief == PRETRAINED_FEEDFORWARD.get(robot, {}).get("belief", "robot")
 
 
 def test_missing_model_names_the_file_and_the_rebuild_command(tmp_path):

@@ -153,14 +153,17 @@ def test_tracking_cache_key_follows_weights_and_mpc_settings():
             torch.nn.init.zeros_(self.bias)
             self.metadata = {"mpc": mpc}
 
-    def tags(mpc, bias=0.0):
+    def tags(mpc, bias=0.0, feedforward=None):
         models = {"acrkn": Model(mpc), "ffnn": Model(mpc)}
+        models["acrkn"].metadata["feedforward"] = feedforward
         torch.nn.init.constant_(models["acrkn"].bias, bias)
         return {n: mod.cache_tag(n, models) for n in mod.CONTROLLERS}
 
     base, retuned, rebuilt = tags({"position_weight": 1e5}), tags({"position_weight": 5e5}), tags(None, 1.0)
     assert base["pd"] == retuned["pd"] == "" and base["pd_rbd_ff"] == ""
     assert base["pd_acrkn_ff"] == retuned["pd_acrkn_ff"] != rebuilt["pd_acrkn_ff"]
+    reference_ff = tags({"position_weight": 1e5}, feedforward={"belief": "reference"})
+    assert reference_ff["pd_acrkn_ff"] != base["pd_acrkn_ff"] and reference_ff["mpc_ilqr"] == base["mpc_ilqr"]
     for name in ("mpc_ilqr", "mpc_qp", "mpc_ilqr_no_inverse_warm_start", "mpc_ffnn", "oracle"):
         assert base[name] != retuned[name], name
     assert base["mpc_ilqr"] != rebuilt["mpc_ilqr"]
