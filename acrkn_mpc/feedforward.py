@@ -76,14 +76,15 @@ class InverseFeedForward:
         self.lookahead = max(1, pd.lookahead)
 
     @classmethod
-    def for_robot(cls, robot: Any, model: ACRKN) -> InverseFeedForward:
+    def for_robot(cls, robot: Any, model: ACRKN, **overrides: Any) -> InverseFeedForward:
         """With the robot's stated PD gains (``PD.for_robot``), summed in torque space where the
         robot has an actuator map (as ``ComputedTorque.for_robot``), and the settings the model
-        carries (metadata ``"feedforward"``, e.g. ``{"belief": "reference"}``)."""
-        settings = dict(getattr(model, "metadata", {}).get("feedforward") or {})
+        carries (metadata ``"feedforward"``, e.g. ``{"belief": "reference"}``), updated by
+        ``overrides`` (``belief=``, ``leak=``)."""
+        settings = dict(getattr(model, "metadata", {}).get("feedforward") or {}) | overrides
         unknown = set(settings) - {"belief", "leak"}
         if unknown:
-            raise ValueError(f"the model's metadata 'feedforward' has unknown fields {sorted(unknown)}")
+            raise ValueError(f"unknown feed-forward settings {sorted(unknown)} (the model's metadata or overrides)")
         return cls(model, PD.for_robot(robot), action_to_torque=getattr(robot, "action_to_torque", None), **settings)
 
     @property

@@ -2,7 +2,11 @@
 
 python examples/03_inverse_feedforward.py --robot hydraulic        # the shipped pretrained model
 python examples/03_inverse_feedforward.py --robot hydraulic --model my_model.pt  # e.g. from example 1
+python examples/03_inverse_feedforward.py --robot pam --belief robot  # override the model's setting
 python examples/03_inverse_feedforward.py --smoke
+
+The head's belief follows the robot or the reference (``InverseFeedForward(belief=...)``); a
+shipped model carries the better one for its robot, another checkpoint defaults to "robot".
 """
 
 import argparse
@@ -18,6 +22,7 @@ p.add_argument("--robot", default="hydraulic", choices=("panda", "pam", "hydraul
 p.add_argument("--model", type=Path, default=None)
 p.add_argument("--seed", type=int, default=1)
 p.add_argument("--out", type=Path, default=Path("runs/example03"))
+p.add_argument("--belief", choices=("robot", "reference"), default=None, help="default: the model's setting")
 p.add_argument("--smoke", action="store_true")
 args = p.parse_args()
 torch.set_num_threads(1)
@@ -27,7 +32,9 @@ robot = make_robot(args.robot)
 ref = make_reference(robot, n_waypoints=2 if args.smoke else 4, seed=args.seed)
 for name, controller in {
     "PD": PD.for_robot(robot),
-    "PD + ac-RKN inverse": InverseFeedForward.for_robot(robot, model),
+    "PD + ac-RKN inverse": InverseFeedForward.for_robot(
+        robot, model, **({"belief": args.belief} if args.belief else {})
+    ),
 }.items():
     r = run_closed_loop(robot, controller, ref, n_steps=60 if args.smoke else None)
     print(f"{name:22s} RMSE {r.metrics['rmse']:.4f} rad, max {r.metrics['max_error']:.4f} rad")

@@ -90,8 +90,11 @@ def test_feedforward_settings_are_checked():
     with pytest.raises(ValueError, match="belief must be one of"):
         InverseFeedForward(model, PD.for_robot(robot), belief="plan")
     model.metadata["feedforward"] = {"belief": "reference", "gain": 2}
-    with pytest.raises(ValueError, match="unknown fields \\['gain'\\]"):
+    with pytest.raises(ValueError, match="unknown feed-forward settings \\['gain'\\]"):
         InverseFeedForward.for_robot(robot, model)
+    model.metadata["feedforward"] = {"belief": "reference"}
+    assert InverseFeedForward.for_robot(robot, model).belief == "reference"
+    assert InverseFeedForward.for_robot(robot, model, belief="robot").belief == "robot"
 
 
 @pytest.mark.parametrize("belief", ["robot", "reference"])
