@@ -71,7 +71,6 @@ class InverseFeedForward:
         self._chained = getattr(model.config, "inverse_target", "difference") == "difference"
         self._low, self._high = pd.action_low, pd.action_high
         self._ff: np.ndarray | None = None  # the last feed-forward term (None: none yet)
-        self._ran = False  # whether this step's feed-forward ran (belief='reference')
         self._inner = FeedForwardPD(pd, self._feedforward, action_to_torque)
         self.lookahead = max(1, pd.lookahead)
 
@@ -98,12 +97,8 @@ class InverseFeedForward:
 
     @torch.no_grad()
     def _feedforward(self, obs: np.ndarray, reference: Any) -> np.ndarray:
-        q, qd, d_o = np.asarray(reference.q), np.asarray(reference.qd), self.tracker.model.obs_dim
-        if self.belief == "reference":
-            self.tracker.update(reference_obs(q[:1], qd[:1], d_o)[0])
-            self._ran = True
         b = self.tracker.belief
-        desired = reference_obs(q[1:2], qd[1:2], d_o)
+        desired = reference_obs(np.asarray(reference.q[1:2]), np.asarray(reference.qd[1:2]), self.tracker.model.obs_dim)
         last = self.tracker.last_action
         a = self.tracker.model.action(b, torch.from_numpy(desired), torch.from_numpy(last[None]))[0].numpy()
         if self._ff is not None and self._chained and self.belief == "robot":
@@ -115,12 +110,15 @@ class InverseFeedForward:
         t0 = time.perf_counter()
         if self.belief == "robot":
             self.tracker.update(obs, valid)
-            action = self._inner.act(obs, reference, valid)
-            self.tracker.applied(action)
-        else:
-            self._ran = False
-            action = self._inner.act(obs, reference, valid)
-            if self._ran:  # the feed-forward ran (it does not before the first valid observation)
-                self.tracker.applied(self._ff)
+        else:  # the reference's current sample stands in for the observation
+            current = reference_obs(
+                np.asarray(reference.q[:1]), np.asarray(reference.qd[:1]), self.tracker.model.obs_dim
+            )
+            self.tracker.update(current[0])
+        action = self._inner.act(obs, reference, valid)
+        # the action that drives the belief's next prediction: the one sent, or the feed-forward
+        # alone (the last one, before the first valid observation lets the feed-forward run)
+        ff = self.tracker.last_action if self._ff is None else self._ff
+        self.tracker.applied(action if self.belief == "robot" else ff)
         self.diagnostics["solve_time_s"] = time.perf_counter() - t0  # the filter included
         return action

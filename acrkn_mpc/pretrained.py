@@ -207,7 +207,7 @@ def build_pretrained(
         "model_seed": spec.model_seed,
         "training": meta.get("train"),
         "finetune": _finetune_card(spec, meta),
-        "mpc": PRETRAINED_MPC.get(robot),
+        "mpc": carried.get("mpc"),
         "feedforward": carried.get("feedforward"),
         "rebuild": REBUILD.format(robot=robot),
         "rebuild_wall_s": wall,

@@ -101,6 +101,10 @@ def make_controller(name: str, robot, models: dict, horizon: int):
 # rebuilt model is never scored with the runs of the one before.
 MODEL_OF = {"pd_acrkn_ff": "acrkn", "mpc_ilqr": "acrkn", "mpc_qp": "acrkn", "mpc_ilqr_no_inverse_warm_start": "acrkn"}
 MODEL_OF["mpc_ffnn"] = "ffnn"
+# Which settings the model carries for a controller (metadata key); the oracle plans with the
+# ac-RKN's MPC settings.
+SETTINGS_OF = {name: "mpc" for name in CONTROLLERS if name.startswith("mpc") or name == "oracle"}
+SETTINGS_OF["pd_acrkn_ff"] = "feedforward"
 
 
 def model_tag(model) -> str:
@@ -114,11 +118,10 @@ def model_tag(model) -> str:
 
 def cache_tag(name: str, models: dict) -> str:
     """What a cached run depends on besides the reference: the weights of the model it runs on
-    and the settings that model carries for the controller (``"mpc"`` for the MPC rows, the
-    oracle planning with the ac-RKN's; ``"feedforward"`` for the inverse feed-forward). Not the
+    and the settings that model carries for the controller (:data:`SETTINGS_OF`). Not the
     code: delete ``.cache/tracking`` after a change to a controller."""
     tag = f"_{model_tag(models[MODEL_OF[name]])}" if name in MODEL_OF else ""
-    key = "mpc" if name.startswith("mpc") or name == "oracle" else "feedforward" if name == "pd_acrkn_ff" else None
+    key = SETTINGS_OF.get(name)
     if key:
         settings = models[MODEL_OF.get(name, "acrkn")].metadata.get(key)
         if settings:
