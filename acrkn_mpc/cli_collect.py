@@ -28,6 +28,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--speed", type=float, nargs=2, metavar=("LO", "HI"), help="reference speed range, share of the limits"
     )
+    parser.add_argument(
+        "--start",
+        choices=("home", "random"),
+        help="episode start: near home (default) or a uniform pose inside the joint limits",
+    )
     # data aggregation: a trained model's own MPC in the loop (acrkn_mpc.mpc_collect)
     parser.add_argument("--mpc-model", help="collect with this checkpoint's MPC in the loop instead of PD")
     parser.add_argument("--references", type=int, help="with --mpc-model: number of seeded references")
@@ -85,6 +90,8 @@ def run(args: argparse.Namespace) -> int:
         if v is not None
     }
     if args.mpc_model:
+        if args.start is not None:
+            raise SystemExit("--start is for PD collections; --mpc-model runs start at home")
         return _run_mpc(args, excitation)
     if args.references is not None or args.run_steps is not None or args.mpc:
         raise SystemExit("--references, --run-steps and --mpc need --mpc-model")
@@ -97,7 +104,7 @@ def run(args: argparse.Namespace) -> int:
         overrides=_overrides(args.override),
         workers=args.workers,
         progress=not args.no_progress,
-        config=CollectConfig(**excitation),
+        config=CollectConfig(**excitation, **({} if args.start is None else {"start": args.start})),
     )
     print(path)
     return 0

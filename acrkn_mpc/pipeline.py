@@ -39,14 +39,26 @@ class FineTune:
 
 def collection_name(robot: str, seed: int, episodes: int, steps: int, config: CollectConfig | None = None) -> str:
     """The data file's name; a non-default excitation is spelled out in it."""
-    if config is not None and config.segment_s != CollectConfig().segment_s:
-        raise ValueError("a non-default CollectConfig.segment_s has no place in the file name or the collect command")
+    _check_named(config)
     name = f"{robot}_seed{seed}_{episodes}x{steps}"
     if config is not None and config != CollectConfig():
         name += f"_noise{config.noise_frac:g}_{config.noise_cutoff_hz:g}hz_open{config.open_loop_share:g}"
         if config.speed != CollectConfig().speed:
             name += f"_speed{config.speed[0]:g}-{config.speed[1]:g}"
+        if config.start != CollectConfig().start:
+            name += f"_start-{config.start}"
     return name + ".npz"
+
+
+def _check_named(config: CollectConfig | None) -> None:
+    """The fields the file name and the collect command spell out are the only ones allowed to
+    differ from the defaults."""
+    if config is None:
+        return
+    default = CollectConfig()
+    for name in ("segment_s", "start_margin"):
+        if getattr(config, name) != getattr(default, name):
+            raise ValueError(f"a non-default CollectConfig.{name} is not spelled out in the file name or the command")
 
 
 def collect_command(robot: str, seed: int, episodes: int, steps: int, config: CollectConfig | None = None) -> str:
@@ -59,6 +71,8 @@ def collect_command(robot: str, seed: int, episodes: int, steps: int, config: Co
         )
         if config.speed != CollectConfig().speed:
             cmd += f" --speed {config.speed[0]:g} {config.speed[1]:g}"
+        if config.start != CollectConfig().start:
+            cmd += f" --start {config.start}"
     return cmd
 
 
@@ -191,7 +205,7 @@ def collect_and_train(spec: RobotModelSpec, out_dir: str | Path, progress: bool 
     ckpt = out / f"{spec.robot}_{spec.model}_seed{spec.model_seed}.pt"
     final = ckpt.with_name(ckpt.stem + "_finetuned.pt") if spec.finetune else ckpt
     if final.is_file():
-        return TrainedModel(_cached(final, data), final, data, None, None)
+        return TrainedModel(_cached(final, data, _finetune_names(spec)), final, data, None, None)
     episodes = load_episodes(data)
     meta = {
         k: episodes.metadata[k]
@@ -207,13 +221,28 @@ def collect_and_train(spec: RobotModelSpec, out_dir: str | Path, progress: bool 
     return _finetune(spec, model, episodes, out, ckpt, final, meta, data, progress)
 
 
-def _cached(path: Path, data: Path) -> SequenceModel:
-    """A checkpoint from an earlier run, if it was trained on ``data`` (else an error: the file
-    name does not say which excitation a stale checkpoint saw)."""
+def _finetune_names(spec: RobotModelSpec) -> list[str] | None:
+    """The file names of the second stage's data sets (None without a second stage)."""
+    if spec.finetune is None:
+        return None
+    return [
+        mpc_collection_name(spec.robot, spec.model, seed, spec.steps, c)
+        if isinstance(c, MPCCollectConfig)
+        else collection_name(spec.robot, seed, spec.episodes, spec.steps, c)
+        for seed, c in spec.finetune.collections
+    ]
+
+
+def _cached(path: Path, data: Path, finetune_data: list[str] | None = None) -> SequenceModel:
+    """A checkpoint from an earlier run, if it was trained on ``data`` (and, for a second stage,
+    on ``finetune_data``); else an error: the file name does not say which data a stale
+    checkpoint saw."""
     model = SequenceModel.load(path)
-    if model.metadata.get("data") != data.name:
+    seen = (model.metadata.get("data"), model.metadata.get("finetune_data"))
+    if seen != (data.name, finetune_data):
         raise ValueError(
-            f"{path} was trained on {model.metadata.get('data')!r}, not {data.name!r}: delete it to retrain"
+            f"{path} was trained on {seen[0]!r} + {seen[1]!r}, not {data.name!r} + {finetune_data!r}: "
+            "delete it to retrain"
         )
     return model
 

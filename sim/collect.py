@@ -9,6 +9,11 @@ Each episode alternates segments (``segment_s`` long, drawn at random):
   start plus twice that noise, no feedback.
 Episode ``i`` draws everything from ``SeedSequence([seed, i])``, so the data do not depend on
 the number of workers.
+
+An episode starts at rest either near the home pose (``start="home"``, the robot's seeded reset)
+or at a pose drawn uniformly inside the joint limits shrunk by ``start_margin`` of each range
+(``start="random"``, the waypoint sampler's distribution). Short episodes from home reach only
+about a radian around it, while the tracking references cross the whole range.
 """
 
 from __future__ import annotations
@@ -26,6 +31,8 @@ from sim.episodes import write_episodes
 from sim.reference import Reference, random_waypoints, reference_from_waypoints
 from sim.registry import make_robot
 
+STARTS = ("home", "random")
+
 
 @dataclass(frozen=True)
 class CollectConfig:
@@ -36,6 +43,14 @@ class CollectConfig:
     noise_cutoff_hz: float = 3.0
     open_loop_share: float = 0.2
     segment_s: tuple[float, float] = (0.5, 2.0)
+    start: str = "home"
+    start_margin: float = 0.15
+
+    def __post_init__(self) -> None:
+        if self.start not in STARTS:
+            raise ValueError(f"start must be one of {STARTS}, got {self.start!r}")
+        if not 0.0 <= self.start_margin < 0.5:
+            raise ValueError(f"start_margin must be in [0, 0.5), got {self.start_margin}")
 
 
 def _episode_seed(seed: int, index: int) -> np.random.SeedSequence:
@@ -81,7 +96,10 @@ def collect_episode(
 ) -> dict[str, np.ndarray]:
     """One episode of ``steps`` control steps: ``obs``, ``action``, ``qacc``, ``torque``."""
     rng = np.random.default_rng(ss)
-    obs = robot.reset(int(ss.generate_state(1)[0]))
+    if cfg.start == "random":
+        obs = robot.reset(q0=random_waypoints(robot, 1, rng, margin=cfg.start_margin)[1])
+    else:
+        obs = robot.reset(int(ss.generate_state(1)[0]))
     n, dt = robot.n_joints, robot.dt
     ref = _long_reference(robot, obs[:n], steps, float(rng.uniform(*cfg.speed)), rng)
     half = 0.5 * (robot.action_high - robot.action_low)

@@ -69,6 +69,34 @@ def test_collect_command_writes_the_data_its_name_describes(tmp_path):
     assert written == {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(config).items()}
     with pytest.raises(ValueError, match="segment_s"):
         collection_name("hydraulic", 3, 1, 30, CollectConfig(segment_s=(0.2, 0.4)))
+    with pytest.raises(ValueError, match="start_margin"):
+        collection_name("hydraulic", 3, 1, 30, CollectConfig(start="random", start_margin=0.3))
+
+
+def test_random_start_collection_is_named_and_runs_through_the_cli(tmp_path):
+    from acrkn_mpc.cli import main
+
+    config = CollectConfig(open_loop_share=0.0, start="random")
+    name = collection_name("hydraulic", 4, 2, 20, config)
+    assert name == "hydraulic_seed4_2x20_noise0.05_3hz_open0_start-random.npz"
+    cmd = collect_command("hydraulic", 4, 2, 20, config)
+    assert cmd.endswith("--open-loop-share 0 --start random")
+    out = tmp_path / name
+    assert main([*cmd.split()[1:], "--out", str(out), "--no-progress"]) == 0
+    episodes = load_episodes(out)
+    assert episodes.metadata["collection"]["start"] == "random"
+
+
+def test_a_cached_second_stage_of_other_data_is_not_reused(tmp_path):
+    """The fine-tuned checkpoint's name does not say which extra data it saw: its metadata does."""
+    train = TrainConfig(epochs=1, lr=1e-3)
+    spec = RobotModelSpec(robot="hydraulic", finetune=FineTune(collections=((5, STRONG),), train=train)).smoke()
+    collect_and_train(spec, tmp_path, progress=False)
+    more = RobotModelSpec(
+        robot="hydraulic", finetune=FineTune(collections=((5, STRONG), (6, STRONG)), train=train)
+    ).smoke()
+    with pytest.raises(ValueError, match="delete it to retrain"):
+        collect_and_train(more, tmp_path, progress=False)
 
 
 def test_a_cached_checkpoint_of_other_data_is_not_reused(tmp_path):

@@ -61,6 +61,28 @@ def test_workers_do_not_change_the_data(tmp_path):
         assert not np.array_equal(a["obs"], c["obs"])
 
 
+def test_random_start_episodes_begin_at_rest_across_the_joint_range():
+    from sim.collect import CollectConfig, collect_episode
+
+    robot = make_robot("panda")
+    low, high = np.asarray(robot.joint_low), np.asarray(robot.joint_high)
+    pad = 0.15 * (high - low)
+    starts = []
+    for i in range(10):
+        out = collect_episode(robot, 2, np.random.SeedSequence([3, i]), CollectConfig(start="random"))
+        q0, qd0 = out["obs"][0, : robot.n_joints], out["obs"][0, robot.n_joints :]
+        assert np.all(q0 >= low + pad - 1e-6) and np.all(q0 <= high - pad + 1e-6)
+        np.testing.assert_allclose(qd0, 0.0, atol=1e-6)
+        starts.append(q0)
+    starts = np.array(starts)
+    # home-started episodes stay within the reset noise of home; these spread over the range
+    home = collect_episode(robot, 2, np.random.SeedSequence([3, 0]), CollectConfig())["obs"][0, : robot.n_joints]
+    assert np.abs(home - robot.home).max() < 0.2
+    assert (np.ptp(starts, axis=0) > 0.25 * (high - low)).all()  # uniform over 70 % of each range
+    with pytest.raises(ValueError, match="start must be"):
+        CollectConfig(start="anywhere")
+
+
 def test_overrides_reach_the_metadata(tmp_path):
     path = collect_episodes(
         "hydraulic", 1, 40, seed=0, out_path=tmp_path, progress=False, overrides={"payload_kg": 5.0}
