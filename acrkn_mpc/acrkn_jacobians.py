@@ -7,99 +7,88 @@ with ``A(z) = sum_k alpha_k(z) A_k`` and ``alpha = softmax(W z + c)``. Hence
     dz'/du   = db/du                                      (an MLP Jacobian, or B, or B(z))
     dmem'/dx = [S J_dec(z') dz'/dz , I],   dmem'/du = S J_dec(z') dz'/du
 
-All of it is batched over the horizon with einsum (no autograd, no loop over time or rows),
-float64. Autograd through :class:`controllers.TorchDynamics` gives the same numbers (tested)
-but, on CPU, an order of magnitude slower.
+All of it is batched over the horizon in numpy on the weights of a
+:class:`~acrkn_mpc.acrkn_numpy.NumpyACRKNStep` (no autograd, no loop over time), float64. The MLP
+Jacobians are carried transposed, ``(T, d_in, d_out)``, so that each layer is one matrix product
+over the whole horizon. Autograd through :class:`controllers.TorchDynamics` gives the same
+numbers (tested) but, on CPU, an order of magnitude slower.
 """
 
 from __future__ import annotations
 
-import torch
-from torch import nn
+import numpy as np
 
-from learned_models.acrkn import ACRKN
-from learned_models.banded import band_to_dense
+from acrkn_mpc.acrkn_numpy import NumpyACRKNStep, softmax
 
 
-def dense_basis(model: ACRKN) -> torch.Tensor:
-    """The K full transition matrices ``A_k`` (identity included), ``(K, 2m, 2m)``."""
-    tr = model.transition
-    blocks = band_to_dense(tr.masked_basis(), tr.bandwidth)  # (K, 4, m, m)
-    top = torch.cat([blocks[:, 0], blocks[:, 1]], dim=-1)
-    bottom = torch.cat([blocks[:, 2], blocks[:, 3]], dim=-1)
-    return torch.cat([top, bottom], dim=-2)
-
-
-def mlp_forward_and_jacobian(net: nn.Sequential, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Output ``(T, d_out)`` and Jacobian ``(T, d_out, d_in)`` of a Linear/ReLU MLP at ``x (T, d_in)``."""
-    h, J = x, None
-    for layer in net:
-        if isinstance(layer, nn.Linear):
-            h = layer(h)
-            J = layer.weight.expand(x.shape[0], -1, -1) if J is None else layer.weight @ J
-        elif isinstance(layer, nn.ReLU):
-            mask = (h > 0).to(h.dtype)
+def mlp_forward_and_jacobian_t(layers, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Output ``(T, d_out)`` and transposed Jacobian ``(T, d_in, d_out)`` of a Linear/ReLU MLP
+    (``(W (d_in, d_out), b, relu_after)`` per layer) at ``x (T, d_in)``."""
+    T = x.shape[0]
+    h, JT = x, None
+    for W, b, relu in layers:
+        h = h @ W + b
+        if JT is None:
+            JT = np.broadcast_to(W, (T, *W.shape))
+        else:  # one product over the whole horizon
+            JT = (JT.reshape(-1, W.shape[0]) @ W).reshape(T, -1, W.shape[1])
+        if relu:
+            mask = h > 0
             h = h * mask
-            J = J * mask[..., None]
-        else:
-            raise TypeError(f"unsupported layer {type(layer).__name__} in an MLP Jacobian")
-    return h, J
+            JT = JT * mask[:, None, :]
+    return h, JT
 
 
-def _softmax_jacobian(alpha: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
+def _softmax_jacobian(alpha: np.ndarray, weight: np.ndarray) -> np.ndarray:
     """``d softmax(W z + c) / dz`` for ``alpha (T, K)``, ``W (K, n)`` -> ``(T, K, n)``."""
     return alpha[:, :, None] * (weight[None] - (alpha @ weight)[:, None, :])
 
 
-def control_and_jacobians(model: ACRKN, z: torch.Tensor, u: torch.Tensor):
+def control_and_jacobians(s: NumpyACRKNStep, z: np.ndarray, u: np.ndarray):
     """``b (T, n)``, ``db/du (T, n, d_a)`` (physical u) and ``db/dz (T, n, n)`` or None."""
-    norm = model.normalizer
-    u_n = norm.norm("act", u)
-    inv_std = 1.0 / norm.act_std  # du_n / du
-    ctrl = model.control
-    if ctrl is None:
-        n = z.shape[-1]
-        return z.new_zeros(z.shape), z.new_zeros(z.shape[0], n, u.shape[-1]), None
-    if ctrl.kind == "nonlinear":
-        b, J = mlp_forward_and_jacobian(ctrl.net, u_n)
-        return b, J * inv_std, None
-    if ctrl.kind == "linear":
-        W = ctrl.net.weight  # (n, d_a)
-        return u_n @ W.T, (W * inv_std).expand(z.shape[0], -1, -1), None
-    beta = torch.softmax(ctrl.coefficients(z), dim=-1)  # (T, K)
-    B = torch.einsum("tk,kna->tna", beta, ctrl.basis)  # (T, n, d_a)
-    Bk_u = torch.einsum("kna,ta->tkn", ctrl.basis, u_n)  # (T, K, n)
-    dbeta = _softmax_jacobian(beta, ctrl.coefficients.weight)  # (T, K, n)
-    return (B @ u_n[..., None])[..., 0], B * inv_std, torch.einsum("tkn,tkj->tnj", Bk_u, dbeta)
+    u_n = (u - s.act_mean) / s.act_std
+    inv_std = 1.0 / s.act_std  # du_n / du
+    T, n = z.shape
+    if s.control_kind is None:
+        return np.zeros((T, n)), np.zeros((T, n, u.shape[-1])), None
+    if s.control_kind == "nonlinear":
+        b, JT = mlp_forward_and_jacobian_t(s.control, u_n)  # JT (T, d_a, n)
+        return b, (JT * inv_std[None, :, None]).transpose(0, 2, 1), None
+    if s.control_kind == "linear":
+        W = s.control_W  # (d_a, n)
+        return u_n @ W, np.broadcast_to(W.T * inv_std, (T, n, W.shape[0])), None
+    beta = softmax(z @ s.ll_W + s.ll_b)  # (T, K)
+    B = np.einsum("tk,kna->tna", beta, s.ll_basis)  # (T, n, d_a)
+    Bk_u = np.einsum("kna,ta->tkn", s.ll_basis, u_n)  # (T, K, n)
+    dbeta = _softmax_jacobian(beta, s.ll_W.T)  # (T, K, n)
+    return (B @ u_n[..., None])[..., 0], B * inv_std, np.einsum("tkn,tkj->tnj", Bk_u, dbeta)
 
 
-@torch.no_grad()
-def step_jacobians(model: ACRKN, A_k: torch.Tensor, x: torch.Tensor, u: torch.Tensor):
+def step_jacobians(s: NumpyACRKNStep, x: np.ndarray, u: np.ndarray):
     """Next states and Jacobians of the planning step at ``x (T, nx)``, ``u (T, d_a)``.
 
     Returns:
         ``f (T, nx)``, ``A (T, nx, nx)``, ``B (T, nx, d_a)``.
     """
-    n = A_k.shape[-1]
+    n = s.n
     z, mem = x[:, :n], x[:, n:]
-    W = model.transition.coefficients.weight  # (K, n)
-    alpha = torch.softmax(model.transition.coefficients(z), dim=-1)  # (T, K)
-    A_z = torch.einsum("tk,kij->tij", alpha, A_k)  # (T, n, n)
-    Akz = torch.einsum("kij,tj->tki", A_k, z)  # (T, K, n)
-    Jz = A_z + torch.einsum("tki,tkj->tij", Akz, _softmax_jacobian(alpha, W))
-    b, Jb_u, Jb_z = control_and_jacobians(model, z, u)
+    T, K = z.shape[0], s.A_k.shape[0]
+    alpha = softmax(z @ s.coef_W + s.coef_b)  # (T, K)
+    A_z = (alpha @ s.A_k.reshape(K, n * n)).reshape(T, n, n)
+    Akz = (z @ s.A_k.reshape(K * n, n).T).reshape(T, K, n)
+    Jz = A_z + Akz.transpose(0, 2, 1) @ _softmax_jacobian(alpha, s.coef_W.T)
+    b, Jb_u, Jb_z = control_and_jacobians(s, z, u)
     if Jb_z is not None:
         Jz = Jz + Jb_z
     z_next = (A_z @ z[..., None])[..., 0] + b
-    diff, J_dec = mlp_forward_and_jacobian(model.decoder, z_next)
-    std = model.normalizer.obs_diff_std
-    mem_next = mem + model.normalizer.denorm("obs_diff", diff)
-    S_dec = std[:, None] * J_dec  # (T, d_o, n)
-    T, d_o, d_a = x.shape[0], mem.shape[-1], u.shape[-1]
-    A = x.new_zeros(T, n + d_o, n + d_o)
+    diff, JT_dec = mlp_forward_and_jacobian_t(s.decoder, z_next)  # (T, d_o), (T, n, d_o)
+    mem_next = mem + diff * s.diff_std + s.diff_mean
+    S_dec = (JT_dec * s.diff_std).transpose(0, 2, 1)  # (T, d_o, n)
+    d_o, d_a = mem.shape[-1], u.shape[-1]
+    A = np.zeros((T, n + d_o, n + d_o))
     A[:, :n, :n] = Jz
     A[:, n:, :n] = S_dec @ Jz
-    A[:, n:, n:] = torch.eye(d_o, dtype=x.dtype)
-    B = torch.cat([Jb_u, S_dec @ Jb_u], dim=1)  # (T, nx, d_a)
+    A[:, n:, n:] = np.eye(d_o)
+    B = np.concatenate([Jb_u, S_dec @ Jb_u], axis=1)  # (T, nx, d_a)
     assert B.shape == (T, n + d_o, d_a)
-    return torch.cat([z_next, mem_next], dim=-1), A, B
+    return np.concatenate([z_next, mem_next], axis=1), A, B

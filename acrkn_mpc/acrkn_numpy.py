@@ -9,10 +9,26 @@ numpy copies of the weights. The numbers equal :meth:`acrkn_mpc.dynamics.ACRKNDy
 from __future__ import annotations
 
 import numpy as np
+import torch
 from torch import nn
 
-from acrkn_mpc.acrkn_jacobians import dense_basis
 from learned_models.acrkn import ACRKN
+from learned_models.banded import band_to_dense
+
+
+def dense_basis(model: ACRKN) -> torch.Tensor:
+    """The K full transition matrices ``A_k`` (identity included), ``(K, 2m, 2m)``."""
+    tr = model.transition
+    blocks = band_to_dense(tr.masked_basis(), tr.bandwidth)  # (K, 4, m, m)
+    top = torch.cat([blocks[:, 0], blocks[:, 1]], dim=-1)
+    bottom = torch.cat([blocks[:, 2], blocks[:, 3]], dim=-1)
+    return torch.cat([top, bottom], dim=-2)
+
+
+def softmax(logits: np.ndarray) -> np.ndarray:
+    """Softmax over the last axis."""
+    e = np.exp(logits - logits.max(axis=-1, keepdims=True))
+    return e / e.sum(axis=-1, keepdims=True)
 
 
 def _mlp_layers(net: nn.Sequential) -> list[tuple[np.ndarray, np.ndarray, bool]]:
@@ -38,6 +54,22 @@ def _mlp(layers, x: np.ndarray) -> np.ndarray:
     return x
 
 
+def _row_band(A_k: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Column indices ``(n, w)`` of each row's nonzeros in any of the ``A_k (K, n, n)`` (padded
+    with a zero-valued column 0) and their values ``(K, n w)``."""
+    K, n, _ = A_k.shape
+    nonzero = (A_k != 0).any(axis=0)  # (n, n)
+    w = max(int(nonzero.sum(axis=1).max()), 1)
+    cols = np.zeros((n, w), dtype=np.intp)
+    for i in range(n):
+        c = np.flatnonzero(nonzero[i])
+        cols[i, : c.size] = c
+    vals = np.take_along_axis(A_k, np.broadcast_to(cols, (K, n, w)), axis=2)  # (K, n, w)
+    counts = nonzero.sum(axis=1)
+    vals[:, np.arange(w)[None, :] >= counts[:, None]] = 0.0  # the padding adds nothing
+    return cols, vals.reshape(K, n * w)
+
+
 class NumpyACRKNStep:
     """``step(x (B, nx), u (B, d_a)) -> (B, nx)`` on numpy float64 copies of the weights."""
 
@@ -49,7 +81,9 @@ class NumpyACRKNStep:
         self.act_mean, self.act_std = f64(norm.act_mean), f64(norm.act_std)
         self.diff_mean, self.diff_std = f64(norm.obs_diff_mean), f64(norm.obs_diff_std)
         self.A_k = f64(dense_basis(model))  # (K, n, n)
-        self.A_k_flat = self.A_k.reshape(-1, n)  # (K n, n): one matmul gives every A_k z
+        # The A_k are banded blocks: keep each row's nonzero columns (same pattern for every k),
+        # so that A(z) z costs K n w instead of K n^2 (w = 4 bandwidth + 2 columns per row).
+        self.cols, self.band_vals = _row_band(self.A_k)  # (n, w), (K, n w)
         self.coef_W, self.coef_b = f64(model.transition.coefficients.weight).T, f64(model.transition.coefficients.bias)
         self.decoder = _mlp_layers(model.decoder)
         ctrl = model.control
@@ -62,11 +96,6 @@ class NumpyACRKNStep:
             self.ll_basis = f64(ctrl.basis)  # (K, n, d_a)
             self.ll_W, self.ll_b = f64(ctrl.coefficients.weight).T, f64(ctrl.coefficients.bias)
 
-    @staticmethod
-    def _softmax(logits: np.ndarray) -> np.ndarray:
-        e = np.exp(logits - logits.max(axis=-1, keepdims=True))
-        return e / e.sum(axis=-1, keepdims=True)
-
     def _control(self, z: np.ndarray, u_n: np.ndarray) -> np.ndarray:
         if self.control_kind is None:
             return 0.0
@@ -74,14 +103,15 @@ class NumpyACRKNStep:
             return _mlp(self.control, u_n)
         if self.control_kind == "linear":
             return u_n @ self.control_W
-        beta = self._softmax(z @ self.ll_W + self.ll_b)  # (B, K)
+        beta = softmax(z @ self.ll_W + self.ll_b)  # (B, K)
         return np.einsum("bk,kna,ba->bn", beta, self.ll_basis, u_n)
 
     def __call__(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         n = self.n
         z, mem = x[:, :n], x[:, n:]
-        alpha = self._softmax(z @ self.coef_W + self.coef_b)  # (B, K)
-        Akz = (z @ self.A_k_flat.T).reshape(len(z), -1, n)  # (B, K, n)
-        z_next = np.einsum("bk,bkn->bn", alpha, Akz) + self._control(z, (u - self.act_mean) / self.act_std)
+        alpha = softmax(z @ self.coef_W + self.coef_b)  # (B, K)
+        A_rows = (alpha @ self.band_vals).reshape(len(z), n, -1)  # (B, n, w): A(z)'s nonzeros
+        Az = (A_rows * z[:, self.cols]).sum(axis=-1)
+        z_next = Az + self._control(z, (u - self.act_mean) / self.act_std)
         mem_next = mem + _mlp(self.decoder, z_next) * self.diff_std + self.diff_mean
         return np.concatenate([z_next, mem_next], axis=1)

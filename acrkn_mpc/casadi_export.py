@@ -24,7 +24,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from acrkn_mpc.acrkn_jacobians import dense_basis
+from acrkn_mpc.acrkn_numpy import dense_basis
 from learned_models.acrkn import ACRKN
 
 

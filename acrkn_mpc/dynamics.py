@@ -22,7 +22,7 @@ from collections.abc import Sequence
 import numpy as np
 import torch
 
-from acrkn_mpc.acrkn_jacobians import dense_basis, step_jacobians
+from acrkn_mpc.acrkn_jacobians import step_jacobians
 from acrkn_mpc.acrkn_numpy import NumpyACRKNStep
 from controllers import LinearizedDynamics, TorchDynamics
 from learned_models.acrkn import ACRKN
@@ -61,7 +61,7 @@ class ACRKNDynamics(TorchDynamics):
             return x[..., n_z:].index_select(-1, index)
 
         super().__init__(step_fn, output_fn, n_z + self.obs_dim, self.model.act_dim, len(self.output_index))
-        self._dense_basis = dense_basis(self.model).detach()  # (K, 2m, 2m), fixed weights
+        self.accumulator_dim = self.obs_dim  # mem' = mem + g(z, u): A's mem columns are [0; I]
         C = np.zeros((len(self.output_index), self.state_dim))
         C[np.arange(len(self.output_index)), n_z + np.asarray(self.output_index, dtype=int)] = 1.0
         self._C = C
@@ -78,9 +78,8 @@ class ACRKNDynamics(TorchDynamics):
     def linearize(self, xs: np.ndarray, us: np.ndarray) -> LinearizedDynamics:
         """Analytic Jacobians along ``xs (T+1, nx)``, ``us (T, nu)`` in one batched pass
         (:mod:`acrkn_mpc.acrkn_jacobians`); :meth:`autograd_linearize` gives the same numbers."""
-        x = torch.from_numpy(np.ascontiguousarray(xs[:-1], dtype=np.float64))
-        u = torch.from_numpy(np.ascontiguousarray(us, dtype=np.float64))
-        f, A, B = (t.numpy() for t in step_jacobians(self.model, self._dense_basis, x, u))
+        x = np.asarray(xs[:-1], dtype=np.float64)
+        f, A, B = step_jacobians(self._numpy_step, x, np.asarray(us, dtype=np.float64))
         T = us.shape[0]
         C = np.broadcast_to(self._C, (T, *self._C.shape))
         y = xs[1:] @ self._C.T

@@ -4,7 +4,10 @@ A ``Dynamics`` is anything with ``state_dim``, ``action_dim``, ``output_dim``,
 ``step(x, u) -> x'`` and ``output(x) -> y`` on batched float64 torch tensors. It may also offer
 ``linearize(xs, us) -> LinearizedDynamics`` (its own Jacobians, e.g. from a simulator) and
 ``step_numpy`` / ``output_numpy`` (to skip torch conversions); :func:`linearize` and
-:func:`step_numpy` use them when present.
+:func:`step_numpy` use them when present. An optional ``accumulator_dim`` (a, default 0) says
+that the last ``a`` states are accumulators, ``x'[-a:] = x[-a:] + g(x[:-a], u)``, so that the
+last ``a`` columns of every ``A`` are ``[0 ; I]``; :func:`accumulator_dim` reads it and the
+iLQR backward pass skips the products with those columns.
 """
 
 from __future__ import annotations
@@ -37,6 +40,14 @@ class Dynamics(Protocol):
     def step(self, x: torch.Tensor, u: torch.Tensor) -> torch.Tensor: ...
 
     def output(self, x: torch.Tensor) -> torch.Tensor: ...
+
+
+def accumulator_dim(dyn: Dynamics) -> int:
+    """The number of trailing accumulator states ``dyn`` declares (0 if it declares none)."""
+    a = int(getattr(dyn, "accumulator_dim", 0))
+    if not 0 <= a < dyn.state_dim:
+        raise ProblemError(f"accumulator_dim must be in [0, state_dim={dyn.state_dim}), got {a}")
+    return a
 
 
 def step_numpy(dyn: Dynamics, x: np.ndarray, u: np.ndarray) -> np.ndarray:

@@ -13,9 +13,10 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.linalg import lapack
 
 from controllers.boxqp import box_qp
-from controllers.dynamics import Dynamics, linearize, output_numpy, step_numpy
+from controllers.dynamics import Dynamics, accumulator_dim, linearize, output_numpy, step_numpy
 from controllers.objective import (
     check_problem,
     evaluate_cost,
@@ -78,6 +79,7 @@ class ILQR:
     def __init__(self, dynamics: Dynamics, horizon: int, bounds: Bounds, config: ILQRConfig | None = None) -> None:
         self.dynamics, self.horizon, self.bounds = dynamics, horizon, bounds
         self.config = config or ILQRConfig()
+        self._n_mixed = dynamics.state_dim - accumulator_dim(dynamics)  # columns of A that are not [0; I]
         bounds.check_output_dim(dynamics.output_dim)
         self._previous: MPCSolution | None = None
 
@@ -260,8 +262,9 @@ class ILQR:
         Qzz[nx:, nx:] = lpp
         Quz[:, nx:] = -lpp  # d2 l / du dp of the rate term
         reg = mu * np.eye(nu)
+        n = self._n_mixed  # A = [W, [0; I]] with W = A[:, :n]
         for k in range(T - 1, -1, -1):
-            A, B = lin.A[k], lin.B[k]
+            W, B = lin.A[k, :, :n], lin.B[k]
             Vx, Vp = Vz[:nx], Vz[nx:]
             Vxx, Vxp, Vpp = Vzz[:nx, :nx], Vzz[:nx, nx:], Vzz[nx:, nx:]
             # z_{k+1} = [A dx + B du ; du]  =>  Fz = [[A, 0], [0, 0]], Fu = [[B], [I]]
@@ -269,21 +272,31 @@ class ILQR:
             Qu = lu[k] + B.T @ Vx + Vp
             Quu = luu + BtVxx @ B + BtVxp + BtVxp.T + Vpp
             Quu = 0.5 * (Quu + Quu.T)
-            Quz[:, :nx] = (BtVxx + Vxp.T) @ A
-            Qz[:nx], Qz[nx:] = A.T @ Vx, lp[k]
-            Qzz[:nx, :nx] = A.T @ Vxx @ A
+            G = BtVxx + Vxp.T  # Quz[:, :nx] = G A
+            Quz[:, :n] = G @ W
+            Quz[:, n:nx] = G[:, n:]
+            Qz[:n], Qz[n:nx], Qz[nx:] = W.T @ Vx, Vx[n:], lp[k]
+            VW = Vxx @ W  # A' Vxx A = [[W' VW, VW[n:]'], [VW[n:], Vxx[n:, n:]]]
+            Qzz[:n, :n] = W.T @ VW
+            Qzz[n:nx, :n] = VW[n:]
+            Qzz[:n, n:nx] = VW[n:].T
+            Qzz[n:nx, n:nx] = Vxx[n:, n:]
             if k > 0:
                 Qz[:nx] += lx[k - 1]
                 Qzz[:nx, :nx] += lxx[k - 1]
-            res = box_qp(Quu + reg, Qu, lo_all[k], hi_all[k])
-            if not res.ok:
-                return None
+            H = Quu + reg
             K = Ks[k]
-            if res.free.all():
-                K[:] = -np.linalg.solve(res.H_free, Quz)
-            else:
-                self._clamped_gains(K, res, Quu + reg, Quz, rate_edge[k], nx)
-            kk = ks[k] = res.x
+            kk = self._unconstrained_step(H, Qu, Quz, lo_all[k], hi_all[k], K)
+            if kk is None:  # a bound is active (or H is not PD): the box QP
+                res = box_qp(H, Qu, lo_all[k], hi_all[k])
+                if not res.ok:
+                    return None
+                if res.free.all():
+                    K[:] = -np.linalg.solve(res.H_free, Quz)
+                else:
+                    self._clamped_gains(K, res, H, Quz, rate_edge[k], nx)
+                kk = res.x
+            ks[k] = kk
             Quu_k = Quu @ kk
             e_lin += kk @ Qu
             e_quad += 0.5 * kk @ Quu_k
@@ -293,6 +306,24 @@ class ILQR:
             Vzz = 0.5 * (Vzz + Vzz.T)
             del M
         return _Policy(ks, Ks, (e_lin, e_quad))
+
+    @staticmethod
+    def _unconstrained_step(H, g, Quz, lower, upper, K) -> np.ndarray | None:
+        """The common case in one factorisation: if ``H`` is positive definite and the
+        unconstrained step ``-H^-1 g`` lies inside ``[lower, upper]`` (then it is the box QP's
+        exact minimiser, the point ``box_qp`` starts from), write the gains ``-H^-1 Quz`` into
+        ``K`` and return the step; else None."""
+        chol, info = lapack.dpotrf(H, lower=1, clean=0)  # LAPACK direct: numpy.linalg costs 10x at 7 x 7
+        if info != 0:
+            return None
+        sol, info = lapack.dpotrs(chol, np.column_stack([g, Quz]), lower=1)
+        if info != 0:
+            return None
+        x = -sol[:, 0]
+        if not ((x >= lower).all() and (x <= upper).all()):
+            return None
+        K[:] = -sol[:, 1:]
+        return x
 
     @staticmethod
     def _clamped_gains(K, res, H, Quz, rate_edge, nx) -> None:

@@ -48,6 +48,35 @@ def test_adapter_jacobians_match_central_finite_differences(name):
         assert np.all(lin.B == 0)
 
 
+def test_accumulator_structure_is_what_the_adapter_declares_and_the_solver_uses_it_exactly():
+    """The adapter declares its memory states accumulators (A's columns [0; I]); iLQR's
+    structured backward pass then gives the plan of the dense one."""
+    from controllers import ILQR, Bounds, ILQRConfig, TrackingCost
+
+    dyn = ACRKNDynamics(_model("acrkn"))
+    n = dyn.state_dim - dyn.accumulator_dim
+    g = np.random.default_rng(3)
+    T = 8
+    xs = g.normal(size=(T + 1, dyn.state_dim)) * 0.5
+    us = g.uniform(-1, 1, size=(T, dyn.action_dim))
+    A = dyn.linearize(xs, us).A
+    assert dyn.accumulator_dim == 2 * N_J
+    assert np.array_equal(A[:, :n, n:], np.zeros((T, n, dyn.accumulator_dim)))
+    assert np.array_equal(A[:, n:, n:], np.broadcast_to(np.eye(dyn.accumulator_dim), (T, 2 * N_J, 2 * N_J)))
+    assert np.abs(A[:, n:, :n]).max() > 0  # the memory does depend on the latent state
+    cost = TrackingCost(np.full(2 * N_J, 100.0), np.full(N_J, 1e-2), np.full(N_J, 1e-1), np.full(2 * N_J, 100.0))
+    c = cost.build(g.normal(size=(T, 2 * N_J)) * 0.3, u_prev=np.zeros(N_J))
+    bounds = Bounds(np.full(N_J, -0.5), np.full(N_J, 0.5), rate_max=np.full(N_J, 0.3))
+    x0 = xs[0]
+    structured = ILQR(dyn, T, bounds, ILQRConfig(max_iterations=5)).solve(x0, c)
+    dense = ILQR(dyn, T, bounds, ILQRConfig(max_iterations=5))
+    dense._n_mixed = dyn.state_dim  # treat every column as dense
+    plain = dense.solve(x0, c)
+    np.testing.assert_allclose(structured.actions, plain.actions, rtol=0, atol=1e-10)
+    assert structured.cost == pytest.approx(plain.cost, rel=1e-12)
+    assert structured.iterations == plain.iterations
+
+
 def test_adapter_step_is_the_models_predict():
     model = _model("acrkn")
     dyn = ACRKNDynamics(model)
