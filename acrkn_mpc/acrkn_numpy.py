@@ -95,6 +95,14 @@ class NumpyACRKNStep:
         elif self.control_kind == "locally_linear":
             self.ll_basis = f64(ctrl.basis)  # (K, n, d_a)
             self.ll_W, self.ll_b = f64(ctrl.coefficients.weight).T, f64(ctrl.coefficients.bias)
+        # The rollout step runs the MLPs with the normalisations folded into their outer layers
+        # (fewer small numpy calls; the Jacobians keep the plain layers).
+        (W, b, relu), *rest = self.decoder[::-1]
+        self._decoder_folded = [*rest[::-1], (W * self.diff_std, b * self.diff_std + self.diff_mean, relu)]
+        if self.control_kind == "nonlinear":
+            (W, b, relu), *rest = self.control
+            scale = 1.0 / self.act_std
+            self._control_folded = [(W * scale[:, None], b - (self.act_mean * scale) @ W, relu), *rest]
 
     def _control(self, z: np.ndarray, u_n: np.ndarray) -> np.ndarray:
         if self.control_kind is None:
@@ -108,10 +116,15 @@ class NumpyACRKNStep:
 
     def __call__(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         n = self.n
-        z, mem = x[:, :n], x[:, n:]
+        z = x[:, :n]
         alpha = softmax(z @ self.coef_W + self.coef_b)  # (B, K)
         A_rows = (alpha @ self.band_vals).reshape(len(z), n, -1)  # (B, n, w): A(z)'s nonzeros
-        Az = (A_rows * z[:, self.cols]).sum(axis=-1)
-        z_next = Az + self._control(z, (u - self.act_mean) / self.act_std)
-        mem_next = mem + _mlp(self.decoder, z_next) * self.diff_std + self.diff_mean
-        return np.concatenate([z_next, mem_next], axis=1)
+        out = np.empty_like(x)
+        z_next = out[:, :n]
+        np.einsum("bnw,bnw->bn", A_rows, np.take(z, self.cols, axis=1), out=z_next)
+        if self.control_kind == "nonlinear":
+            z_next += _mlp(self._control_folded, u)
+        elif self.control_kind is not None:
+            z_next += self._control(z, (u - self.act_mean) / self.act_std)
+        np.add(x[:, n:], _mlp(self._decoder_folded, z_next), out=out[:, n:])
+        return out
