@@ -71,7 +71,8 @@ def _row_band(A_k: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 class NumpyACRKNStep:
-    """``step(x (B, nx), u (B, d_a)) -> (B, nx)`` on numpy float64 copies of the weights."""
+    """``step(x (B, nx), u (B, d_a)) -> (B, nx)`` on numpy float64 copies of the weights, and
+    :meth:`rollout` of whole action sequences."""
 
     def __init__(self, model: ACRKN) -> None:
         n = 2 * model.config.lod
@@ -128,3 +129,31 @@ class NumpyACRKNStep:
             z_next += self._control(z, (u - self.act_mean) / self.act_std)
         np.add(x[:, n:], _mlp(self._decoder_folded, z_next), out=out[:, n:])
         return out
+
+    def rollout(self, x0: np.ndarray, us: np.ndarray) -> np.ndarray:
+        """States ``(B, T+1, nx)`` from ``x0 (B, nx)`` under ``us (B, T, d_a)``: the same numbers
+        as :meth:`__call__` step by step, cheaper. The memory does not feed back into the latent
+        state, and an action-only control model does not depend on it either, so only the latent
+        recursion runs in the loop; the control model and the decoder each run once over the
+        whole horizon, and the memory is their running sum."""
+        B, T, _ = us.shape
+        n = self.n
+        if self.control_kind == "nonlinear":
+            b_u = _mlp(self._control_folded, us.reshape(B * T, -1)).reshape(B, T, n)
+        elif self.control_kind == "linear":
+            b_u = (((us - self.act_mean) / self.act_std) @ self.control_W).reshape(B, T, n)
+        zs = np.empty((B, T + 1, n))
+        zs[:, 0] = x0[:, :n]
+        for k in range(T):
+            z = zs[:, k]
+            alpha = softmax(z @ self.coef_W + self.coef_b)
+            A_rows = (alpha @ self.band_vals).reshape(B, n, -1)
+            z_next = zs[:, k + 1]
+            np.einsum("bnw,bnw->bn", A_rows, np.take(z, self.cols, axis=1), out=z_next)
+            if self.control_kind in ("nonlinear", "linear"):
+                z_next += b_u[:, k]
+            elif self.control_kind is not None:
+                z_next += self._control(z, (us[:, k] - self.act_mean) / self.act_std)
+        diffs = _mlp(self._decoder_folded, zs[:, 1:].reshape(B * T, n)).reshape(B, T, -1)
+        mem = np.cumsum(np.concatenate([x0[:, None, n:], diffs], axis=1), axis=1)  # sequential sums
+        return np.concatenate([zs, mem], axis=2)

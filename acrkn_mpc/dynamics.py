@@ -71,6 +71,11 @@ class ACRKNDynamics(TorchDynamics):
         """:meth:`step` on numpy ``x (B, nx)``, ``u (B, nu)`` (the solvers' rollouts use it)."""
         return self._numpy_step(np.asarray(x, dtype=np.float64), np.asarray(u, dtype=np.float64))
 
+    def rollout_numpy(self, x0: np.ndarray, us: np.ndarray) -> np.ndarray:
+        """States ``(B, T+1, nx)`` from ``x0 (B, nx)`` under ``us (B, T, nu)`` (what
+        :meth:`step_numpy` gives step by step; the open-loop rollouts of the solvers use it)."""
+        return self._numpy_step.rollout(np.asarray(x0, dtype=np.float64), np.asarray(us, dtype=np.float64))
+
     def output_numpy(self, x: np.ndarray) -> np.ndarray:
         """:meth:`output` on numpy ``x (B, nx)`` -> ``(B, ny)``."""
         return x @ self._C.T

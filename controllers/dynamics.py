@@ -3,8 +3,9 @@
 A ``Dynamics`` is anything with ``state_dim``, ``action_dim``, ``output_dim``,
 ``step(x, u) -> x'`` and ``output(x) -> y`` on batched float64 torch tensors. It may also offer
 ``linearize(xs, us) -> LinearizedDynamics`` (its own Jacobians, e.g. from a simulator) and
-``step_numpy`` / ``output_numpy`` (to skip torch conversions); :func:`linearize` and
-:func:`step_numpy` use them when present. An optional ``accumulator_dim`` (a, default 0) says
+``step_numpy`` / ``output_numpy`` / ``rollout_numpy`` (to skip torch conversions, or to roll
+out faster than step by step); :func:`linearize`, :func:`step_numpy` and :func:`rollout` use them
+when present. An optional ``accumulator_dim`` (a, default 0) says
 that the last ``a`` states are accumulators, ``x'[-a:] = x[-a:] + g(x[:-a], u)``, so that the
 last ``a`` columns of every ``A`` are ``[0 ; I]``; :func:`accumulator_dim` reads it and the
 iLQR backward pass skips the products with those columns.
@@ -83,6 +84,9 @@ def rollout(dyn: Dynamics, x0: np.ndarray, us: np.ndarray) -> tuple[np.ndarray, 
         ``(xs, ys)``: (B, T+1, nx) states ``x_0 .. x_T`` and (B, T, ny) outputs ``y_1 .. y_T``.
     """
     nb, T, _ = us.shape
+    if hasattr(dyn, "rollout_numpy"):
+        xs = dyn.rollout_numpy(np.broadcast_to(x0, (nb, dyn.state_dim)), us)
+        return xs, output_numpy(dyn, xs[:, 1:])
     xs = np.empty((nb, T + 1, dyn.state_dim))
     xs[:, 0] = x0
     for k in range(T):

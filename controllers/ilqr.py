@@ -16,7 +16,7 @@ import numpy as np
 from scipy.linalg import lapack
 
 from controllers.boxqp import box_qp
-from controllers.dynamics import Dynamics, accumulator_dim, linearize, output_numpy, step_numpy
+from controllers.dynamics import Dynamics, accumulator_dim, linearize, output_numpy, rollout, step_numpy
 from controllers.objective import (
     check_problem,
     evaluate_cost,
@@ -180,14 +180,12 @@ class ILQR:
 
     def _rollout(self, x0, us, policy_args):
         """Batched rollout; with ``policy_args`` the feedback policy is applied and clamped."""
+        if policy_args is None:
+            return rollout(self.dynamics, x0, us)
         nb, T, _ = us.shape
         nx = self.dynamics.state_dim
         xs = np.empty((nb, T + 1, nx))
         xs[:, 0] = x0
-        if policy_args is None:
-            for k in range(T):
-                xs[:, k + 1] = step_numpy(self.dynamics, xs[:, k], us[:, k])
-            return xs, output_numpy(self.dynamics, xs[:, 1:])
         x_nom, u_nom, u_prev, policy, alphas = policy_args
         out_u = np.empty_like(us)
         prev = np.broadcast_to(u_prev, (nb, u_prev.size))

@@ -198,6 +198,26 @@ def test_numpy_rollout_step_equals_the_torch_step(name):
     np.testing.assert_allclose(dyn.output_numpy(x), y_ref, rtol=0, atol=0)
 
 
+@pytest.mark.parametrize("name", ["acrkn", "acrkn_linear", "acrkn_locally_linear", "acrkn_inverse_no_feedback"])
+def test_batched_rollout_equals_stepping(name):
+    """The solvers' open-loop rollout (control model and decoder batched over the horizon) gives
+    the step-by-step states, and ``controllers.rollout`` uses it."""
+    from controllers import rollout
+
+    dyn = ACRKNDynamics(_model(name))
+    g = np.random.default_rng(4)
+    x0 = g.normal(size=(3, dyn.state_dim))
+    us = g.uniform(-1, 1, size=(3, 7, dyn.action_dim))
+    xs = [x0]
+    for k in range(us.shape[1]):
+        xs.append(dyn.step_numpy(xs[-1], us[:, k]))
+    stepped = np.stack(xs, axis=1)
+    np.testing.assert_allclose(dyn.rollout_numpy(x0, us), stepped, rtol=1e-12, atol=1e-12)
+    via, ys = rollout(dyn, x0[0], us[:1])
+    np.testing.assert_allclose(via[0], stepped[0], rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(ys[0], dyn.output_numpy(stepped[0, 1:]), rtol=1e-12, atol=1e-12)
+
+
 def test_mpc_plans_on_an_ffnn_model_too():
     torch.manual_seed(0)
     model = build_model("ffnn", 2 * N_J, N_J, SIZES)
