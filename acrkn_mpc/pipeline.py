@@ -175,8 +175,10 @@ def _joined_split(sets: list[Episodes]) -> Split:
     return Split(join("train"), join("val"), join("test"), seed=0)
 
 
-def _result_meta(result: TrainResult, collect_s: float | None) -> dict:
-    return {
+def _result_meta(result: TrainResult, collect_s: float | None, untimed: int | None = None) -> dict:
+    """What a checkpoint records of its training; ``untimed``: how many of a second stage's
+    collections came from the cache (not in ``collect_seconds``)."""
+    out = {
         "best_val": result.best_val,
         "best_epoch": result.best_epoch,
         "epochs_run": result.epochs_run,
@@ -184,6 +186,9 @@ def _result_meta(result: TrainResult, collect_s: float | None) -> dict:
         "seconds": result.seconds,
         "collect_seconds": collect_s,
     }
+    if untimed is not None:
+        out["collections_untimed"] = untimed
+    return out
 
 
 def collect_and_train(spec: RobotModelSpec, out_dir: str | Path, progress: bool = True) -> TrainedModel:
@@ -288,7 +293,7 @@ def _collect_with_mpc(spec, out: Path, seed: int, config: MPCCollectConfig, firs
 
 
 def _finetune(spec, model, episodes, out, first, final, meta, data, progress) -> TrainedModel:
-    extra, collect_s = [], 0.0
+    extra, collect_s, untimed = [], 0.0, 0
     for seed, config in spec.finetune.collections:
         if isinstance(config, MPCCollectConfig):
             path, seconds = _collect_with_mpc(spec, out, seed, config, first, progress)
@@ -296,6 +301,7 @@ def _finetune(spec, model, episodes, out, first, final, meta, data, progress) ->
             path, seconds = _collect(spec, out, seed, config, progress)
         extra.append(path)
         collect_s += seconds or 0.0
+        untimed += seconds is None
     split = _joined_split([episodes] + [load_episodes(p) for p in extra])
     windows = [make_windows(p, spec.window, spec.stride) for p in (split.train, split.val, split.test)]
     first = {"test_rmse": model.metadata.get("test_rmse"), "train": model.metadata.get("train")}
@@ -315,7 +321,7 @@ def _finetune(spec, model, episodes, out, first, final, meta, data, progress) ->
         test_rmse={str(k): v for k, v in score.rmse.items()},
         test_rmse_first_data={str(k): v for k, v in base_score.rmse.items()},
         first_stage=first,
-        train=_result_meta(result, collect_s or None),
+        train=_result_meta(result, collect_s if untimed < len(extra) else None, untimed),
     )
     model.metadata.update(SequenceModel.load(final).metadata)
     return TrainedModel(model, final, data, result, score)

@@ -33,6 +33,7 @@ def test_finetune_stage_starts_from_the_first_stage_and_keeps_its_normaliser(tmp
     meta = final.metadata
     assert meta["finetune_data"] == [collection_name("hydraulic", 5, 6, 120, STRONG)]
     assert meta["first_stage"]["train"]["epochs_run"] == 1 and meta["dt"] == 0.01
+    assert meta["train"]["collections_untimed"] == 0 and meta["train"]["collect_seconds"] > 0
     assert set(meta["test_rmse_first_data"]) == set(meta["test_rmse"]) == {"1"}
     # the extra data really has the stronger excitation: larger action changes than the first data
     extra = load_episodes(tmp_path / meta["finetune_data"][0])
