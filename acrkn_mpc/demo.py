@@ -35,8 +35,9 @@ DEFAULT_HORIZON = {"panda": 20, "pam": 15, "hydraulic": 15}
 class DemoConfig:
     """What the demo runs; the CLI's flags map one to one."""
 
-    # The simulated Panda: its shipped ac-RKN MPC tracks better than PD, not yet better than computed
-    # torque (docs/learned_models.md, "The panda model"); --robot hydraulic shows it beating both.
+    # The simulated Panda: its shipped ac-RKN MPC tracks better than PD and computed torque on this
+    # reference (max error still larger; docs/learned_models.md, "The panda model"); on the
+    # hydraulic arm (--robot hydraulic) the rigid-body model itself is wrong.
     robot: str = "panda"
     controllers: tuple[str, ...] = DEMO_CONTROLLERS
     seed: int = 1

@@ -51,12 +51,16 @@ from sim.collect import CollectConfig
 #   its own MPC settings: QP-MPC 0.0088 against 0.0215 rad (0.0153-0.0162 with rate 10-100 alone),
 #   PD + inverse head 0.063 against 0.21 (PD 0.045, computed torque 0.007). Then a second
 #   stage on data collected with that model's own MPC in the loop (data aggregation): QP-MPC
-#   0.0059 on references 11-13, below computed torque's 0.0073 (0.0046 with the position
-#   weight retuned on it, see PRETRAINED_MPC); docs/learned_models.md, "The panda model".
+#   0.0059 on references 11-13, below computed torque's 0.0073 (0.0044 with the position
+#   weight retuned on it). Then the PD excitation again from random start poses in the same
+#   second stage: 0.0042 (see PRETRAINED_MPC); docs/learned_models.md, "The panda model".
+# The panda's PD excitation: the first collection, and again from random start poses in the
+# second stage.
+PANDA_COLLECT = CollectConfig(speed=(0.15, 0.45), noise_frac=0.15, noise_cutoff_hz=10.0, open_loop_share=0.0)
 # The MPC settings the panda second-stage data was collected with (the shipped settings then);
 # kept as they were so that the shipped model rebuilds bit-identically.
 PANDA_COLLECT_MPC = {"position_weight": 1e5, "terminal_factor": 1.0, "rate_weight": 100.0}
-PANDA_MPC = {"position_weight": 5e5, "terminal_factor": 1.0, "rate_weight": 100.0}  # see PRETRAINED_MPC
+PANDA_MPC = {"position_weight": 2e5, "terminal_factor": 1.0, "rate_weight": 100.0}  # see PRETRAINED_MPC
 PRETRAINED_SPECS: dict[str, RobotModelSpec] = {
     "hydraulic": RobotModelSpec(robot="hydraulic", inverse_target="absolute"),
     "pam": RobotModelSpec(
@@ -72,7 +76,7 @@ PRETRAINED_SPECS: dict[str, RobotModelSpec] = {
         episodes=240,
         steps=400,
         data_seed=21,
-        collect=CollectConfig(speed=(0.15, 0.45), noise_frac=0.15, noise_cutoff_hz=10.0, open_loop_share=0.0),
+        collect=PANDA_COLLECT,
         window=60,
         stride=30,
         ks=(1, 10, 50),
@@ -82,26 +86,33 @@ PRETRAINED_SPECS: dict[str, RobotModelSpec] = {
         # all 80 epochs ran in 21 min here, inside the 25 min cap (a slower machine may hit it)
         train=TrainConfig(epochs=80, batch_size=32, lr=2e-3, imputation=0.75, max_minutes=25),
         # data aggregation: the first stage's own MPC (PANDA_COLLECT_MPC) in the loop on 16
-        # references, then 30 more epochs on both data sets (docs/learned_models.md, "The panda model")
+        # references, and the first collection's PD excitation again from random start poses
+        # (2 s episodes from home stay within about a radian of it: joint 2 below 0.46 rad in
+        # 99 % of the first data, while the references reach 1.1), then 30 more epochs on all
+        # three data sets (docs/learned_models.md, "The panda model")
         finetune=FineTune(
-            collections=((31, MPCCollectConfig(references=16, steps=1600, mpc=PANDA_COLLECT_MPC)),),
-            train=TrainConfig(epochs=30, batch_size=32, lr=1e-3, imputation=0.75, max_minutes=25, patience=30),
+            collections=(
+                (31, MPCCollectConfig(references=16, steps=1600, mpc=PANDA_COLLECT_MPC)),
+                (41, replace(PANDA_COLLECT, start="random")),
+            ),
+            train=TrainConfig(epochs=30, batch_size=32, lr=1e-3, imputation=0.75, max_minutes=40, patience=30),
         ),
     ),
 }
 # MPC settings a shipped model carries (metadata "mpc", read by ``MPC(model)`` unless a config
 # is given), for both kinds so that the FFNN baseline plans with the same cost. Tuned on
 # references 11-13, not on the tables' 1-5.
-# - panda: position_weight 5e5 (default 1e4), terminal_factor 1 (5), rate_weight 100 (0.1).
+# - panda: position_weight 2e5 (default 1e4), terminal_factor 1 (5), rate_weight 100 (0.1).
 #   Terminal and rate weights were chosen on the first-stage model (QP on references 11-13,
 #   PD 0.045, computed torque 0.0073: 0.0088 rad, against 0.0153 at rate 10 with the other
 #   defaults); without a heavy rate weight the plan is bang-bang at the torque limits, far
 #   outside the training data (docs/learned_models.md, "The panda model"). The position weight
-#   was raised on the second-stage model (iLQR, references 11-13, ``scripts/tune_mpc.py``):
-#   1e5 0.0059, 3e5 0.0047, 5e5 0.0044, 1e6 0.0043 (QP 0.0043), 2e6 0.0090 (reference 13
-#   breaks, 0.0205), 3e6 0.0183. 5e5 keeps a factor 4 from that edge. At 1e5 a higher velocity
-#   or rate weight was worse (velocity 30 / 100: 0.0072 / 0.0107; rate 300 / 1000: 0.0064 /
-#   0.0074), a lower one a little better (velocity 3 / 1: 0.0052 / 0.0051; rate 30: 0.0055).
+#   is tuned on the shipped second-stage model (iLQR, references 11-13, ``scripts/tune_mpc.py``):
+#   1e5 0.0045, 2e5 0.0042, 3e5 0.0041, 5e5 0.0058 (reference 13 starts to break, 0.0116),
+#   1e6 0.0093 (0.0205). 2e5 keeps a factor 2.5 from that edge. (On the model before the
+#   random-start data: 1e5 0.0059, 3e5 0.0047, 5e5 0.0044, 1e6 0.0043, 2e6 0.0090; at 1e5 a
+#   higher velocity or rate weight was worse, velocity 30 / 100: 0.0072 / 0.0107, rate 300 /
+#   1000: 0.0064 / 0.0074, a lower one a little better, velocity 3 / 1: 0.0052 / 0.0051.)
 PRETRAINED_MPC: dict[str, dict[str, Any]] = {
     "panda": PANDA_MPC,
 }
@@ -148,6 +159,20 @@ def fresh_rmse(
     return {int(k): float(v) for k, v in k_step_rmse(model, obs, act, ks=spec.ks).rmse.items()}
 
 
+def _timing_words(stages: list[dict[str, Any]], spec: RobotModelSpec) -> str:
+    """What a card's rebuild time sums (the times the checkpoint recorded) and what it leaves out."""
+    untimed = [st.get("collect_seconds") is None for st in stages]
+    words = f"the recorded {'training' if all(untimed) else 'collection and training'} times"
+    if spec.finetune is None:
+        return words + (", the collection not timed" if untimed[0] else "")
+    n_extra = len(spec.finetune.collections)
+    cached = stages[1].get("collections_untimed", n_extra if untimed[1] else 0)
+    missing = ["the first collection"] if untimed[0] else []
+    if cached:
+        missing.append(f"{cached} of the second stage's {n_extra} collections (cached)")
+    return words + " of both stages" + (f", {' and '.join(missing)} not timed" if missing else "")
+
+
 def build_pretrained(
     robot: str, kind: str, cache: str | Path, out_dir: str | Path = PRETRAINED_DIR, progress: bool = True
 ) -> dict[str, Any]:
@@ -167,13 +192,7 @@ def build_pretrained(
         if spec.finetune is not None:
             stages.insert(0, (meta.get("first_stage") or {}).get("train") or {})
         wall = sum((st.get("seconds") or 0.0) + (st.get("collect_seconds") or 0.0) for st in stages) or None
-        untimed = [st.get("collect_seconds") is None for st in stages]
-        timing = f"the recorded {'training' if all(untimed) else 'collection and training'} times"
-        timing += " of both stages" if spec.finetune is not None else ""
-        if any(untimed) and not all(untimed):
-            timing += ", the first collection not timed" if untimed[0] else ", the second collection not timed"
-        elif all(untimed):
-            timing += ", the collection not timed"
+        timing = _timing_words(stages, spec)
     shutil.copyfile(trained.checkpoint, target)
     carried = {
         "mpc": PRETRAINED_MPC.get(robot),

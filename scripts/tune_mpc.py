@@ -7,7 +7,7 @@ top of the settings the model carries (``-`` alone: those settings unchanged):
 
     python scripts/tune_mpc.py --robot panda --set - --set rate_weight=10 --feedforward
     python scripts/tune_mpc.py --robot panda --model other.pt \
-        --set position_weight=5e5,terminal_factor=1,rate_weight=100   # the shipped panda settings
+        --set position_weight=2e5,terminal_factor=1,rate_weight=100   # the shipped panda settings
 """
 
 from __future__ import annotations

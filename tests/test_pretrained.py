@@ -70,3 +70,22 @@ def test_corrupted_model_names_the_file_and_the_rebuild_command(tmp_path):
     (tmp_path / "panda_acrkn.pt").write_bytes(b"not a checkpoint")
     with pytest.raises(CheckpointError, match=r"(?s)corrupted.*make_pretrained\.py --robots panda"):
         load_pretrained("panda", directory=tmp_path)
+
+
+def test_card_rebuild_time_says_what_it_leaves_out():
+    """A card's rebuild time sums the times its checkpoint recorded; cached steps are named."""
+    from acrkn_mpc.pretrained import _timing_words
+
+    panda, pam = spec_for("panda", "acrkn"), spec_for("pam", "acrkn")
+    assert _timing_words([{"collect_seconds": 3.0}], pam) == "the recorded collection and training times"
+    assert _timing_words([{"collect_seconds": None}], pam) == "the recorded training times, the collection not timed"
+    n = len(panda.finetune.collections)
+    first, second = {"collect_seconds": None}, {"collect_seconds": 27.0, "collections_untimed": 1}
+    assert _timing_words([first, second], panda) == (
+        "the recorded collection and training times of both stages, the first collection and "
+        f"1 of the second stage's {n} collections (cached) not timed"
+    )
+    timed = {"collect_seconds": 300.0, "collections_untimed": 0}
+    assert _timing_words([{"collect_seconds": 20.0}, timed], panda) == (
+        "the recorded collection and training times of both stages"
+    )
