@@ -413,8 +413,8 @@ def write_markdown(path: Path, rows, rat, details, args, machine_str, command) -
         "",
         f"Machine: {machine_str}. Versions: {versions()}.",
         "",
-        "Caveat: the machine is shared (2 cores, a training job and other engineers' tests ran at the same "
-        "time), so absolute times are inflated and noisy; compare solvers within this run as ratios.",
+        "Caveat: the machine may be shared (its load average when this run started is in the machine line), "
+        "so absolute times are noisy; compare solvers within this run as ratios.",
         "",
     ]
     path.write_text("\n".join(lines))
