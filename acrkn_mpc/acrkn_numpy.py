@@ -120,7 +120,7 @@ class NumpyACRKNStep:
         z = x[:, :n]
         alpha = softmax(z @ self.coef_W + self.coef_b)  # (B, K)
         A_rows = (alpha @ self.band_vals).reshape(len(z), n, -1)  # (B, n, w): A(z)'s nonzeros
-        out = np.empty_like(x)
+        out = np.empty(x.shape)
         z_next = out[:, :n]
         np.einsum("bnw,bnw->bn", A_rows, np.take(z, self.cols, axis=1), out=z_next)
         if self.control_kind == "nonlinear":
