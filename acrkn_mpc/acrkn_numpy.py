@@ -106,10 +106,7 @@ class NumpyACRKNStep:
             self._control_folded = [(W * scale[:, None], b - (self.act_mean * scale) @ W, relu), *rest]
 
     def _control(self, z: np.ndarray, u_n: np.ndarray) -> np.ndarray:
-        if self.control_kind is None:
-            return 0.0
-        if self.control_kind == "nonlinear":
-            return _mlp(self.control, u_n)
+        """``b`` of the linear and locally linear control models (the MLP runs folded)."""
         if self.control_kind == "linear":
             return u_n @ self.control_W
         beta = softmax(z @ self.ll_W + self.ll_b)  # (B, K)
