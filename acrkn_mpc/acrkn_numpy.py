@@ -112,14 +112,18 @@ class NumpyACRKNStep:
         beta = softmax(z @ self.ll_W + self.ll_b)  # (B, K)
         return np.einsum("bk,kna,ba->bn", beta, self.ll_basis, u_n)
 
+    def _transition(self, z: np.ndarray, out: np.ndarray) -> None:
+        """``out = A(z) z`` for ``z (B, n)``, from the band's nonzeros."""
+        alpha = softmax(z @ self.coef_W + self.coef_b)  # (B, K)
+        A_rows = (alpha @ self.band_vals).reshape(len(z), self.n, -1)  # (B, n, w): A(z)'s nonzeros
+        np.einsum("bnw,bnw->bn", A_rows, np.take(z, self.cols, axis=1), out=out)
+
     def __call__(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         n = self.n
         z = x[:, :n]
-        alpha = softmax(z @ self.coef_W + self.coef_b)  # (B, K)
-        A_rows = (alpha @ self.band_vals).reshape(len(z), n, -1)  # (B, n, w): A(z)'s nonzeros
         out = np.empty(x.shape)
         z_next = out[:, :n]
-        np.einsum("bnw,bnw->bn", A_rows, np.take(z, self.cols, axis=1), out=z_next)
+        self._transition(z, z_next)
         if self.control_kind == "nonlinear":
             z_next += _mlp(self._control_folded, u)
         elif self.control_kind is not None:
@@ -142,11 +146,8 @@ class NumpyACRKNStep:
         zs = np.empty((B, T + 1, n))
         zs[:, 0] = x0[:, :n]
         for k in range(T):
-            z = zs[:, k]
-            alpha = softmax(z @ self.coef_W + self.coef_b)
-            A_rows = (alpha @ self.band_vals).reshape(B, n, -1)
-            z_next = zs[:, k + 1]
-            np.einsum("bnw,bnw->bn", A_rows, np.take(z, self.cols, axis=1), out=z_next)
+            z, z_next = zs[:, k], zs[:, k + 1]
+            self._transition(z, z_next)
             if self.control_kind in ("nonlinear", "linear"):
                 z_next += b_u[:, k]
             elif self.control_kind is not None:
