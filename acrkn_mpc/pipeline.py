@@ -39,7 +39,8 @@ class FineTune:
 
 def collection_name(robot: str, seed: int, episodes: int, steps: int, config: CollectConfig | None = None) -> str:
     """The data file's name; a non-default excitation is spelled out in it."""
-    _check_named(config)
+    if config is not None and config.segment_s != CollectConfig().segment_s:
+        raise ValueError("a non-default CollectConfig.segment_s has no place in the file name or the collect command")
     name = f"{robot}_seed{seed}_{episodes}x{steps}"
     if config is not None and config != CollectConfig():
         name += f"_noise{config.noise_frac:g}_{config.noise_cutoff_hz:g}hz_open{config.open_loop_share:g}"
@@ -48,17 +49,6 @@ def collection_name(robot: str, seed: int, episodes: int, steps: int, config: Co
         if config.start != CollectConfig().start:
             name += f"_start-{config.start}"
     return name + ".npz"
-
-
-def _check_named(config: CollectConfig | None) -> None:
-    """The fields the file name and the collect command spell out are the only ones allowed to
-    differ from the defaults."""
-    if config is None:
-        return
-    default = CollectConfig()
-    for name in ("segment_s", "start_margin"):
-        if getattr(config, name) != getattr(default, name):
-            raise ValueError(f"a non-default CollectConfig.{name} is not spelled out in the file name or the command")
 
 
 def collect_command(robot: str, seed: int, episodes: int, steps: int, config: CollectConfig | None = None) -> str:

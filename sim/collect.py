@@ -11,8 +11,8 @@ Episode ``i`` draws everything from ``SeedSequence([seed, i])``, so the data do 
 the number of workers.
 
 An episode starts at rest either near the home pose (``start="home"``, the robot's seeded reset)
-or at a pose drawn uniformly inside the joint limits shrunk by ``start_margin`` of each range
-(``start="random"``, the waypoint sampler's distribution). Short episodes from home reach only
+or at a pose drawn like a reference waypoint, uniformly inside the joint limits shrunk by 15 % of
+each range (``start="random"``, :func:`sim.reference.random_waypoints`). Short episodes from home reach only
 about a radian around it, while the tracking references cross the whole range.
 """
 
@@ -44,13 +44,10 @@ class CollectConfig:
     open_loop_share: float = 0.2
     segment_s: tuple[float, float] = (0.5, 2.0)
     start: str = "home"
-    start_margin: float = 0.15
 
     def __post_init__(self) -> None:
         if self.start not in STARTS:
             raise ValueError(f"start must be one of {STARTS}, got {self.start!r}")
-        if not 0.0 <= self.start_margin < 0.5:
-            raise ValueError(f"start_margin must be in [0, 0.5), got {self.start_margin}")
 
 
 def _episode_seed(seed: int, index: int) -> np.random.SeedSequence:
@@ -97,7 +94,7 @@ def collect_episode(
     """One episode of ``steps`` control steps: ``obs``, ``action``, ``qacc``, ``torque``."""
     rng = np.random.default_rng(ss)
     if cfg.start == "random":
-        obs = robot.reset(q0=random_waypoints(robot, 1, rng, margin=cfg.start_margin)[1])
+        obs = robot.reset(q0=random_waypoints(robot, 1, rng)[1])
     else:
         obs = robot.reset(int(ss.generate_state(1)[0]))
     n, dt = robot.n_joints, robot.dt

@@ -70,8 +70,6 @@ def test_collect_command_writes_the_data_its_name_describes(tmp_path):
     assert written == {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(config).items()}
     with pytest.raises(ValueError, match="segment_s"):
         collection_name("hydraulic", 3, 1, 30, CollectConfig(segment_s=(0.2, 0.4)))
-    with pytest.raises(ValueError, match="start_margin"):
-        collection_name("hydraulic", 3, 1, 30, CollectConfig(start="random", start_margin=0.3))
 
 
 def test_random_start_collection_is_named_and_runs_through_the_cli(tmp_path):
