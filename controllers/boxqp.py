@@ -1,7 +1,9 @@
 """Projected-Newton solver of small box-constrained QPs (Tassa, Mansard, Todorov, ICRA 2014).
 
 ``min_x 0.5 x' H x + g' x  s.t.  lower <= x <= upper``, as needed by the box-DDP backward pass
-for the ``Q_uu`` subproblem.
+for the ``Q_uu`` subproblem. The problems are tiny (n = number of actuators), so the linear
+algebra goes straight to LAPACK (``dpotrf`` / ``dpotrs``): at 7 x 7, ``numpy.linalg.solve``
+spends ten times longer in its wrapper than in the factorisation.
 """
 
 from __future__ import annotations
@@ -9,6 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.linalg import lapack
 
 
 @dataclass(frozen=True)
@@ -20,12 +23,46 @@ class BoxQPResult:
         free: (n,) bool, the components not clamped at a bound.
         H_free: (nf, nf) the Hessian restricted to the free set (positive definite).
         ok: False if the Hessian of the free set was not positive definite.
+        free_index: the indices of ``free``, ascending.
     """
 
     x: np.ndarray
     free: np.ndarray
     H_free: np.ndarray
     ok: bool
+    free_index: list[int]
+
+    def solve_free(self, rhs: np.ndarray) -> np.ndarray:
+        """``H_free^-1 rhs`` for a (nf,) or (nf, m) right-hand side."""
+        factor = cholesky(self.H_free)
+        if factor is None:
+            raise np.linalg.LinAlgError("H_free is not positive definite")
+        return cho_solve(factor, rhs)
+
+
+def cholesky(H: np.ndarray) -> np.ndarray | None:
+    """Lower Cholesky factor of a symmetric matrix (upper triangle left as garbage, as
+    ``cho_solve`` ignores it), or None if it is not positive definite."""
+    factor, info = lapack.dpotrf(H, lower=1, clean=0)
+    return factor if info == 0 else None
+
+
+def cho_solve(factor: np.ndarray, rhs: np.ndarray) -> np.ndarray:
+    """Solve ``H x = rhs`` from :func:`cholesky`'s factor of ``H``."""
+    sol, info = lapack.dpotrs(factor, rhs, lower=1)
+    if info != 0:
+        raise ValueError(f"dpotrs: argument {-info} is invalid")
+    return sol
+
+
+def _free_index(x: np.ndarray, grad: np.ndarray, lower: list, upper: list) -> list[int]:
+    """Indices of the components not held at a bound by a gradient that pushes outward. A
+    plain loop: at n = 7 it is four times faster than the same test as numpy masks."""
+    return [
+        i
+        for i, (xi, gi, lo, hi) in enumerate(zip(x.tolist(), grad.tolist(), lower, upper, strict=True))
+        if not ((gi > 0.0 and xi <= lo) or (gi < 0.0 and xi >= hi))
+    ]
 
 
 def box_qp(
@@ -37,6 +74,7 @@ def box_qp(
     grad_tol: float = 1e-10,
     armijo: float = 0.1,
     step_decrease: float = 0.6,
+    unconstrained: np.ndarray | None = None,
 ) -> BoxQPResult:
     """Solve a box QP by projected Newton steps on the free subspace.
 
@@ -50,44 +88,55 @@ def box_qp(
         grad_tol: Stop when the free gradient norm is below this.
         armijo: Sufficient-decrease fraction of the projected line search.
         step_decrease: Backtracking factor.
+        unconstrained: ``-H^-1 g`` if the caller has already computed it (then ``H`` is taken
+            to be positive definite and is not factorised again).
 
     Returns:
         The :class:`BoxQPResult` (``ok`` False if ``H`` is not positive definite).
     """
     n = g.size
-    try:
-        np.linalg.cholesky(H)
-    except np.linalg.LinAlgError:
-        return BoxQPResult(np.zeros(n), np.ones(n, dtype=bool), H, False)
-    x = -np.linalg.solve(H, g)
-    if (x >= lower).all() and (x <= upper).all():
-        return BoxQPResult(x, np.ones(n, dtype=bool), H, True)
-    x = np.minimum(np.maximum(x, lower), upper)
-    value = x @ g + 0.5 * x @ H @ x
+    if unconstrained is None:
+        factor = cholesky(H)
+        if factor is None:
+            return BoxQPResult(np.zeros(n), np.ones(n, dtype=bool), H, False, list(range(n)))
+        x = -cho_solve(factor, g)
+    else:
+        x = unconstrained
+    x_box = np.minimum(np.maximum(x, lower), upper)
+    if not np.count_nonzero(x_box != x):  # (count_nonzero: a third of the cost of .all())
+        return BoxQPResult(x, np.ones(n, dtype=bool), H, True, list(range(n)))
+    x, lo, hi = x_box, lower.tolist(), upper.tolist()
+    Hx = H @ x
+    value, grad = x @ (g + 0.5 * Hx), g + Hx
     for _ in range(max_iter):
-        grad = g + H @ x
-        free = ~(((x <= lower) & (grad > 0)) | ((x >= upper) & (grad < 0)))
-        if not free.any() or np.linalg.norm(grad[free]) < grad_tol:
+        idx = _free_index(x, grad, lo, hi)
+        grad_free = grad.take(idx)
+        if grad_free @ grad_free < grad_tol * grad_tol:  # also when nothing is free
             break
         # Newton step on the free set with the clamped components held.
-        Hf = H[free]
-        search = np.zeros(n)
-        search[free] = -np.linalg.solve(Hf[:, free], grad[free])
-        slope = search @ grad
+        factor = cholesky(H.take(idx, 0).take(idx, 1))
+        if factor is None:  # cannot happen for a PD H; stop at the current feasible point
+            break
+        step_free = cho_solve(factor, grad_free)
+        slope = -(grad_free @ step_free)
         if slope >= 0.0:
             break
+        search = np.zeros(n)
+        search[idx] = -step_free
         step = 1.0
         while step > 1e-12:
             cand = np.minimum(np.maximum(x + step * search, lower), upper)
-            cand_value = cand @ g + 0.5 * cand @ H @ cand
+            Hc = H @ cand
+            cand_value = cand @ (g + 0.5 * Hc)
             if cand_value - value <= armijo * step * slope:
                 break
             step *= step_decrease
         else:
             break
-        improvement, x, value = value - cand_value, cand, cand_value
+        improvement, x, value, grad = value - cand_value, cand, cand_value, g + Hc
         if improvement < 1e-14 * max(1.0, abs(value)):
             break
-    grad = g + H @ x
-    free = ~(((x <= lower) & (grad > 0)) | ((x >= upper) & (grad < 0)))
-    return BoxQPResult(x, free, H[free][:, free], True)
+    idx = _free_index(x, grad, lo, hi)
+    free = np.zeros(n, dtype=bool)
+    free[idx] = True
+    return BoxQPResult(x, free, H.take(idx, 0).take(idx, 1), True, idx)

@@ -13,9 +13,8 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.linalg import lapack
 
-from controllers.boxqp import box_qp
+from controllers.boxqp import box_qp, cho_solve, cholesky
 from controllers.dynamics import Dynamics, accumulator_dim, linearize, output_numpy, rollout, step_numpy
 from controllers.objective import (
     check_problem,
@@ -182,30 +181,31 @@ class ILQR:
         """Batched rollout; with ``policy_args`` the feedback policy is applied and clamped."""
         if policy_args is None:
             return rollout(self.dynamics, x0, us)
-        nb, T, _ = us.shape
+        nb, T, nu = us.shape
         nx = self.dynamics.state_dim
-        xs = np.empty((nb, T + 1, nx))
-        xs[:, 0] = x0
         x_nom, u_nom, u_prev, policy, alphas = policy_args
-        out_u = np.empty_like(us)
-        prev = np.broadcast_to(u_prev, (nb, u_prev.size))
+        # z_k = [x_k ; u_{k-1}] in one buffer, and u_k = c_k + K_k z_k with the nominal part
+        # folded into c_k = u_nom_k + alpha k_k - K_k z_nom_k (two numpy calls a step)
+        zs = np.empty((nb, T + 1, nx + nu))
+        zs[:, 0, :nx], zs[:, 0, nx:] = x0, u_prev
+        z_nom = np.concatenate([x_nom[:T], np.vstack([u_prev[None], u_nom[:-1]])], axis=1)  # (T, nz)
+        c = (u_nom - np.einsum("tuz,tz->tu", policy.K, z_nom))[:, None] + alphas[None, :, None] * policy.k[:, None]
+        K_t = policy.K.transpose(0, 2, 1)
         for k in range(T):
-            p_nom = u_prev if k == 0 else u_nom[k - 1]
-            dz = np.concatenate([xs[:, k] - x_nom[k], prev - p_nom], axis=1)  # (nb, nz)
-            u = u_nom[k] + alphas[:, None] * policy.k[k] + dz @ policy.K[k].T
-            u = self._clip_window(u, prev)
-            out_u[:, k] = u
-            xs[:, k + 1] = step_numpy(self.dynamics, xs[:, k], u)
-            prev = u
-        return xs, output_numpy(self.dynamics, xs[:, 1:]), out_u
+            z = zs[:, k]
+            u = self._clip_window(c[k] + z @ K_t[k], z[:, nx:])
+            zs[:, k + 1, nx:] = u
+            zs[:, k + 1, :nx] = step_numpy(self.dynamics, z[:, :nx], u)
+        xs = zs[:, :, :nx]
+        return xs, output_numpy(self.dynamics, xs[:, 1:]), zs[:, 1:, nx:]
 
     def _clip_window(self, u: np.ndarray, prev: np.ndarray) -> np.ndarray:
-        b = self.bounds
+        b = self.bounds  # (np.minimum / np.maximum: half the cost of np.clip at these sizes)
         if b.rate_max is None:
-            return np.clip(u, b.action_low, b.action_high)
-        lo = np.clip(prev - b.rate_max, b.action_low, b.action_high)
-        hi = np.clip(prev + b.rate_max, b.action_low, b.action_high)
-        return np.clip(u, lo, hi)
+            return np.minimum(np.maximum(u, b.action_low), b.action_high)
+        lo = np.minimum(np.maximum(prev - b.rate_max, b.action_low), b.action_high)
+        hi = np.minimum(np.maximum(prev + b.rate_max, b.action_low), b.action_high)
+        return np.minimum(np.maximum(u, lo), hi)
 
     def _forward(self, x0, cost, xs, us, policy, J):
         """Try all step sizes at once; return the best improving candidate or None."""
@@ -241,13 +241,24 @@ class ILQR:
         return lx, lxx, lu, lp, np.diag(R2 + S2), np.diag(S2)
 
     def _backward(self, lin, terms, us, u_prev, mu) -> _Policy | None:
-        """Box-constrained Riccati sweep on z = [x ; u_prev]; None if Q_uu is not PD."""
+        """Box-constrained Riccati sweep on z = [x ; u_prev]; None if Q_uu is not PD.
+
+        With ``A = [W, [0; I]]`` (W = the ``n`` mixed columns, the rest accumulators) and
+        ``z_{k+1} = [A dx + B du ; du]``, the sweep needs ``F' [Vxx | Vxp | Vx]`` and
+        ``F' Vxx F`` for ``F = [W, B]``: two products a step. ``V`` is kept as one array
+        ``[Vzz | Vz]`` so that each product also carries the gradient, and the value update is
+        one product as well: ``[Vzz | Vz] = [Qzz | Qz] + [K ; Quz]' [[Quu K + Quz, Quu k + Qu] ;
+        [K, k]]``.
+        """
         T, nx = lin.A.shape[0], lin.A.shape[1]
         nu = us.shape[1]
-        nz = nx + nu
+        nz, n = nx + nu, self._n_mixed
         lx, lxx, lu, lp, luu, lpp = terms
-        Vz, Vzz = np.zeros(nz), np.zeros((nz, nz))
-        Vz[:nx], Vzz[:nx, :nx] = lx[T - 1], lxx[T - 1]  # terminal output term of x_T
+        F_all = np.concatenate([lin.A[:, :, :n], lin.B], axis=2)  # (T, nx, n + nu)
+        l_ext = np.zeros((T, nx, nz + 1))  # stage terms of x_{k+1} in [Qzz | Qz] layout
+        l_ext[:, :, :nx], l_ext[:, :, nz] = lxx, lx
+        V = np.zeros((nz, nz + 1))  # [Vzz | Vz]
+        V[:nx] = l_ext[T - 1]  # terminal output term of x_T
         ks, Ks = np.zeros((T, nu)), np.zeros((T, nu, nz))
         e_lin = e_quad = 0.0
         prev = np.vstack([u_prev[None], us[:-1]])
@@ -256,41 +267,41 @@ class ILQR:
         rate_edge = (lo_all > b.action_low, hi_all < b.action_high)  # window edge set by rate
         rate_edge = np.stack(rate_edge, axis=1)  # (T, 2, nu)
         lo_all, hi_all = lo_all - us, hi_all - us  # (T, nu) bounds on du
-        Qz, Qzz, Quz = np.zeros(nz), np.zeros((nz, nz)), np.zeros((nu, nz))
-        Qzz[nx:, nx:] = lpp
+        Q = np.zeros((nz, nz + 1))  # [Qzz | Qz]; Qzz[:nx, nx:] stays 0
+        Q[nx:, nx:nz] = lpp
+        Quz = np.zeros((nu, nz))
         Quz[:, nx:] = -lpp  # d2 l / du dp of the rate term
+        left, right = np.zeros((2 * nu, nz)), np.zeros((2 * nu, nz + 1))  # [K ; Quz], [[N, g] ; [K, k]]
         reg = mu * np.eye(nu)
-        n = self._n_mixed  # A = [W, [0; I]] with W = A[:, :n]
         for k in range(T - 1, -1, -1):
-            W, B = lin.A[k, :, :n], lin.B[k]
-            Vx, Vp = Vz[:nx], Vz[nx:]
-            Vxx, Vxp, Vpp = Vzz[:nx, :nx], Vzz[:nx, nx:], Vzz[nx:, nx:]
-            # z_{k+1} = [A dx + B du ; du]  =>  Fz = [[A, 0], [0, 0]], Fu = [[B], [I]]
-            BtVxx, BtVxp = B.T @ Vxx, B.T @ Vxp
-            Qu = lu[k] + B.T @ Vx + Vp
-            Quu = luu + BtVxx @ B + BtVxp + BtVxp.T + Vpp
+            F = F_all[k]
+            E = F.T @ V[:nx]  # (n + nu, nz + 1) = [W ; B]' [Vxx | Vxp | Vx]
+            FVF = E[:, :nx] @ F  # [[W'Vxx W, W'Vxx B], [B'Vxx W, B'Vxx B]]
+            EW, EB = E[:n], E[n:]
+            Qu = lu[k] + EB[:, nz] + V[nx:, nz]
+            BVp = EB[:, nx:nz]
+            Quu = luu + FVF[n:, n:] + BVp + BVp.T + V[nx:, nx:nz]
             Quu = 0.5 * (Quu + Quu.T)
-            G = BtVxx + Vxp.T  # Quz[:, :nx] = G A
-            Quz[:, :n] = G @ W
-            Quz[:, n:nx] = G[:, n:]
-            Qz[:n], Qz[n:nx], Qz[nx:] = W.T @ Vx, Vx[n:], lp[k]
-            VW = Vxx @ W  # A' Vxx A = [[W' VW, VW[n:]'], [VW[n:], Vxx[n:, n:]]]
-            Qzz[:n, :n] = W.T @ VW
-            Qzz[n:nx, :n] = VW[n:]
-            Qzz[:n, n:nx] = VW[n:].T
-            Qzz[n:nx, n:nx] = Vxx[n:, n:]
+            Quz[:, :n] = FVF[n:, :n] + EW[:, nx:nz].T  # (B'Vxx + Vxp') W
+            Quz[:, n:nx] = EB[:, n:nx] + V[n:nx, nx:nz].T
+            Q[:n, :n] = FVF[:n, :n]
+            Q[:n, n:nx] = EW[:, n:nx]
+            Q[n:nx, :n] = EW[:, n:nx].T
+            Q[n:nx, n:nx] = V[n:nx, n:nx]
+            Q[:n, nz] = EW[:, nz]
+            Q[n:nx, nz] = V[n:nx, nz]
+            Q[nx:, nz] = lp[k]
             if k > 0:
-                Qz[:nx] += lx[k - 1]
-                Qzz[:nx, :nx] += lxx[k - 1]
+                Q[:nx] += l_ext[k - 1]
             H = Quu + reg
             K = Ks[k]
-            kk = self._unconstrained_step(H, Qu, Quz, lo_all[k], hi_all[k], K)
+            kk, x_free = self._unconstrained_step(H, Qu, Quz, lo_all[k], hi_all[k], K)
             if kk is None:  # a bound is active (or H is not PD): the box QP
-                res = box_qp(H, Qu, lo_all[k], hi_all[k])
+                res = box_qp(H, Qu, lo_all[k], hi_all[k], unconstrained=x_free)
                 if not res.ok:
                     return None
                 if res.free.all():
-                    K[:] = -np.linalg.solve(res.H_free, Quz)
+                    K[:] = -res.solve_free(Quz)
                 else:
                     self._clamped_gains(K, res, H, Quz, rate_edge[k], nx)
                 kk = res.x
@@ -298,41 +309,45 @@ class ILQR:
             Quu_k = Quu @ kk
             e_lin += kk @ Qu
             e_quad += 0.5 * kk @ Quu_k
-            Vz = Qz + K.T @ (Quu_k + Qu) + Quz.T @ kk
-            M = K.T @ (Quu @ K + Quz)
-            Vzz = Qzz + M + (Quz.T @ K)
-            Vzz = 0.5 * (Vzz + Vzz.T)
-            del M
+            left[:nu], left[nu:] = K, Quz
+            right[:nu, :nz] = Quu @ K + Quz
+            right[:nu, nz] = Quu_k + Qu
+            right[nu:, :nz], right[nu:, nz] = K, kk
+            V = Q + left.T @ right
+            Vzz = V[:, :nz]
+            Vzz[:] = 0.5 * (Vzz + Vzz.T)
         return _Policy(ks, Ks, (e_lin, e_quad))
 
     @staticmethod
-    def _unconstrained_step(H, g, Quz, lower, upper, K) -> np.ndarray | None:
+    def _unconstrained_step(H, g, Quz, lower, upper, K) -> tuple[np.ndarray | None, np.ndarray | None]:
         """The common case in one factorisation: if ``H`` is positive definite and the
-        unconstrained step ``-H^-1 g`` lies inside ``[lower, upper]`` (then it is the box QP's
-        exact minimiser, the point ``box_qp`` starts from), write the gains ``-H^-1 Quz`` into
-        ``K`` and return the step; else None."""
-        chol, info = lapack.dpotrf(H, lower=1, clean=0)  # LAPACK direct: numpy.linalg costs 10x at 7 x 7
-        if info != 0:
-            return None
-        sol, info = lapack.dpotrs(chol, np.column_stack([g, Quz]), lower=1)
-        if info != 0:
-            return None
+        unconstrained step ``x = -H^-1 g`` lies inside ``[lower, upper]`` (then it is the box QP's
+        exact minimiser), write the gains ``-H^-1 Quz`` into ``K`` and return ``(x, x)``. If a
+        bound is active return ``(None, x)`` (``x`` is where ``box_qp`` starts); if ``H`` is not
+        positive definite ``(None, None)``."""
+        factor = cholesky(H)
+        if factor is None:
+            return None, None
+        sol = cho_solve(factor, np.column_stack([g, Quz]))
         x = -sol[:, 0]
-        if not ((x >= lower).all() and (x <= upper).all()):
-            return None
+        if np.count_nonzero(x < lower) or np.count_nonzero(x > upper):
+            return None, x
         K[:] = -sol[:, 1:]
-        return x
+        return x, x
 
     @staticmethod
     def _clamped_gains(K, res, H, Quz, rate_edge, nx) -> None:
         """Feedback with clamped components: an action held at an actuator bound does not move
         (gain 0); one held at a rate bound follows the previous action (``du_j = dp_j``); the
         free components respond optimally to both."""
-        at_lo = ~res.free & (res.x <= 0.0) & rate_edge[0]
-        at_hi = ~res.free & (res.x > 0.0) & rate_edge[1]
-        follow = np.flatnonzero(at_lo | at_hi)
+        x, at_lo_edge, at_hi_edge = res.x.tolist(), rate_edge[0].tolist(), rate_edge[1].tolist()
+        free = res.free_index
+        follow = [  # (plain loops: at nu = 7 these masks cost more as numpy calls)
+            j for j, f in enumerate(res.free.tolist()) if not f and (at_lo_edge[j] if x[j] <= 0.0 else at_hi_edge[j])
+        ]
         K[:] = 0.0
-        K[follow, nx + follow] = 1.0
-        if res.free.any():
-            f = res.free
-            K[f] = -np.linalg.solve(res.H_free, Quz[f] + H[f] @ K)
+        if follow:
+            K[follow, [nx + j for j in follow]] = 1.0
+        if free:
+            rhs = Quz[free] + H[free] @ K if follow else Quz[free]
+            K[free] = -res.solve_free(rhs)
