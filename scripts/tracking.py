@@ -15,6 +15,7 @@ import argparse
 import hashlib
 import json
 import platform
+import subprocess
 import sys
 import time
 from dataclasses import replace
@@ -129,6 +130,24 @@ def cache_tag(name: str, models: dict) -> str:
     return tag
 
 
+def code_version() -> str:
+    """The commit the runs are made with (short hash), ``+dirty`` when a tracked Python file has
+    uncommitted changes: written into every new cached run and shown per row in the table, since
+    the cache is keyed by the model, not by the code."""
+
+    def git(*cmd: str) -> str:
+        try:
+            return subprocess.run(["git", *cmd], cwd=ROOT, capture_output=True, text=True, check=False).stdout.strip()
+        except OSError:  # no git on this machine
+            return ""
+
+    head = git("rev-parse", "--short", "HEAD") or "unknown"
+    return head + ("+dirty" if git("status", "--porcelain", "--untracked-files=no", "--", "*.py") else "")
+
+
+NOT_RECORDED = "not recorded"  # runs cached before the code version was written into them
+
+
 def run_one(robot_name: str, name: str, seed: int, models: dict, args) -> dict:
     path = args.cache / robot_name / f"{name}_ref{seed}{cache_tag(name, models)}.json"
     if path.is_file():
@@ -152,6 +171,7 @@ def run_one(robot_name: str, name: str, seed: int, models: dict, args) -> dict:
         "finite": bool(m["finite"]),
         "steps": int(m["steps"]),
         "wall_s": time.perf_counter() - t0,
+        "code": code_version(),
         "error": (_joint_error(robot, result).tolist() if seed == args.seeds[0] else None),
     }
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -229,6 +249,7 @@ def main(argv=None) -> int:
                 "missed_period_share": float(np.mean([r["missed_period_share"] for r in recs])),
                 "all_finite": all(r["finite"] for r in recs),
                 "rmse_per_seed": [r["rmse"] for r in recs],
+                "code": sorted({r.get("code", NOT_RECORDED) for r in recs}),
             }
             for name, recs in per.items()
         }
@@ -256,7 +277,9 @@ def markdown(doc: dict) -> str:
         "(ms, the controller's own timing; p50 / p99 are means over the references); violations = joint-limit "
         f"violations, limit hits = clipped action components. MPC horizons {doc['horizon']}; MPC runs one "
         "iteration per control step (real-time iteration) with no time budget: `missed` is the share of steps "
-        "whose solve took longer than the control period on this (shared, loaded) 2-core machine.",
+        "whose solve took longer than the control period on this (shared, loaded) 2-core machine. `code` = the "
+        f"commit(s) whose code ran the row (`+dirty`: with uncommitted changes; `{NOT_RECORDED}`: cached before "
+        "commits were recorded); the run cache is keyed by the model, so rows may come from older code.",
         "",
     ]
     for robot, rows in doc["robots"].items():
@@ -265,14 +288,15 @@ def markdown(doc: dict) -> str:
             "",
             f"![max joint error over time, first reference](tracking_{robot}.png)",
             "",
-            "| controller | RMSE | max error | p50 ms | p99 ms | missed | violations | limit hits |",
-            "|---|---|---|---|---|---|---|---|",
+            "| controller | RMSE | max error | p50 ms | p99 ms | missed | violations | limit hits | code |",
+            "|---|---|---|---|---|---|---|---|---|",
         ]
         for name, r in rows.items():
             lines.append(
                 f"| {name} | {r['rmse']:.4f} | {r['max_error']:.4f} | "
                 f"{r['solve_ms_p50']:.2f} | {r['solve_ms_p99']:.2f} "
-                f"| {r['missed_period_share']:.0%} | {r['violations']} | {r['limit_hits']} |"
+                f"| {r['missed_period_share']:.0%} | {r['violations']} | {r['limit_hits']} "
+                f"| {', '.join(r.get('code', [NOT_RECORDED]))} |"
             )
         m = doc["models"][robot]["acrkn"]
         settings = m.get("mpc")

@@ -73,6 +73,14 @@ def test_tracking_script_smoke(tmp_path):
         "oracle",
     } <= set(rows)
     assert all(r["all_finite"] for r in rows.values())
+    # every fresh run records the commit it ran on (the cache is not keyed by the code)
+    try:
+        head = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"], cwd=SCRIPTS.parent, capture_output=True, text=True
+        ).stdout.strip()
+    except OSError:
+        head = ""
+    assert {tuple(r["code"]) for r in rows.values()} <= {(head or "unknown",), (head + "+dirty",)}
 
 
 def test_make_results_assembles_fragments(tmp_path, monkeypatch):
