@@ -45,6 +45,39 @@ CONTROLLERS = (
     "oracle",
 )
 HORIZON = DEFAULT_HORIZON
+# Closed loops that amplify rounding: on pam (and the hydraulic arm) a relative 1e-15 change of
+# the observations grows into a different trajectory (docs/mpc.md), so one run per reference
+# says little about the learned-model MPC rows' fourth digit. Those rows also get this many runs
+# with the observations perturbed by a relative 1e-13 (PerturbedObservations); the table reports
+# the spread. The Panda's loop does not amplify it (three such runs of reference 1 agreed to
+# 1e-9 rad), so it gets none (its runs are also the longest).
+PERTURBED_RUNS = {"pam": 3, "hydraulic": 3, "panda": 0}
+PERTURBED_CONTROLLERS = ("mpc_ilqr", "mpc_qp", "mpc_ilqr_no_inverse_warm_start", "mpc_ffnn")
+PERTURBATION = 1e-13
+
+
+class PerturbedObservations:
+    """A controller that sees ``obs * (1 + PERTURBATION * n)``, ``n`` standard normal from its own
+    seeded generator: a rounding-sized change, to measure how much a closed loop amplifies it."""
+
+    def __init__(self, inner, seed: int) -> None:
+        self.inner, self.seed = inner, seed
+        self.lookahead = getattr(inner, "lookahead", 1)
+        self.reset()
+
+    @property
+    def diagnostics(self):
+        return getattr(self.inner, "diagnostics", None)
+
+    def reset(self) -> None:
+        self.rng = np.random.default_rng(self.seed)
+        self.inner.reset()
+
+    def act(self, obs, reference, valid=True):
+        obs = np.asarray(obs, dtype=np.float64)
+        return self.inner.act(obs * (1.0 + PERTURBATION * self.rng.standard_normal(obs.shape)), reference, valid)
+
+
 # The oracle plans with the simulator's Jacobians; inside the hydraulic valve's deadzone the exact
 # d step / d u is 0 and a plan resting there never left it (0.57 rad RMSE). The oracle therefore
 # linearises with the deadzone's outer slope (SimulatorDynamics, robot.linearize(smooth=True)).
@@ -148,14 +181,19 @@ def code_version() -> str:
 NOT_RECORDED = "not recorded"  # runs cached before the code version was written into them
 
 
-def run_one(robot_name: str, name: str, seed: int, models: dict, args) -> dict:
-    path = args.cache / robot_name / f"{name}_ref{seed}{cache_tag(name, models)}.json"
+def run_one(robot_name: str, name: str, seed: int, models: dict, args, perturbed: int = 0) -> dict:
+    """One closed-loop run (cached); ``perturbed = r > 0``: the r-th run with perturbed
+    observations (:class:`PerturbedObservations`, seeded by reference and r)."""
+    suffix = f"_perturbed{perturbed}" if perturbed else ""
+    path = args.cache / robot_name / f"{name}_ref{seed}{cache_tag(name, models)}{suffix}.json"
     if path.is_file():
         return json.loads(path.read_text())
     robot = make_robot(robot_name)
     ref = make_reference(robot, n_waypoints=args.waypoints, seed=seed)
     horizon = 4 if args.smoke else HORIZON[robot_name]
     controller = make_controller(name, robot, models, horizon)
+    if perturbed:
+        controller = PerturbedObservations(controller, seed=1000 * seed + perturbed)
     t0 = time.perf_counter()
     result = run_closed_loop(robot, controller, ref, seed=seed, n_steps=40 if args.smoke else None)
     m = result.metrics
@@ -172,12 +210,13 @@ def run_one(robot_name: str, name: str, seed: int, models: dict, args) -> dict:
         "steps": int(m["steps"]),
         "wall_s": time.perf_counter() - t0,
         "code": code_version(),
-        "error": (_joint_error(robot, result).tolist() if seed == args.seeds[0] else None),
+        "error": (_joint_error(robot, result).tolist() if seed == args.seeds[0] and not perturbed else None),
     }
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(rec))
+    which = f"ref {seed}" + (f" perturbed {perturbed}" if perturbed else "")
     print(
-        f"  {robot_name:9s} {name:32s} ref {seed}: RMSE {rec['rmse']:.4f} rad, p99 {rec['solve_ms_p99']:.1f} ms "
+        f"  {robot_name:9s} {name:32s} {which}: RMSE {rec['rmse']:.4f} rad, p99 {rec['solve_ms_p99']:.1f} ms "
         f"({rec['wall_s']:.0f} s)",
         flush=True,
     )
@@ -220,6 +259,12 @@ def main(argv=None) -> int:
     p.add_argument("--cache", type=Path, default=ROOT / ".cache" / "tracking")
     p.add_argument("--out", type=Path, default=ROOT / "docs")
     p.add_argument("--smoke", action="store_true")
+    p.add_argument(
+        "--perturbed-runs",
+        type=int,
+        default=None,
+        help=f"extra runs of the MPC rows with perturbed observations (default per robot: {PERTURBED_RUNS})",
+    )
     args = p.parse_args(argv)
     torch.set_num_threads(1)
     if args.smoke:
@@ -238,6 +283,16 @@ def main(argv=None) -> int:
         models, info = robot_models(robot, args)
         doc["models"][robot] = info
         per = {name: [run_one(robot, name, s, models, args) for s in args.seeds] for name in args.controllers}
+        n_perturbed = PERTURBED_RUNS.get(robot, 0) if args.perturbed_runs is None else args.perturbed_runs
+        realisations = {  # the table's mean RMSE of each run: unperturbed, then perturbed 1..n
+            name: [float(np.mean([r["rmse"] for r in per[name]]))]
+            + [
+                float(np.mean([run_one(robot, name, s, models, args, perturbed=i)["rmse"] for s in args.seeds]))
+                for i in range(1, n_perturbed + 1)
+            ]
+            for name in args.controllers
+            if name in PERTURBED_CONTROLLERS and n_perturbed
+        }
         doc["robots"][robot] = {
             name: {
                 key: float(np.mean([r[key] for r in recs]))
@@ -251,6 +306,7 @@ def main(argv=None) -> int:
                 "rmse_per_seed": [r["rmse"] for r in recs],
                 "code": sorted({r.get("code", NOT_RECORDED) for r in recs}),
             }
+            | ({"rmse_realisations": realisations[name], "perturbation": PERTURBATION} if name in realisations else {})
             for name, recs in per.items()
         }
         dt = make_robot(robot).dt
@@ -279,7 +335,11 @@ def markdown(doc: dict) -> str:
         "iteration per control step (real-time iteration) with no time budget: `missed` is the share of steps "
         "whose solve took longer than the control period on this (shared, loaded) 2-core machine. `code` = the "
         f"commit(s) whose code ran the row (`+dirty`: with uncommitted changes; `{NOT_RECORDED}`: cached before "
-        "commits were recorded); the run cache is keyed by the model, so rows may come from older code.",
+        "commits were recorded); the run cache is keyed by the model, so rows may come from older code. "
+        "`RMSE, perturbed runs`: where a closed loop amplifies rounding, the learned-model MPC rows are also run "
+        "with the observations perturbed by a relative "
+        f"{PERTURBATION:g} (seeded): the mean and the range of the table's RMSE over the unperturbed run and "
+        "those (`PERTURBED_RUNS` in the script).",
         "",
     ]
     for robot, rows in doc["robots"].items():
@@ -288,12 +348,15 @@ def markdown(doc: dict) -> str:
             "",
             f"![max joint error over time, first reference](tracking_{robot}.png)",
             "",
-            "| controller | RMSE | max error | p50 ms | p99 ms | missed | violations | limit hits | code |",
-            "|---|---|---|---|---|---|---|---|---|",
+            "| controller | RMSE | RMSE, perturbed runs | max error | p50 ms | p99 ms | missed | violations "
+            "| limit hits | code |",
+            "|---|---|---|---|---|---|---|---|---|---|",
         ]
         for name, r in rows.items():
+            runs = r.get("rmse_realisations")
+            spread = f"{np.mean(runs):.4f} ({min(runs):.4f}-{max(runs):.4f})" if runs else ""
             lines.append(
-                f"| {name} | {r['rmse']:.4f} | {r['max_error']:.4f} | "
+                f"| {name} | {r['rmse']:.4f} | {spread} | {r['max_error']:.4f} | "
                 f"{r['solve_ms_p50']:.2f} | {r['solve_ms_p99']:.2f} "
                 f"| {r['missed_period_share']:.0%} | {r['violations']} | {r['limit_hits']} "
                 f"| {', '.join(r.get('code', [NOT_RECORDED]))} |"

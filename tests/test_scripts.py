@@ -8,6 +8,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 SCRIPTS = Path(__file__).resolve().parents[1] / "scripts"
@@ -81,6 +82,48 @@ def test_tracking_script_smoke(tmp_path):
     except OSError:
         head = ""
     assert {tuple(r["code"]) for r in rows.values()} <= {(head or "unknown",), (head + "+dirty",)}
+    # the hydraulic loop amplifies rounding: its MPC rows also ran with perturbed observations
+    for name in ("mpc_ilqr", "mpc_qp", "mpc_ilqr_no_inverse_warm_start", "mpc_ffnn"):
+        runs = rows[name]["rmse_realisations"]
+        assert len(runs) == 4 and runs[0] == rows[name]["rmse"]
+    assert "rmse_realisations" not in rows["pd"] and "rmse_realisations" not in rows["oracle"]
+
+
+def test_perturbed_observations_are_a_seeded_relative_change():
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("tracking_script", SCRIPTS / "tracking.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+
+    class Recorder:
+        lookahead = 7
+
+        def __init__(self):
+            self.seen, self.diagnostics = [], {"solve_time_s": 0.5}
+
+        def reset(self):
+            self.seen.clear()
+
+        def act(self, obs, reference, valid=True):
+            self.seen.append(obs.copy())
+            return np.zeros(1)
+
+    inner = Recorder()
+    wrapped = mod.PerturbedObservations(inner, seed=3)
+    assert wrapped.lookahead == 7 and wrapped.diagnostics["solve_time_s"] == 0.5
+    obs = np.array([1.0, -2.0, 1e3, 0.0])
+    for _ in range(5):
+        wrapped.act(obs, None)
+    seen = np.array(inner.seen)
+    change = (seen - obs) / np.where(obs == 0, 1.0, obs)
+    assert (np.abs(change[:, :3]) > 0).all() and (np.abs(change) < 1e-11).all()
+    assert (seen[:, 3] == 0.0).all()  # relative: an exact zero stays zero
+    assert not np.array_equal(seen[0], seen[1])  # a fresh draw every step
+    wrapped.reset()
+    for _ in range(5):
+        wrapped.act(obs, None)
+    np.testing.assert_array_equal(np.array(inner.seen), seen)  # reset replays the same draws
 
 
 def test_make_results_assembles_fragments(tmp_path, monkeypatch):
