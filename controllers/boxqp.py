@@ -65,6 +65,14 @@ def _free_index(x: np.ndarray, grad: np.ndarray, lower: list, upper: list) -> li
     ]
 
 
+def _as_list(bound, n: int) -> list[float]:
+    """A bound (array, list or scalar) as n floats (the common (n,) array without broadcast_to,
+    which alone would cost 6 us)."""
+    if type(bound) is np.ndarray and bound.shape == (n,):
+        return bound.tolist()
+    return np.broadcast_to(np.asarray(bound, dtype=np.float64), (n,)).tolist()
+
+
 def box_qp(
     H: np.ndarray,
     g: np.ndarray,
@@ -88,8 +96,9 @@ def box_qp(
         grad_tol: Stop when the free gradient norm is below this.
         armijo: Sufficient-decrease fraction of the projected line search.
         step_decrease: Backtracking factor.
-        unconstrained: ``-H^-1 g`` if the caller has already computed it (then ``H`` is taken
-            to be positive definite and is not factorised again).
+        unconstrained: ``-H^-1 g`` if the caller has already computed it, from a successful
+            factorisation: ``H`` is then taken to be positive definite without a check (``ok``
+            stays True) and is not factorised again.
 
     Returns:
         The :class:`BoxQPResult` (``ok`` False if ``H`` is not positive definite).
@@ -101,17 +110,17 @@ def box_qp(
             return BoxQPResult(np.zeros(n), np.ones(n, dtype=bool), H, False, list(range(n)))
         x = -cho_solve(factor, g)
     else:
-        x = unconstrained
+        x = np.array(unconstrained, dtype=np.float64)  # a copy: the result must not alias it
     x_box = np.minimum(np.maximum(x, lower), upper)
     if not np.count_nonzero(x_box != x):  # (count_nonzero: a third of the cost of .all())
         return BoxQPResult(x, np.ones(n, dtype=bool), H, True, list(range(n)))
-    x, lo, hi = x_box, lower.tolist(), upper.tolist()
+    x, lo, hi = x_box, _as_list(lower, n), _as_list(upper, n)
     Hx = H @ x
     value, grad = x @ (g + 0.5 * Hx), g + Hx
     for _ in range(max_iter):
         idx = _free_index(x, grad, lo, hi)
         grad_free = grad.take(idx)
-        if grad_free @ grad_free < grad_tol * grad_tol:  # also when nothing is free
+        if not idx or grad_free @ grad_free < grad_tol * grad_tol:
             break
         # Newton step on the free set with the clamped components held.
         factor = cholesky(H.take(idx, 0).take(idx, 1))

@@ -330,7 +330,7 @@ class ILQR:
             return None, None
         sol = cho_solve(factor, np.column_stack([g, Quz]))
         x = -sol[:, 0]
-        if np.count_nonzero(x < lower) or np.count_nonzero(x > upper):
+        if np.count_nonzero(~((x >= lower) & (x <= upper))):  # (NaN counts as outside, as in box_qp)
             return None, x
         K[:] = -sol[:, 1:]
         return x, x

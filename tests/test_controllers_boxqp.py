@@ -84,3 +84,23 @@ def test_box_qp_rejects_an_indefinite_hessian():
     res = box_qp(H, np.ones(2), -np.ones(2), np.ones(2))
     assert not res.ok
     assert np.isfinite(res.x).all()
+
+
+def test_box_qp_corner_cases():
+    H = np.array([[2.0, 0.5], [0.5, 1.0]])
+    lower, upper = np.array([-1.0, -1.0]), np.array([1.0, 1.0])
+    # every component clamped, with a zero gradient tolerance (nothing left to factorise)
+    res = box_qp(H, np.array([10.0, -10.0]), lower, upper, grad_tol=0.0)
+    np.testing.assert_array_equal(res.x, [-1.0, 1.0])
+    assert res.free_index == [] and res.H_free.shape == (0, 0)
+    # bounds as lists or scalars, as numpy broadcasting allows
+    a = box_qp(H, np.array([3.0, 1.0]), [-1.0, -1.0], [1.0, 1.0])
+    b = box_qp(H, np.array([3.0, 1.0]), -1.0, 1.0)
+    c = box_qp(H, np.array([3.0, 1.0]), lower, upper)
+    np.testing.assert_allclose(a.x, c.x)
+    np.testing.assert_allclose(b.x, c.x)
+    # the result does not alias the caller's unconstrained step
+    step = np.linalg.solve(H, -np.array([0.1, 0.1]))
+    res = box_qp(H, np.array([0.1, 0.1]), lower, upper, unconstrained=step)
+    res.x[0] = 99.0
+    assert step[0] != 99.0
