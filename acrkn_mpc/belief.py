@@ -13,11 +13,16 @@ from collections.abc import Sequence
 import numpy as np
 import torch
 
+from acrkn_mpc.filter_numpy import NumpyBelief, NumpyFilter
 from learned_models.acrkn import ACRKN, Belief
 
 
 class BeliefTracker:
     """The filtering side of a learned-model controller (float64, eval mode, no gradients).
+
+    The per-step filter runs in numpy (:class:`~acrkn_mpc.filter_numpy.NumpyFilter`, the same
+    numbers as the model's ``predict`` / ``filter``); :attr:`belief` gives the model's own
+    :class:`~learned_models.acrkn.Belief` for its heads.
 
     Args:
         model: a trained :class:`~learned_models.acrkn.ACRKN` (a float64 copy is used).
@@ -28,31 +33,35 @@ class BeliefTracker:
         self.model = copy.deepcopy(model).double().eval()
         for p in self.model.parameters():
             p.requires_grad_(False)
+        self.filter = NumpyFilter(self.model)
         self.initial_action = np.asarray(initial_action, dtype=np.float64)
         self.reset()
 
     def reset(self) -> None:
-        self.belief: Belief = self.model.initial_belief(1, torch.float64)
+        self._belief: NumpyBelief = self.filter.initial()
         self.last_action = self.initial_action.copy()
         self._started = False
         self.missing_count = 0
 
-    @torch.no_grad()
+    @property
+    def belief(self) -> Belief:
+        """The current belief as the model's :class:`~learned_models.acrkn.Belief` (batch 1)."""
+        return self.filter.to_torch(self._belief)
+
     def update(self, obs: np.ndarray, valid: bool = True) -> Belief:
         """Filter the newest observation ``(d_o,)``; returns the posterior (batch 1)."""
-        obs = np.asarray(obs, dtype=np.float64).reshape(1, -1)
+        obs = np.asarray(obs, dtype=np.float64).reshape(-1)
         usable = bool(valid) and bool(np.isfinite(obs).all())
         if self._started:
-            self.belief = self.model.predict(self.belief, torch.from_numpy(self.last_action[None]))
+            self._belief = self.filter.predict(self._belief, self.last_action)
         self.missing_count += not usable
-        o = torch.from_numpy(np.where(np.isfinite(obs), obs, 0.0))
-        self.belief = self.model.filter(self.belief, o, torch.tensor([usable]))
+        self._belief = self.filter.filter(self._belief, obs, usable)
         self._started = True
         return self.belief
 
     def state(self) -> np.ndarray:
         """The planning state ``[z ; mem]`` ``(2m + d_o,)`` of the current belief."""
-        return torch.cat([self.belief.latent.mean[0], self.belief.mem[0]]).numpy()
+        return np.concatenate([self._belief.mean, self._belief.mem])
 
     def applied(self, action: np.ndarray) -> None:
         """Record the action actually sent (it drives the next predict step)."""
