@@ -284,14 +284,17 @@ def main(argv=None) -> int:
         doc["models"][robot] = info
         per = {name: [run_one(robot, name, s, models, args) for s in args.seeds] for name in args.controllers}
         n_perturbed = PERTURBED_RUNS.get(robot, 0) if args.perturbed_runs is None else args.perturbed_runs
-        realisations = {  # the table's mean RMSE of each run: unperturbed, then perturbed 1..n
-            name: [float(np.mean([r["rmse"] for r in per[name]]))]
-            + [
-                float(np.mean([run_one(robot, name, s, models, args, perturbed=i)["rmse"] for s in args.seeds]))
+        perturbed = {  # [run 1 records, run 2 records, ...] of the rows that get perturbed runs
+            name: [
+                [run_one(robot, name, s, models, args, perturbed=i) for s in args.seeds]
                 for i in range(1, n_perturbed + 1)
             ]
             for name in args.controllers
             if name in PERTURBED_CONTROLLERS and n_perturbed
+        }
+        realisations = {  # the table's mean RMSE of each run: unperturbed, then perturbed 1..n
+            name: [float(np.mean([r["rmse"] for r in recs])) for recs in [per[name], *runs]]
+            for name, runs in perturbed.items()
         }
         doc["robots"][robot] = {
             name: {
@@ -304,7 +307,7 @@ def main(argv=None) -> int:
                 "missed_period_share": float(np.mean([r["missed_period_share"] for r in recs])),
                 "all_finite": all(r["finite"] for r in recs),
                 "rmse_per_seed": [r["rmse"] for r in recs],
-                "code": sorted({r.get("code", NOT_RECORDED) for r in recs}),
+                "code": sorted({r.get("code", NOT_RECORDED) for r in recs + sum(perturbed.get(name, []), [])}),
             }
             | ({"rmse_realisations": realisations[name], "perturbation": PERTURBATION} if name in realisations else {})
             for name, recs in per.items()
@@ -334,7 +337,8 @@ def markdown(doc: dict) -> str:
         f"violations, limit hits = clipped action components. MPC horizons {doc['horizon']}; MPC runs one "
         "iteration per control step (real-time iteration) with no time budget: `missed` is the share of steps "
         "whose solve took longer than the control period on this (shared, loaded) 2-core machine. `code` = the "
-        f"commit(s) whose code ran the row (`+dirty`: with uncommitted changes; `{NOT_RECORDED}`: cached before "
+        "commit(s) whose code ran the row, its perturbed runs included "
+        f"(`+dirty`: with uncommitted changes; `{NOT_RECORDED}`: cached before "
         "commits were recorded); the run cache is keyed by the model, so rows may come from older code. "
         "`RMSE, perturbed runs`: where a closed loop amplifies rounding, the learned-model MPC rows are also run "
         "with the observations perturbed by a relative "
