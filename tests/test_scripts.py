@@ -218,3 +218,12 @@ def test_tracking_cache_key_follows_weights_and_mpc_settings():
     for name in ("mpc_ilqr", "mpc_qp", "mpc_ilqr_no_inverse_warm_start", "mpc_ffnn", "oracle"):
         assert base[name] != retuned[name], name
     assert base["mpc_ilqr"] != rebuilt["mpc_ilqr"]
+
+
+@pytest.mark.mujoco
+def test_profile_mpc_step_prints_the_split(tmp_path):
+    out = _run([SCRIPTS / "profile_mpc_step.py", "--robot", "hydraulic", "--steps", "30", "--skip", "5"], tmp_path)
+    rows = {line.split("|")[1].strip(): line for line in out.splitlines() if line.startswith("| ")}
+    assert {"filter", "linearize_s", "backward_s", "forward_s", "qp_build_s", "osqp_s"} <= set(rows), out
+    parts = [float(x) for x in rows["backward_s"].split("|")[2:3]]
+    assert parts[0] > 0.0  # the iLQR column carries the solver's own timer
