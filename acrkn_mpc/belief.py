@@ -48,8 +48,9 @@ class BeliefTracker:
         """The current belief as the model's :class:`~learned_models.acrkn.Belief` (batch 1)."""
         return self.filter.to_torch(self._belief)
 
-    def update(self, obs: np.ndarray, valid: bool = True) -> Belief:
-        """Filter the newest observation ``(d_o,)``; returns the posterior (batch 1)."""
+    def update(self, obs: np.ndarray, valid: bool = True) -> None:
+        """Filter the newest observation ``(d_o,)`` (the posterior is then :attr:`belief` /
+        :meth:`state`; nothing is converted to torch here, on the control loop's path)."""
         obs = np.asarray(obs, dtype=np.float64).reshape(-1)
         usable = bool(valid) and bool(np.isfinite(obs).all())
         if self._started:
@@ -57,7 +58,6 @@ class BeliefTracker:
         self.missing_count += not usable
         self._belief = self.filter.filter(self._belief, obs, usable)
         self._started = True
-        return self.belief
 
     def state(self) -> np.ndarray:
         """The planning state ``[z ; mem]`` ``(2m + d_o,)`` of the current belief."""

@@ -40,14 +40,13 @@ class NumpyFilter:
     Args:
         model: an :class:`~learned_models.acrkn.ACRKN` (not the RKN baseline, whose encoder also
             takes the action).
-        step: the planning step on the same weights, if one exists already.
     """
 
-    def __init__(self, model: ACRKN, step: NumpyACRKNStep | None = None) -> None:
+    def __init__(self, model: ACRKN) -> None:
         c = model.config
         if c.action_in_encoder:
             raise ValueError("NumpyFilter does not cover the RKN baseline (action_in_encoder)")
-        self.step = step if step is not None else NumpyACRKNStep(model)
+        self.step = NumpyACRKNStep(model)
         f64 = lambda t: t.detach().double().numpy().copy()  # noqa: E731
         tr = model.transition
         self.m, self.bandwidth = c.lod, tr.bandwidth

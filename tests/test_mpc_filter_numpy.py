@@ -15,9 +15,7 @@ N_J = 2
 
 def _model(name: str, encoder_hidden=(24,), seed: int = 0):
     torch.manual_seed(seed)
-    sizes = ModelSizes(
-        lod=8, num_basis=4, encoder_hidden=encoder_hidden, decoder_hidden=(24,), control_hidden=(24, 24)
-    )
+    sizes = ModelSizes(lod=8, num_basis=4, encoder_hidden=encoder_hidden, decoder_hidden=(24,), control_hidden=(24, 24))
     model = build_model(name, 2 * N_J, N_J, sizes)
     g = np.random.default_rng(seed)
     obs = np.cumsum(g.normal(size=(16, 30, 2 * N_J)) * 0.05, 1).astype(np.float32)

@@ -225,5 +225,4 @@ def test_profile_mpc_step_prints_the_split(tmp_path):
     out = _run([SCRIPTS / "profile_mpc_step.py", "--robot", "hydraulic", "--steps", "30", "--skip", "5"], tmp_path)
     rows = {line.split("|")[1].strip(): line for line in out.splitlines() if line.startswith("| ")}
     assert {"filter", "linearize_s", "backward_s", "forward_s", "qp_build_s", "osqp_s"} <= set(rows), out
-    parts = [float(x) for x in rows["backward_s"].split("|")[2:3]]
-    assert parts[0] > 0.0  # the iLQR column carries the solver's own timer
+    assert float(rows["backward_s"].split("|")[2]) > 0.0  # the iLQR column carries the solver's own timer
