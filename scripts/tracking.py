@@ -205,6 +205,8 @@ def run_one(robot_name: str, name: str, seed: int, models: dict, args, perturbed
         "solve_ms_p99": m["solve_ms_p99"],
         "violations": int(m["joint_limit_violations"]),
         "limit_hits": int(m["limit_hits"]),
+        "action_rate_rms": m["action_rate_rms"],
+        "action_rate_max": m["action_rate_max"],
         "missed_period_share": m["missed_period_share"],
         "finite": bool(m["finite"]),
         "steps": int(m["steps"]),
@@ -305,6 +307,11 @@ def main(argv=None) -> int:
                 "violations": int(sum(r["violations"] for r in recs)),
                 "limit_hits": int(sum(r["limit_hits"] for r in recs)),
                 "missed_period_share": float(np.mean([r["missed_period_share"] for r in recs])),
+                # command chatter (sim.metrics.action_rate_metrics); None for runs cached before it
+                **{
+                    key: float(np.mean([r[key] for r in recs])) if all(key in r for r in recs) else None
+                    for key in ("action_rate_rms", "action_rate_max")
+                },
                 "all_finite": all(r["finite"] for r in recs),
                 "rmse_per_seed": [r["rmse"] for r in recs],
                 "code": sorted({r.get("code", NOT_RECORDED) for r in recs + sum(perturbed.get(name, []), [])}),
@@ -334,7 +341,10 @@ def markdown(doc: dict) -> str:
         f"Mean over the references {sorted({s['seed'] for s in doc['scenarios']})} (Ruckig, {doc['waypoints']} random "
         "waypoints, speed 0.3 of the robot's limits); joint RMSE and max error in rad; solve time per control step "
         "(ms, the controller's own timing; p50 / p99 are means over the references); violations = joint-limit "
-        f"violations, limit hits = clipped action components. MPC horizons {doc['horizon']}; MPC runs one "
+        "violations, limit hits = clipped action components; `command change` = how much the applied command "
+        "moves from one control step to the next as a share of the actuator's half range, RMS over steps and "
+        "actuators / largest (`sim.metrics.action_rate_metrics`; 1 = half the range in one step). "
+        f"MPC horizons {doc['horizon']}; MPC runs one "
         "iteration per control step (real-time iteration) with no time budget: `missed` is the share of steps "
         "whose solve took longer than the control period on this (shared, loaded) 2-core machine. `code` = the "
         "commit(s) whose code ran the row, its perturbed runs included "
@@ -352,15 +362,17 @@ def markdown(doc: dict) -> str:
             "",
             f"![max joint error over time, first reference](tracking_{robot}.png)",
             "",
-            "| controller | RMSE | RMSE, perturbed runs | max error | p50 ms | p99 ms | missed | violations "
-            "| limit hits | code |",
-            "|---|---|---|---|---|---|---|---|---|---|",
+            "| controller | RMSE | RMSE, perturbed runs | max error | command change rms / max | p50 ms | p99 ms "
+            "| missed | violations | limit hits | code |",
+            "|---|---|---|---|---|---|---|---|---|---|---|",
         ]
         for name, r in rows.items():
             runs = r.get("rmse_realisations")
             spread = f"{np.mean(runs):.4f} ({min(runs):.4f}-{max(runs):.4f})" if runs else ""
+            rate = r.get("action_rate_rms")
+            rate = f"{rate:.4f} / {r['action_rate_max']:.2f}" if rate is not None else ""
             lines.append(
-                f"| {name} | {r['rmse']:.4f} | {spread} | {r['max_error']:.4f} | "
+                f"| {name} | {r['rmse']:.4f} | {spread} | {r['max_error']:.4f} | {rate} | "
                 f"{r['solve_ms_p50']:.2f} | {r['solve_ms_p99']:.2f} "
                 f"| {r['missed_period_share']:.0%} | {r['violations']} | {r['limit_hits']} "
                 f"| {', '.join(r.get('code', [NOT_RECORDED]))} |"

@@ -61,6 +61,29 @@ def tracking_metrics(
     return out
 
 
+def action_rate_metrics(actions: np.ndarray, action_low: np.ndarray, action_high: np.ndarray) -> dict[str, float]:
+    """How much the command changes from one control step to the next (chatter), as a share of
+    each actuator's half range ``(high - low) / 2``.
+
+    Args:
+        actions: the controller's commands ``(T, d_a)``; clipped to the limits first, as the robot
+            applies them.
+        action_low, action_high: the actuator limits ``(d_a,)``.
+
+    Returns:
+        ``action_rate_rms``: RMS of ``(u_k - u_{k-1}) / half range`` over all steps and actuators;
+        ``action_rate_max``: its largest magnitude (1 = half the range in one step). NaN for fewer
+        than two finite commands.
+    """
+    low, high = np.asarray(action_low, dtype=np.float64), np.asarray(action_high, dtype=np.float64)
+    u = np.clip(np.asarray(actions, dtype=np.float64), low, high)
+    u = u[np.all(np.isfinite(u), axis=1)]
+    if len(u) < 2:
+        return {"action_rate_rms": float("nan"), "action_rate_max": float("nan")}
+    du = np.diff(u, axis=0) / ((high - low) / 2.0)
+    return {"action_rate_rms": float(np.sqrt(np.mean(du**2))), "action_rate_max": float(np.max(np.abs(du)))}
+
+
 def kstep_rmse(
     predict: Callable[[np.ndarray, np.ndarray], np.ndarray],
     obs: np.ndarray,

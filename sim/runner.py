@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 
 from sim.errors import SimulationError
-from sim.metrics import tracking_metrics
+from sim.metrics import action_rate_metrics, tracking_metrics
 from sim.reference import Reference
 
 
@@ -179,6 +179,7 @@ def _result(
     metrics = tracking_metrics(
         q, q_ref, robot.joint_low, robot.joint_high, solve, robot.dt, int(robot.limit_hits), error is None, ee, ee_ref
     )
+    metrics.update(action_rate_metrics(actions, robot.action_low, robot.action_high))
     metrics["error"] = error
     return ClosedLoopResult(
         robot=str(getattr(robot, "name", "robot")),

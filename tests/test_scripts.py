@@ -74,6 +74,9 @@ def test_tracking_script_smoke(tmp_path):
         "oracle",
     } <= set(rows)
     assert all(r["all_finite"] for r in rows.values())
+    # fresh runs carry the command-change metric; PD on the smooth reference moves its command least
+    assert all(0 <= r["action_rate_rms"] <= r["action_rate_max"] for r in rows.values())
+    assert rows["pd"]["action_rate_rms"] < rows["mpc_ilqr"]["action_rate_rms"]
     # every fresh run records the commit it ran on (the cache is not keyed by the code)
     try:
         head = subprocess.run(
@@ -226,3 +229,4 @@ def test_profile_mpc_step_prints_the_split(tmp_path):
     rows = {line.split("|")[1].strip(): line for line in out.splitlines() if line.startswith("| ")}
     assert {"filter", "linearize_s", "backward_s", "forward_s", "qp_build_s", "osqp_s"} <= set(rows), out
     assert float(rows["backward_s"].split("|")[2]) > 0.0  # the iLQR column carries the solver's own timer
+

@@ -63,6 +63,7 @@ class _FakeRobot:
     name, dt, n_joints, obs_dim, act_dim = "fake", 0.1, 2, 4, 2
     position_slice, velocity_slice = slice(0, 2), slice(2, 4)
     joint_low, joint_high = np.array([-1.0, -1.0]), np.array([1.0, 1.0])
+    action_low, action_high = np.array([-1.5, -1.5]), np.array([1.5, 1.5])
 
     def reset(self, seed=None, q0=None):
         self.limit_hits = 0
@@ -110,11 +111,16 @@ def test_metrics_on_a_hand_checkable_case():
     assert m["solve_ms_p50"] == pytest.approx(50.0) and m["missed_period_share"] == 0.0
     assert m["joint_limit_violations"] == 0 and m["finite"] and m["limit_hits"] == 0
     assert np.isnan(m["ee_rmse_mm"]) and ctrl.calls[0][2] == (3, 2)
+    # commands ref.q[k + 1] + offset: joint 0 moves 0.05 a step (half range 1.5), joint 1 not at all
+    assert m["action_rate_max"] == pytest.approx(0.05 / 1.5)
+    assert m["action_rate_rms"] == pytest.approx(0.05 / 1.5 / np.sqrt(2))
     slow = run_closed_loop(_FakeRobot(), _Offset(np.zeros(2), solve_s=0.2), ref)
     assert slow.metrics["missed_period_share"] == 1.0
     big = run_closed_loop(_FakeRobot(), _Offset(np.array([1.2, 0.0])), ref)
     # q1 = 0.05 k + 1.2 > 1 for every step k >= 1 (k from 1 to 10): 10 violations; > 1.5 from k=7
     assert big.metrics["joint_limit_violations"] == 10 and big.metrics["limit_hits"] == 4
+    # the rate is of the commands as applied: clipped at 1.5 from step 5 on, 5 of 9 changes remain
+    assert big.metrics["action_rate_rms"] == pytest.approx(np.sqrt(5 * (0.05 / 1.5) ** 2 / 18))
 
 
 def test_divergence_is_recorded_not_raised():
