@@ -9,6 +9,7 @@ table can be regenerated without rerunning the others:
     python scripts/sim_prediction.py                  # docs/results/sim_prediction.*, inverse.*
     python scripts/tracking.py                        # docs/results/tracking.{md,json}
     python scripts/bench_mpc.py                       # docs/results/mpc_timing.{md,json}
+    python scripts/mpc_optimality.py                  # docs/results/mpc_optimality.{md,json}
     python scripts/make_results.py                    # docs/RESULTS.md
 """
 
@@ -26,6 +27,7 @@ ORDER = [
     "inverse",
     "tracking",
     "mpc_timing",
+    "mpc_optimality",
 ]
 
 HEADER = """# Results

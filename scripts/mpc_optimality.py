@@ -1,0 +1,234 @@
+"""How far the real-time MPC plans are from the optimum of their own problem (results script, not a
+test): the problems the shipped model's MPC solves in the demo's closed loop, re-solved by iLQR run
+longer and by IPOPT.
+
+``scripts/bench_mpc.py`` times the solvers on an untrained model driven 1.2x past its torque
+bounds. No solver converges on that problem (iLQR is still improving after 300 iterations, IPOPT
+stops at its iteration limit), so "within 1 % of IPOPT" cannot be judged there. This script asks the
+question where the MPC is used: the closed loop of ``acrkn-mpc demo`` (shipped model, its MPC
+settings, the demo's reference and horizon, iLQR with one iteration a step). At sampled control
+steps it records the problem the solver got (x0, cost, bounds, the warm start) and the plan it
+returned, then solves the same problem again from the same warm start with:
+
+- the QP-MPC (one SQP iteration, as ``solver="qp"`` runs it),
+- iLQR with more iterations (``--iterations``),
+- IPOPT on the CasADi export of the same model (``bench_mpc.IpoptMX``: multiple shooting, exact
+  Hessian, at most ``--ipopt-max-iter`` iterations).
+
+Every plan is scored by one shared evaluation (``bench_mpc.shared_cost``: the nonlinear rollout of
+the plan, projected into the bounds). IPOPT's plan is an upper bound on the optimum; where it stops
+at its iteration limit, iLQR run longer can go below it.
+
+    OPENBLAS_NUM_THREADS=1 python scripts/mpc_optimality.py     # docs/results/mpc_optimality.{json,md}
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+from dataclasses import replace  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from bench_mpc import IpoptMX, machine, shared_cost, versions  # noqa: E402
+
+from acrkn_mpc import MPC, load_pretrained, make_reference, make_robot, run_closed_loop  # noqa: E402
+from acrkn_mpc.demo import DEFAULT_HORIZON  # noqa: E402
+from controllers import ILQR, OSQPMPC, QPConfig  # noqa: E402
+
+
+def record_problems(robot_name: str, seed: int, steps: list[int]) -> tuple[MPC, list[dict]]:
+    """Run the demo's closed loop (iLQR MPC on the shipped model) up to the last of ``steps``;
+    return the MPC and, for each of ``steps``, the problem its solver got and the plan it gave."""
+    robot, model = make_robot(robot_name), load_pretrained(robot_name)
+    mpc = MPC(model, horizon=DEFAULT_HORIZON[robot_name], solver="ilqr")
+    wanted, problems, count = set(steps), [], [0]
+    solve = mpc.solver.solve
+
+    def recording_solve(x0, cost, warm_start=None):
+        sol = solve(x0, cost, warm_start=warm_start)
+        if count[0] in wanted:
+            guess = None if warm_start is None else np.array(warm_start, dtype=np.float64)
+            problems.append(dict(step=count[0], x0=np.array(x0), cost=cost, guess=guess, plan=sol.actions.copy()))
+        count[0] += 1
+        return sol
+
+    mpc.solver.solve = recording_solve
+    ref = make_reference(robot, n_waypoints=3, seed=seed)
+    run_closed_loop(robot, mpc, ref, seed=seed, n_steps=max(steps) + 1)
+    mpc.solver.solve = solve
+    missing = wanted - {p["step"] for p in problems}
+    if missing:
+        raise ValueError(f"the closed loop ended before control steps {sorted(missing)}")
+    return mpc, problems
+
+
+def solve_all(mpc: MPC, problem: dict, iterations: list[int], ipopt: IpoptMX | None) -> dict:
+    """Shared costs (and solve times) of every solver's plan for one recorded problem."""
+    dyn, bounds, H = mpc.solver.dynamics, mpc.solver.bounds, mpc.solver.horizon
+    x0, cost, guess = problem["x0"], problem["cost"], problem["guess"]
+    out = {"step": problem["step"], "cost": {}, "solve_s": {}}
+
+    def score(name, us, dt):
+        out["cost"][name] = shared_cost(dyn, x0, cost, bounds, us)
+        out["solve_s"][name] = dt
+
+    score("ilqr_rti", problem["plan"], float("nan"))
+    base = mpc.solver.config
+    # the recorded plan again from the same problem: the re-solves below start where the MPC did
+    again = ILQR(dyn, H, bounds, replace(base, max_iterations=1)).solve(x0, cost, guess)
+    out["rti_reproduced"] = float(np.abs(again.actions - problem["plan"]).max())
+    t0 = time.perf_counter()
+    qp = OSQPMPC(dyn, H, bounds, QPConfig(sqp_iterations=1)).solve(x0, cost, warm_start=guess)
+    score("qp_rti", qp.actions, time.perf_counter() - t0)
+    for it in iterations:
+        t0 = time.perf_counter()
+        sol = ILQR(dyn, H, bounds, replace(base, max_iterations=it)).solve(x0, cost, guess)
+        score(f"ilqr_{it}", sol.actions, time.perf_counter() - t0)
+    if ipopt is not None:
+        start = guess if guess is not None else np.zeros((H, dyn.action_dim))
+        t0 = time.perf_counter()
+        us, info = ipopt.solve(x0, cost, start)
+        score("ipopt", us, time.perf_counter() - t0)
+        out["ipopt_info"] = info
+    return out
+
+
+def summarise(results: list[dict]) -> dict:
+    """Per solver: median and max over the problems of its cost over IPOPT's and over the lowest
+    cost any solver reached."""
+    names = list(results[0]["cost"])
+    summary = {}
+    for name in names:
+        best = [r["cost"][name] / min(r["cost"].values()) for r in results]
+        row = {"over_best_median": float(np.median(best)), "over_best_max": float(np.max(best))}
+        if "ipopt" in results[0]["cost"]:
+            ip = [r["cost"][name] / r["cost"]["ipopt"] for r in results]
+            row.update(over_ipopt_median=float(np.median(ip)), over_ipopt_max=float(np.max(ip)))
+        summary[name] = row
+    return summary
+
+
+def write_markdown(path: Path, results: list[dict], summary: dict, args, command: str) -> None:
+    names = list(results[0]["cost"])
+    has_ipopt = "ipopt" in names
+    lines = [
+        "## How close the real-time MPC gets to the optimum",
+        "",
+        f"The problems the shipped `{args.robot}` model's iLQR MPC solves in the closed loop of "
+        f"`acrkn-mpc demo` (reference seed {args.seed}, horizon {DEFAULT_HORIZON[args.robot]}, one iLQR "
+        "iteration a step), recorded at control steps "
+        + ", ".join(str(r["step"]) for r in results)
+        + ", each solved again from the warm start the MPC had: `qp_rti` = QP-MPC (one SQP iteration), "
+        "`ilqr_N` = iLQR with N iterations, `ipopt` = IPOPT on the CasADi export of the same model "
+        f"(exact Hessian, tol {args.ipopt_tol:g}, at most {args.ipopt_max_iter} iterations). "
+        "`ilqr_rti` is the plan the MPC applied. Cost = one shared evaluation of each plan (nonlinear "
+        "rollout, `controllers.evaluate_cost`).",
+        "",
+        "| step | " + " | ".join(names) + " |",
+        "|---|" + "---|" * len(names),
+    ]
+    for r in results:
+        lines.append(f"| {r['step']} | " + " | ".join(f"{r['cost'][n]:.6g}" for n in names) + " |")
+    lines += ["", "Cost over IPOPT's and over the lowest any solver reached (median / max over the problems):", ""]
+    lines += ["| solver | over IPOPT | over lowest |", "|---|---|---|"] if has_ipopt else []
+    for n in names:
+        s = summary[n]
+        ip = f"{s['over_ipopt_median']:.4f} / {s['over_ipopt_max']:.4f}" if has_ipopt else ""
+        lines.append(f"| {n} | {ip} | {s['over_best_median']:.4f} / {s['over_best_max']:.4f} |")
+    if has_ipopt:
+        lines += [
+            "",
+            "IPOPT runs: "
+            + "; ".join(
+                f"step {r['step']} {r['ipopt_info']['status']} in {r['ipopt_info']['iterations']} it. "
+                f"({r['solve_s']['ipopt']:.0f} s)"
+                for r in results
+            )
+            + ".",
+        ]
+    iters = [n for n in names if n.startswith("ilqr_") and n != "ilqr_rti"]
+    lines += [
+        "",
+        "iLQR solve times of the re-solves (ms, median over the problems; one run each, not a "
+        "benchmark): "
+        + ", ".join(f"{n} {1e3 * np.median([r['solve_s'][n] for r in results]):.0f}" for n in iters)
+        + f". The recorded plan is reproduced from its problem to "
+        f"{max(r['rti_reproduced'] for r in results):.1e}.",
+        "",
+        f"Command: `{command}`",
+        "",
+        f"Machine: {machine()}. Versions: {versions()}.",
+        "",
+    ]
+    path.write_text("\n".join(lines))
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--robot", default="panda", choices=sorted(DEFAULT_HORIZON))
+    p.add_argument("--seed", type=int, default=1, help="the reference (the demo's: 1)")
+    p.add_argument("--sample-steps", type=int, nargs="+", default=[100, 250, 400, 550])
+    p.add_argument("--iterations", type=int, nargs="+", default=[2, 3, 10, 100])
+    p.add_argument("--ipopt-max-iter", type=int, default=100)
+    p.add_argument("--ipopt-tol", type=float, default=1e-8)
+    p.add_argument("--no-ipopt", action="store_true")
+    p.add_argument("--out", type=Path, default=ROOT / "docs" / "results" / "mpc_optimality")
+    args = p.parse_args(argv)
+    torch.set_num_threads(1)
+    steps = sorted(set(args.sample_steps))
+    print(f"{args.robot}: closed loop to step {steps[-1]}, recording the problems at {steps}", flush=True)
+    mpc, problems = record_problems(args.robot, args.seed, steps)
+    b = mpc.solver.bounds
+    if b.rate_max is not None or b.soft_index.size:
+        raise ValueError("IpoptMX models actuator bounds only; this MPC also has rate or output bounds")
+    ipopt = None
+    if not args.no_ipopt:
+        t0 = time.perf_counter()
+        ipopt = IpoptMX(load_pretrained(args.robot), mpc.solver.horizon, b, args.ipopt_tol, args.ipopt_max_iter)
+        print(f"IPOPT built in {time.perf_counter() - t0:.1f} s", flush=True)
+    results = []
+    for i, problem in enumerate(problems):
+        r = solve_all(mpc, problem, args.iterations, ipopt)
+        results.append(r)
+        print(
+            f"  [{i + 1}/{len(problems)}] step {r['step']}: "
+            + ", ".join(f"{k} {v:.6g}" for k, v in r["cost"].items())
+            + (f" ({r['ipopt_info']['status']}, {r['solve_s']['ipopt']:.0f} s)" if ipopt else ""),
+            flush=True,
+        )
+    summary = summarise(results)
+    command = "OPENBLAS_NUM_THREADS=1 python scripts/mpc_optimality.py " + " ".join(
+        argv if argv is not None else sys.argv[1:]
+    )
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    payload = {
+        "machine": machine(),
+        "robot": args.robot,
+        "reference_seed": args.seed,
+        "horizon": DEFAULT_HORIZON[args.robot],
+        "problems": results,
+        "summary": summary,
+    }
+    args.out.with_suffix(".json").write_text(json.dumps(payload, indent=2) + "\n")
+    write_markdown(args.out.with_suffix(".md"), results, summary, args, command.strip())
+    for name, row in summary.items():
+        print(f"{name:10s} " + ", ".join(f"{k} {v:.4f}" for k, v in row.items()))
+    print(f"wrote {args.out.with_suffix('.md')}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
