@@ -113,8 +113,20 @@ PRETRAINED_SPECS: dict[str, RobotModelSpec] = {
 #   random-start data: 1e5 0.0059, 3e5 0.0047, 5e5 0.0044, 1e6 0.0043, 2e6 0.0090; at 1e5 a
 #   higher velocity or rate weight was worse, velocity 30 / 100: 0.0072 / 0.0107, rate 300 /
 #   1000: 0.0064 / 0.0074, a lower one a little better, velocity 3 / 1: 0.0052 / 0.0051.)
+# - hydraulic and pam: rate_weight (default 0.1). With the default the plans switch between the
+#   actuator limits from one control step to the next (command change RMS 0.33 / 0.41-0.69 of the
+#   half range per step, against 0.003-0.005 for PD and computed torque), which the plant
+#   filters but a real valve or muscle would not take. On references 11-13 (``scripts/tune_mpc.py``,
+#   RMSE rad, command change RMS): hydraulic iLQR 0.1: 0.0040, 0.33; 1: 0.0045, 0.13; 10: 0.0044,
+#   0.025; 100: 0.0051, 0.0072; QP 0.1: 0.0046, 0.33; 10: 0.0049, 0.034; 30: 0.0049, 0.014. So 10:
+#   7-10 % more tracking error for 10-13x smoother commands. pam QP 0.1: 0.0168, 0.41; 1: 0.0108,
+#   0.17; 10: 0.0225, 0.13; 100: 0.0137, 0.025; iLQR 0.1: 0.0251, 0.69; 1: 0.0243, 0.35; 100:
+#   0.0188, 0.040. So 100: better tracking and 16-17x smoother (pam's loop amplifies rounding, so
+#   single RMSE figures there move by about 10 %, docs/mpc.md).
 PRETRAINED_MPC: dict[str, dict[str, Any]] = {
     "panda": PANDA_MPC,
+    "hydraulic": {"rate_weight": 10.0},
+    "pam": {"rate_weight": 100.0},
 }
 # Feed-forward settings an ac-RKN carries (metadata "feedforward", read by
 # ``InverseFeedForward.for_robot``). Chosen on references 11-13 (PD + inverse head, joint RMSE):

@@ -83,12 +83,18 @@ def main(argv=None) -> int:
     print(f"{args.robot}, references {args.seeds}, {args.steps or 'all'} steps, horizon {horizon}, {args.solver}")
     for name, make in variants.items():
         t0 = time.perf_counter()
-        rmse = [
-            run_closed_loop(robot, make(), ref, seed=s, n_steps=args.steps, record_states=False).metrics["rmse"]
+        metrics = [
+            run_closed_loop(robot, make(), ref, seed=s, n_steps=args.steps, record_states=False).metrics
             for s, ref in zip(args.seeds, refs, strict=True)
         ]
+        rmse = [m["rmse"] for m in metrics]
         per = " / ".join(f"{r:.4f}" for r in rmse)
-        print(f"  {name:32s} mean {np.mean(rmse):.4f} rad ({per}) {time.perf_counter() - t0:.0f} s", flush=True)
+        rate = np.mean([m["action_rate_rms"] for m in metrics])  # command chatter, share of the half range
+        print(
+            f"  {name:32s} mean {np.mean(rmse):.4f} rad ({per}), command change rms {rate:.4f}, "
+            f"{time.perf_counter() - t0:.0f} s",
+            flush=True,
+        )
     return 0
 
 
