@@ -28,7 +28,7 @@ class ClosedLoopResult:
         valid: whether observation k reached the controller, (K,).
         solve_time_s: controller time per step (s), (K,).
         reference: the reference (all of it; rows 0..K were used).
-        metrics: see :func:`sim.metrics.tracking_metrics`.
+        metrics: see :func:`sim.metrics.tracking_metrics` and :func:`sim.metrics.action_rate_metrics`.
         error: the message of a divergence or invalid action, else None.
         sim_states: oracle states ``robot.sim_state()`` per recorded row, for video.
     """
