@@ -81,11 +81,12 @@ def solve_all(mpc: MPC, problem: dict, iterations: list[int], ipopt: IpoptMX | N
     x0, cost, guess = problem["x0"], problem["cost"], problem["guess"]
     out = {"step": problem["step"], "cost": {}, "solve_s": {}}
 
-    def score(name, us, dt):
+    def score(name, us, dt=None):
         out["cost"][name] = shared_cost(dyn, x0, cost, bounds, us)
-        out["solve_s"][name] = dt
+        if dt is not None:  # (the recorded plan was not timed here)
+            out["solve_s"][name] = dt
 
-    score("ilqr_rti", problem["plan"], float("nan"))
+    score("ilqr_rti", problem["plan"])
     base = mpc.solver.config
     # the recorded plan again from the same problem: the re-solves below start where the MPC did
     again = ILQR(dyn, H, bounds, replace(base, max_iterations=1)).solve(x0, cost, guess)
@@ -143,7 +144,7 @@ def write_markdown(path: Path, results: list[dict], summary: dict, args, command
     for r in results:
         lines.append(f"| {r['step']} | " + " | ".join(f"{r['cost'][n]:.6g}" for n in names) + " |")
     lines += ["", "Cost over IPOPT's and over the lowest any solver reached (median / max over the problems):", ""]
-    lines += ["| solver | over IPOPT | over lowest |", "|---|---|---|"] if has_ipopt else []
+    lines += ["| solver | over IPOPT | over lowest |", "|---|---|---|"]
     for n in names:
         s = summary[n]
         ip = f"{s['over_ipopt_median']:.4f} / {s['over_ipopt_max']:.4f}" if has_ipopt else ""
@@ -222,7 +223,7 @@ def main(argv=None) -> int:
         "problems": results,
         "summary": summary,
     }
-    args.out.with_suffix(".json").write_text(json.dumps(payload, indent=2) + "\n")
+    args.out.with_suffix(".json").write_text(json.dumps(payload, indent=2, allow_nan=False) + "\n")
     write_markdown(args.out.with_suffix(".md"), results, summary, args, command.strip())
     for name, row in summary.items():
         print(f"{name:10s} " + ", ".join(f"{k} {v:.4f}" for k, v in row.items()))

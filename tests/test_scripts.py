@@ -234,10 +234,10 @@ def test_profile_mpc_step_prints_the_split(tmp_path):
 @pytest.mark.mujoco
 def test_mpc_optimality_resolves_the_recorded_problems(tmp_path):
     out = tmp_path / "opt"
-    args = ["--robot", "hydraulic", "--sample-steps", "5", "20", "--iterations", "3", "--ipopt-max-iter", "3"]
+    args = ["--robot", "hydraulic", "--sample-steps", "5", "20", "35", "--iterations", "3", "--ipopt-max-iter", "3"]
     _run([SCRIPTS / "mpc_optimality.py", *args, "--out", out], tmp_path)
     doc = json.loads(out.with_suffix(".json").read_text())
-    assert [p["step"] for p in doc["problems"]] == [5, 20]
+    assert [p["step"] for p in doc["problems"]] == [5, 20, 35]
     for p in doc["problems"]:
         # the applied plan comes back from the recorded problem, so the re-solves start where the MPC did
         assert p["rti_reproduced"] < 1e-9
@@ -245,6 +245,9 @@ def test_mpc_optimality_resolves_the_recorded_problems(tmp_path):
         assert all(np.isfinite(v) and v >= 0 for v in p["cost"].values())
         # iLQR only accepts decreases, and its first iteration is the RTI plan
         assert p["cost"]["ilqr_3"] <= p["cost"]["ilqr_rti"] * (1 + 1e-9)
-    assert doc["summary"]["ipopt"]["over_ipopt_max"] == 1.0
-    assert min(v["over_best_median"] for v in doc["summary"].values()) == 1.0
+    # the summary is the ratios of the recorded costs
+    ratio = [p["cost"]["ilqr_rti"] / p["cost"]["ipopt"] for p in doc["problems"]]
+    lowest = [p["cost"]["ilqr_rti"] / min(p["cost"].values()) for p in doc["problems"]]
+    assert doc["summary"]["ilqr_rti"]["over_ipopt_max"] == pytest.approx(max(ratio))
+    assert doc["summary"]["ilqr_rti"]["over_best_median"] == pytest.approx(np.median(lowest))
     assert "| ilqr_rti |" in out.with_suffix(".md").read_text()
