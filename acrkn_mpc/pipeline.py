@@ -13,6 +13,7 @@ from acrkn_mpc.mpc_collect import MPCCollectConfig, collect_mpc_episodes, file_s
 from learned_models.base import SequenceModel
 from learned_models.data import Episodes, Split, load_episodes, make_windows, split_episodes
 from learned_models.evaluate import KStepResult, k_step_rmse
+from learned_models.inverse_head import InverseHeadFitConfig, fit_inverse_head, head_loss, head_samples
 from learned_models.registry import ModelSizes, build_model
 from learned_models.train import TrainConfig, TrainResult, train_model
 from sim import collect_episodes
@@ -35,6 +36,23 @@ class FineTune:
 
     collections: tuple[tuple[int, CollectConfig | MPCCollectConfig], ...]
     train: TrainConfig
+
+
+@dataclass(frozen=True)
+class InverseHeadStage:
+    """A last stage for an ac-RKN with an inverse head: the head alone is fitted again, from a
+    fresh initialisation, on new data sets (``spec.episodes x spec.steps`` each, split by episode
+    like the others), with the forward model frozen (:mod:`learned_models.inverse_head`). Meant
+    for data with white command noise, from which the head cannot predict a command from the
+    previous ones. The forward model's figures do not change.
+
+    Attributes:
+        collections: ``(seed, CollectConfig)`` per data set.
+        fit: the head's fit (its ``seed`` is replaced by the spec's model seed).
+    """
+
+    collections: tuple[tuple[int, CollectConfig], ...]
+    fit: InverseHeadFitConfig
 
 
 def collection_name(robot: str, seed: int, episodes: int, steps: int, config: CollectConfig | None = None) -> str:
@@ -84,6 +102,8 @@ class RobotModelSpec:
             or "absolute" (see ``ACRKNConfig.inverse_target``).
         collect: the first collection's excitation (None: ``CollectConfig()``, the defaults).
         finetune: an optional second stage (:class:`FineTune`).
+        inverse_head: an optional last stage that refits the inverse head alone
+            (:class:`InverseHeadStage`).
     """
 
     robot: str = "hydraulic"
@@ -103,6 +123,7 @@ class RobotModelSpec:
     inverse_target: str | None = None
     finetune: FineTune | None = None
     collect: CollectConfig | None = None
+    inverse_head: InverseHeadStage | None = None
 
     def smoke(self) -> RobotModelSpec:
         """A tiny variant (seconds to collect and train) that only checks a pipeline runs."""
@@ -114,6 +135,7 @@ class RobotModelSpec:
             ),
             train=replace(self.finetune.train, epochs=1),
         )
+        inverse_head = self.inverse_head and replace(self.inverse_head, fit=replace(self.inverse_head.fit, epochs=1))
         return replace(
             self,
             episodes=6,
@@ -124,6 +146,7 @@ class RobotModelSpec:
             sizes=SMOKE_SIZES,
             train=replace(self.train, epochs=1),
             finetune=finetune,
+            inverse_head=inverse_head,
         )
 
 
@@ -183,8 +206,9 @@ def _result_meta(result: TrainResult, collect_s: float | None, untimed: int | No
 
 def collect_and_train(spec: RobotModelSpec, out_dir: str | Path, progress: bool = True) -> TrainedModel:
     """Collect ``spec.episodes`` on the robot and train ``spec.model``; files in ``out_dir``.
-    With ``spec.finetune`` a second stage follows (see :class:`FineTune`); its checkpoint is the
-    result and the first stage's stays in ``out_dir``.
+    With ``spec.finetune`` a second stage follows (see :class:`FineTune`), with
+    ``spec.inverse_head`` a last one (:class:`InverseHeadStage`); the last stage's checkpoint is
+    the result and the earlier ones stay in ``out_dir``.
 
     An existing data file or checkpoint with the same name is reused (delete it to redo).
     The checkpoint's metadata carries the robot's (``dt``, action limits, names), so
@@ -196,6 +220,14 @@ def collect_and_train(spec: RobotModelSpec, out_dir: str | Path, progress: bool 
         )
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    trained = _forward_stages(spec, out, progress)
+    if spec.inverse_head is None:
+        return trained
+    return _inverse_head_stage(spec, trained, out, progress)
+
+
+def _forward_stages(spec: RobotModelSpec, out: Path, progress: bool) -> TrainedModel:
+    """The first stage and, with ``spec.finetune``, the second (cached)."""
     data, collect_s = _collect(spec, out, spec.data_seed, spec.collect, progress)
     ckpt = out / f"{spec.robot}_{spec.model}_seed{spec.model_seed}.pt"
     final = ckpt.with_name(ckpt.stem + "_finetuned.pt") if spec.finetune else ckpt
@@ -315,6 +347,50 @@ def _finetune(spec, model, episodes, out, first, final, meta, data, progress) ->
     )
     model.metadata.update(SequenceModel.load(final).metadata)
     return TrainedModel(model, final, data, result, score)
+
+
+def _inverse_head_stage(spec: RobotModelSpec, base: TrainedModel, out: Path, progress: bool) -> TrainedModel:
+    """Refit the inverse head of ``base``'s model on the stage's data sets (cached as
+    ``<base>_head.pt``; one made from another base or other data is an error)."""
+    stage = spec.inverse_head
+    final = base.checkpoint.with_name(base.checkpoint.stem + "_head.pt")
+    names = [collection_name(spec.robot, seed, spec.episodes, spec.steps, c) for seed, c in stage.collections]
+    if final.is_file():
+        model = SequenceModel.load(final)
+        seen = model.metadata.get("inverse_head") or {}
+        if (seen.get("base"), seen.get("data")) != (base.checkpoint.name, names):
+            raise ValueError(
+                f"{final} refits {seen.get('base')!r} on {seen.get('data')!r}, not {base.checkpoint.name!r} on "
+                f"{names!r}: delete it to refit"
+            )
+        return TrainedModel(model, final, base.data, None, None)
+    paths, collect_s, untimed = [], 0.0, 0
+    for seed, config in stage.collections:
+        path, seconds = _collect(spec, out, seed, config, progress)
+        paths.append(path)
+        collect_s += seconds or 0.0
+        untimed += seconds is None
+    split = _joined_split([load_episodes(p) for p in paths])
+    fit = replace(stage.fit, seed=spec.model_seed, progress=progress)
+    model = base.model
+    result = fit_inverse_head(model, split.train, split.val, fit)
+    test = head_samples(model, split.test, fit.imputation, fit.skip, fit.seed + 2)
+    model.save(
+        final,
+        inverse_head={
+            "base": base.checkpoint.name,
+            "data": names,
+            "val_loss": result.val_loss,
+            "val_loss_before": result.val_loss_before,
+            "test_loss": head_loss(model, test),
+            "train_loss": result.train_loss,
+            "samples": {"train": result.train_samples, "val": result.val_samples, "test": len(test)},
+            "seconds": result.seconds,
+            "collect_seconds": collect_s if untimed < len(paths) else None,
+        },
+    )
+    model.metadata.update(SequenceModel.load(final).metadata)
+    return TrainedModel(model, final, base.data, None, None)
 
 
 def model_for_example(robot: str, checkpoint: str | Path | None, out_dir: str | Path, smoke: bool) -> SequenceModel:

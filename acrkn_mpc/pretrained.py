@@ -21,10 +21,18 @@ from typing import Any
 import numpy as np
 
 from acrkn_mpc.mpc_collect import MPCCollectConfig, mpc_collect_command, mpc_collection_name
-from acrkn_mpc.pipeline import FineTune, RobotModelSpec, collect_and_train, collect_command, collection_name
+from acrkn_mpc.pipeline import (
+    FineTune,
+    InverseHeadStage,
+    RobotModelSpec,
+    collect_and_train,
+    collect_command,
+    collection_name,
+)
 from learned_models.base import SequenceModel
 from learned_models.data import load_episodes, make_windows
 from learned_models.evaluate import k_step_rmse
+from learned_models.inverse_head import InverseHeadFitConfig
 from learned_models.pretrained import PRETRAINED_DIR, REBUILD, pretrained_path
 from learned_models.registry import ModelSizes
 from learned_models.train import TrainConfig
@@ -61,6 +69,21 @@ PANDA_COLLECT = CollectConfig(speed=(0.15, 0.45), noise_frac=0.15, noise_cutoff_
 # kept as they were so that the shipped model rebuilds bit-identically.
 PANDA_COLLECT_MPC = {"position_weight": 1e5, "terminal_factor": 1.0, "rate_weight": 100.0}
 PANDA_MPC = {"position_weight": 2e5, "terminal_factor": 1.0, "rate_weight": 100.0}  # see PRETRAINED_MPC
+# The inverse-head stage of pam and panda: PD (+ gravity) tracking from random start poses, the
+# command noise white (a 1000 Hz cutoff at 200 Hz sampling: consecutive noise samples are
+# independent), two collections of the first one's size; the head is refitted on them with the
+# forward model frozen, at the model's training imputation (docs/mpc.md, "The inverse head as a
+# feed-forward term"). PD + inverse head on references 11-13 with the belief on the reference
+# (study runs with the same beliefs and fit, one-off scripts): panda 0.030 -> 0.015-0.017 rad over
+# two fit seeds (PD 0.045; 0.017-0.022 with one collection, 0.018 with four; the noise at 25 %
+# instead of 15 %: 0.020; the beliefs without dropped observations: 0.029), pam 0.024 ->
+# 0.016 (PD 0.040; one collection 0.018-0.019; 5 % noise 0.024, 25 % 0.025). With the
+# band-limited noise of the first collections, a refit gave 0.031 (panda, imputation 0.75) and
+# 0.080 (no dropped observations). The panda MPC on references 11-13 with the refitted head
+# (which gives its warm start): iLQR 0.0041 against 0.0042.
+WHITE_NOISE_HZ = 1000.0
+PANDA_WHITE = replace(PANDA_COLLECT, noise_cutoff_hz=WHITE_NOISE_HZ, start="random")
+PAM_WHITE = CollectConfig(noise_frac=0.15, noise_cutoff_hz=WHITE_NOISE_HZ, start="random")
 PRETRAINED_SPECS: dict[str, RobotModelSpec] = {
     "hydraulic": RobotModelSpec(robot="hydraulic", inverse_target="absolute"),
     "pam": RobotModelSpec(
@@ -70,6 +93,9 @@ PRETRAINED_SPECS: dict[str, RobotModelSpec] = {
         inverse_weight=1.0,
         sizes=ModelSizes(lod=32, num_basis=15, encoder_hidden=(128,), decoder_hidden=(128,), control_hidden=(128, 128)),
         train=TrainConfig(epochs=40, batch_size=32, lr=2e-3, imputation=0.5, max_minutes=14),
+        inverse_head=InverseHeadStage(
+            collections=((51, PAM_WHITE), (52, PAM_WHITE)), fit=InverseHeadFitConfig(epochs=30, imputation=0.5)
+        ),
     ),
     "panda": RobotModelSpec(
         robot="panda",
@@ -96,6 +122,9 @@ PRETRAINED_SPECS: dict[str, RobotModelSpec] = {
                 (41, replace(PANDA_COLLECT, start="random")),
             ),
             train=TrainConfig(epochs=30, batch_size=32, lr=1e-3, imputation=0.75, max_minutes=40, patience=30),
+        ),
+        inverse_head=InverseHeadStage(
+            collections=((51, PANDA_WHITE), (52, PANDA_WHITE)), fit=InverseHeadFitConfig(epochs=30, imputation=0.75)
         ),
     ),
 }
@@ -153,7 +182,9 @@ def spec_for(robot: str, kind: str = "acrkn") -> RobotModelSpec:
         return spec
     if kind == "ffnn":
         finetune = spec.finetune and replace(spec.finetune, train=replace(spec.finetune.train, imputation=0.0))
-        return replace(spec, model="ffnn", train=replace(spec.train, imputation=0.0), finetune=finetune)
+        return replace(
+            spec, model="ffnn", train=replace(spec.train, imputation=0.0), finetune=finetune, inverse_head=None
+        )
     raise ValueError(f"unknown kind {kind!r}; known: {KINDS}")
 
 
@@ -205,6 +236,12 @@ def build_pretrained(
             stages.insert(0, (meta.get("first_stage") or {}).get("train") or {})
         wall = sum((st.get("seconds") or 0.0) + (st.get("collect_seconds") or 0.0) for st in stages) or None
         timing = _timing_words(stages, spec)
+    head = meta.get("inverse_head") if spec.inverse_head is not None else None
+    if head:  # the inverse-head stage is always read from the checkpoint
+        wall = (wall or 0.0) + (head.get("seconds") or 0.0) + (head.get("collect_seconds") or 0.0)
+        timing = (timing or "the collection and training time of this run") + (
+            ", plus the inverse-head stage" + ("" if head.get("collect_seconds") is not None else " (its data cached)")
+        )
     shutil.copyfile(trained.checkpoint, target)
     carried = {
         "mpc": PRETRAINED_MPC.get(robot),
@@ -238,6 +275,7 @@ def build_pretrained(
         "model_seed": spec.model_seed,
         "training": meta.get("train"),
         "finetune": _finetune_card(spec, meta),
+        "inverse_head": _inverse_head_card(spec, meta),
         "mpc": carried.get("mpc"),
         "feedforward": carried.get("feedforward"),
         "rebuild": REBUILD.format(robot=robot),
@@ -284,6 +322,44 @@ def _finetune_card(spec: RobotModelSpec, meta: dict[str, Any]) -> dict[str, Any]
     }
 
 
+def _inverse_head_card(spec: RobotModelSpec, meta: dict[str, Any]) -> dict[str, Any] | None:
+    """The inverse-head stage of a card: its data sets, the fit's settings and losses."""
+    if spec.inverse_head is None:
+        return None
+    return {
+        "collections": [
+            {
+                "seed": seed,
+                "excitation": dataclasses.asdict(config),
+                "file": collection_name(spec.robot, seed, spec.episodes, spec.steps, config),
+                "command": collect_command(spec.robot, seed, spec.episodes, spec.steps, config),
+            }
+            for seed, config in spec.inverse_head.collections
+        ],
+        "fit_config": dataclasses.asdict(replace(spec.inverse_head.fit, seed=spec.model_seed)),
+        "result": meta.get("inverse_head"),
+    }
+
+
+def _inverse_head_lines(card: dict[str, Any]) -> list[str]:
+    ih = card.get("inverse_head")
+    if not ih:
+        return []
+    r = ih.get("result") or {}
+    lines = [
+        "- Last, the inverse head alone, fitted again from a fresh initialisation with the forward model frozen "
+        "(`learned_models.inverse_head`), on new data with white command noise:",
+    ]
+    lines += [f"  - `{c['command']}`" for c in ih["collections"]]
+    lines.append(
+        f"  with {_fmt(ih['fit_config'])}. Head loss (normalised RMSE) on the validation split "
+        f"{_num(r.get('val_loss'))} (the replaced head: {_num(r.get('val_loss_before'))}), test split "
+        f"{_num(r.get('test_loss'))}; {_num(r.get('seconds'), '.0f')} s. "
+        "The forward model's figures below do not change."
+    )
+    return lines
+
+
 def _finetune_lines(card: dict[str, Any]) -> list[str]:
     ft = card.get("finetune")
     if not ft:
@@ -319,10 +395,11 @@ def card_markdown(card: dict[str, Any]) -> str:
         ),
         f"- Training: {_fmt(card['train_config'])}; model seed {card['model_seed']}.",
         *_finetune_lines(card),
-        f"- {'The last stage ran' if card.get('finetune') else 'Ran'} {t.get('epochs_run')} epochs, "
+        f"- {_stage_words(card)} {t.get('epochs_run')} epochs, "
         f"best validation loss {_num(t.get('best_val'))} at epoch "
         f"{t.get('best_epoch')} (stopped by {t.get('stopped_by', '?')}, "
         f"{_num(t.get('seconds'), '.0f')} s of training).",
+        *_inverse_head_lines(card),
         *(
             [f"- Carries MPC settings (used by `MPC(model)` unless a config is given): {_fmt(card['mpc'])}."]
             if card.get("mpc")
@@ -360,6 +437,13 @@ def card_markdown(card: dict[str, Any]) -> str:
         "",
     ]
     return "\n".join(lines)
+
+
+def _stage_words(card: dict[str, Any]) -> str:
+    """Which stage the card's ``training`` figures are of."""
+    if card.get("inverse_head"):
+        return "The last forward-model stage ran" if card.get("finetune") else "The first stage ran"
+    return "The last stage ran" if card.get("finetune") else "Ran"
 
 
 INVERSE_TARGET_WORDS = {"difference": "action differences (the paper's)", "absolute": "absolute actions"}
