@@ -4,6 +4,7 @@ the "inverse model as a feed-forward term" (Shaj et al. 2020, section 5)."""
 from __future__ import annotations
 
 import time
+from collections import deque
 from typing import Any
 
 import numpy as np
@@ -44,6 +45,14 @@ class InverseFeedForward:
     0.045), worse on the hydraulic arm (0.036 against 0.0057); a shipped model carries its
     choice (metadata ``"feedforward"``, read by :meth:`for_robot`).
 
+    With the reference-driven belief the term can be smoothed without lag
+    (``smoothing_window=w``, odd): the chain runs ``w // 2`` steps ahead of the control step on
+    the reference's coming samples (the controller's ``lookahead`` grows to match) and the term
+    is the mean of its outputs over the ``w`` steps centred on now (fewer at the start). The
+    refitted panda head's term changes by 0.31-0.49 of the half range per step on references 11
+    and 12 (command change RMS), mostly a step-to-step alternation; ``w=5`` cut that 7-9x for
+    2 % more tracking error (0.0162 -> 0.0165 rad over references 11-13, a one-off study run).
+
     Args:
         model: a trained ac-RKN with an inverse head.
         pd: the feedback part (gains, slices, actuator map and limits), e.g. ``PD.for_robot(robot)``.
@@ -54,16 +63,31 @@ class InverseFeedForward:
         action_to_torque: optional ``(action, obs) -> tau``: then feed-forward and PD are summed
             in torque space (see ``FeedForwardPD``), which nonlinear actuators need: on the
             muscle arm an action-space sum counts the co-contraction level twice.
+        smoothing_window: odd number of the chain's outputs averaged into the term, centred on
+            the current step (``belief="reference"`` only); 1 = none.
     """
 
     def __init__(
-        self, model: ACRKN, pd: PD, leak: float = 0.05, action_to_torque: Any = None, belief: str = "robot"
+        self,
+        model: ACRKN,
+        pd: PD,
+        leak: float = 0.05,
+        action_to_torque: Any = None,
+        belief: str = "robot",
+        smoothing_window: int = 1,
     ) -> None:
         if not 0.0 <= leak <= 1.0:
             raise ValueError(f"leak must be in [0, 1], got {leak}")
         if belief not in BELIEFS:
             raise ValueError(f"belief must be one of {BELIEFS}, got {belief!r}")
+        if int(smoothing_window) != smoothing_window or smoothing_window < 1 or smoothing_window % 2 == 0:
+            raise ValueError(f"smoothing_window must be an odd integer >= 1, got {smoothing_window}")
+        if smoothing_window > 1 and belief != "reference":
+            raise ValueError("smoothing_window > 1 needs belief='reference' (a term of the reference alone)")
         self.leak, self.belief = float(leak), belief
+        self._ahead = int(smoothing_window) // 2
+        self._outputs: deque[np.ndarray] = deque(maxlen=2 * self._ahead + 1)
+        self._step = self._chain_next = 0
         if not model.config.inverse:
             raise ValueError("InverseFeedForward needs a model with an inverse head (config.inverse=True)")
         self.tracker = BeliefTracker(model, (pd.action_low + pd.action_high) / 2)
@@ -72,16 +96,16 @@ class InverseFeedForward:
         self._low, self._high = pd.action_low, pd.action_high
         self._ff: np.ndarray | None = None  # the last feed-forward term (None: none yet)
         self._inner = FeedForwardPD(pd, self._feedforward, action_to_torque)
-        self.lookahead = max(1, pd.lookahead)
+        self.lookahead = max(1, pd.lookahead, self._ahead + 1)
 
     @classmethod
     def for_robot(cls, robot: Any, model: ACRKN, **overrides: Any) -> InverseFeedForward:
         """With the robot's stated PD gains (``PD.for_robot``), summed in torque space where the
         robot has an actuator map (as ``ComputedTorque.for_robot``), and the settings the model
         carries (metadata ``"feedforward"``, e.g. ``{"belief": "reference"}``), updated by
-        ``overrides`` (``belief=``, ``leak=``)."""
+        ``overrides`` (``belief=``, ``leak=``, ``smoothing_window=``)."""
         settings = dict(getattr(model, "metadata", {}).get("feedforward") or {}) | overrides
-        unknown = set(settings) - {"belief", "leak"}
+        unknown = set(settings) - {"belief", "leak", "smoothing_window"}
         if unknown:
             raise ValueError(f"unknown feed-forward settings {sorted(unknown)} (the model's metadata or overrides)")
         return cls(model, PD.for_robot(robot), action_to_torque=getattr(robot, "action_to_torque", None), **settings)
@@ -94,14 +118,40 @@ class InverseFeedForward:
         self.tracker.reset()
         self._inner.reset()
         self._ff = None
+        self._outputs.clear()
+        self._step = 0  # control steps done
+        self._chain_next = 0  # the next step the reference-driven chain computes
+
+    @torch.no_grad()
+    def _reference_term(self, reference: Any) -> np.ndarray:
+        """Advance the reference-driven chain to ``_ahead`` steps past now and return the mean of
+        its outputs around now. Chain step ``j`` (row ``j - now`` of the window) filters the
+        reference's sample ``j``, asks the head for sample ``j + 1`` and predicts with its own
+        output."""
+        model = self.tracker.model
+        while self._chain_next <= self._step + self._ahead:
+            row = self._chain_next - self._step
+            q, qd = np.asarray(reference.q), np.asarray(reference.qd)
+            self.tracker.update(reference_obs(q[row : row + 1], qd[row : row + 1], model.obs_dim)[0])
+            desired = reference_obs(q[row + 1 : row + 2], qd[row + 1 : row + 2], model.obs_dim)
+            last = self.tracker.last_action
+            a = model.action(self.tracker.belief, torch.from_numpy(desired), torch.from_numpy(last[None]))[0].numpy()
+            a = np.clip(a, self._low, self._high)
+            self.tracker.applied(a)
+            self._outputs.append(a)
+            self._chain_next += 1
+        self._step += 1
+        return self._outputs[0] if len(self._outputs) == 1 else np.mean(self._outputs, axis=0)
 
     @torch.no_grad()
     def _feedforward(self, obs: np.ndarray, reference: Any) -> np.ndarray:
+        if self.belief == "reference":
+            return self._ff  # computed in act(), from the reference alone
         b = self.tracker.belief
         desired = reference_obs(np.asarray(reference.q[1:2]), np.asarray(reference.qd[1:2]), self.tracker.model.obs_dim)
         last = self.tracker.last_action
         a = self.tracker.model.action(b, torch.from_numpy(desired), torch.from_numpy(last[None]))[0].numpy()
-        if self._ff is not None and self._chained and self.belief == "robot":
+        if self._ff is not None and self._chained:
             a = a - (1.0 - self.leak) * (last - self._ff)  # remove most of last step's feedback part
         self._ff = np.clip(a, self._low, self._high)
         return self._ff
@@ -110,15 +160,10 @@ class InverseFeedForward:
         t0 = time.perf_counter()
         if self.belief == "robot":
             self.tracker.update(obs, valid)
-        else:  # the reference's current sample stands in for the observation
-            current = reference_obs(
-                np.asarray(reference.q[:1]), np.asarray(reference.qd[:1]), self.tracker.model.obs_dim
-            )
-            self.tracker.update(current[0])
-        action = self._inner.act(obs, reference, valid)
-        # the action that drives the belief's next prediction: the one sent, or the feed-forward
-        # alone (the last one, before the first valid observation lets the feed-forward run)
-        ff = self.tracker.last_action if self._ff is None else self._ff
-        self.tracker.applied(action if self.belief == "robot" else ff)
+            action = self._inner.act(obs, reference, valid)
+            self.tracker.applied(action)  # the action sent drives the belief's next prediction
+        else:  # the reference's samples stand in for the observations; the term runs on its own
+            self._ff = self._reference_term(reference)
+            action = self._inner.act(obs, reference, valid)
         self.diagnostics["solve_time_s"] = time.perf_counter() - t0  # the filter included
         return action

@@ -161,10 +161,14 @@ PRETRAINED_MPC: dict[str, dict[str, Any]] = {
 # ``InverseFeedForward.for_robot``). Chosen on references 11-13 (PD + inverse head, joint RMSE):
 # pam 0.024 with the belief driven by the reference against 0.203 driven by the robot (PD 0.040),
 # panda 0.051 against 0.069 (PD 0.045); the hydraulic arm keeps the robot-driven belief (0.0057
-# against 0.036). See ``acrkn_mpc.feedforward.InverseFeedForward``.
+# against 0.036). See ``acrkn_mpc.feedforward.InverseFeedForward``. (Those figures are of the heads
+# before the inverse-head stage.) The panda's refitted head alternates from step to step (command
+# change RMS 0.15-0.49 of the half range on references 11-13); a centred mean over 5 steps of the
+# chain, run ahead on the reference, cuts that 7-10x for 2 % more error (0.0162 -> 0.0165 rad; 3
+# steps: 0.0164, 3.5x). pam's term is smooth already (0.013; 5 steps would not change its error).
 PRETRAINED_FEEDFORWARD: dict[str, dict[str, Any]] = {
     "pam": {"belief": "reference"},
-    "panda": {"belief": "reference"},
+    "panda": {"belief": "reference", "smoothing_window": 5},
 }
 KINDS = ("acrkn", "ffnn")
 # Fresh data for the cards and the test: a seed the training data never used.

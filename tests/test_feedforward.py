@@ -84,11 +84,37 @@ def test_reference_driven_feedforward_ignores_the_observations():
         obs = robot.step(act_a)
 
 
+def test_smoothed_term_is_the_centred_mean_of_the_unsmoothed_chain():
+    """``smoothing_window=5``: the term at step k is the mean of the plain chain's terms at
+    k-2 .. k+2 (fewer at the start), computed from the reference's coming samples."""
+    robot = make_robot("panda")
+    model = load_pretrained("panda")
+    ref = make_reference(robot, n_waypoints=2, seed=4)
+    plain = InverseFeedForward(model, PD.for_robot(robot), belief="reference")
+    smooth = InverseFeedForward(model, PD.for_robot(robot), belief="reference", smoothing_window=5)
+    assert (plain.lookahead, smooth.lookahead) == (1, 3)
+    obs = robot.reset(0)
+    terms, smoothed = [], []
+    for k in range(40):
+        plain.act(obs, ref.window(k, plain.lookahead))
+        smooth.act(obs, ref.window(k, smooth.lookahead))
+        terms.append(plain._ff.copy())
+        smoothed.append(smooth._ff.copy())
+    terms = np.array(terms)
+    for k in range(38):
+        np.testing.assert_allclose(smoothed[k], terms[max(0, k - 2) : k + 3].mean(0), rtol=1e-12, atol=1e-12)
+    assert np.abs(np.diff(terms, axis=0)).mean() > 2 * np.abs(np.diff(smoothed, axis=0)).mean()
+
+
 def test_feedforward_settings_are_checked():
     robot = make_robot("hydraulic")
     model = load_pretrained("hydraulic")
     with pytest.raises(ValueError, match="belief must be one of"):
         InverseFeedForward(model, PD.for_robot(robot), belief="plan")
+    with pytest.raises(ValueError, match="odd integer"):
+        InverseFeedForward(model, PD.for_robot(robot), belief="reference", smoothing_window=4)
+    with pytest.raises(ValueError, match="needs belief='reference'"):
+        InverseFeedForward(model, PD.for_robot(robot), belief="robot", smoothing_window=3)
     model.metadata["feedforward"] = {"belief": "reference", "gain": 2}
     with pytest.raises(ValueError, match="unknown feed-forward settings \\['gain'\\]"):
         InverseFeedForward.for_robot(robot, model)
