@@ -61,7 +61,24 @@ def test_reference_driven_feedforward_beats_pd_on_the_muscle_arm():
     pd = run_closed_loop(robot, PD.for_robot(robot), ref, n_steps=400).metrics["rmse"]
     ff = run_closed_loop(robot, ctrl, ref, n_steps=400).metrics
     assert ff["finite"]
-    assert ff["rmse"] < 0.8 * pd, (ff["rmse"], pd)
+    # 0.46x with the head refitted on white-noise data; the head before the refit gave 0.71x
+    assert ff["rmse"] < 0.55 * pd, (ff["rmse"], pd)
+
+
+def test_refitted_panda_feedforward_halves_pd_error_and_is_smoothed():
+    """The shipped panda head (refitted on white-noise data) with its 5-step smoothing: under
+    half of PD's error on the first 400 steps of reference 4 (0.44x; the head before the refit
+    0.52x), and its command moves little from step to step (0.055 of the half range, RMS;
+    unsmoothed 0.50, the head before the refit 0.22)."""
+    robot = make_robot("panda")
+    ctrl = InverseFeedForward.for_robot(robot, load_pretrained("panda"))
+    assert ctrl.lookahead == 3  # the smoothing runs the chain two steps ahead
+    ref = make_reference(robot, n_waypoints=3, seed=4)
+    pd = run_closed_loop(robot, PD.for_robot(robot), ref, n_steps=400).metrics["rmse"]
+    ff = run_closed_loop(robot, ctrl, ref, n_steps=400).metrics
+    assert ff["finite"]
+    assert ff["rmse"] < 0.5 * pd, (ff["rmse"], pd)
+    assert ff["action_rate_rms"] < 0.1, ff["action_rate_rms"]
 
 
 def test_reference_driven_feedforward_ignores_the_observations():
