@@ -1,5 +1,5 @@
 """The ac-RKN inverse head as a feed-forward term (``InverseFeedForward``), on the shipped
-hydraulic model: it must help PD, not fight it."""
+models: it must help PD, not fight it."""
 
 from __future__ import annotations
 
