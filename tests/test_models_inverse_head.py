@@ -8,6 +8,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 import torch
+from test_models_training import oscillator_windows
 
 from learned_models.data import Episodes
 from learned_models.errors import ShapeError
@@ -24,17 +25,9 @@ SMALL = ModelSizes(lod=6, num_basis=3, encoder_hidden=(16,), decoder_hidden=(16,
 
 
 def oscillator(n: int, T: int, seed: int) -> Episodes:
-    """A damped oscillator driven by white actions, observed as (position, velocity): the action
-    is a function of (o_t, o_{t+1}), so an inverse head can recover it."""
-    rng = np.random.default_rng(seed)
-    dt, k, c = 0.1, 4.0, 0.4
-    obs = np.zeros((n, T, 2), np.float32)
-    act = rng.normal(size=(n, T, 1)).astype(np.float32)
-    x = rng.normal(size=(n, 2))
-    for t in range(T):
-        obs[:, t] = x
-        acc = -k * x[:, 0] - c * x[:, 1] + 2.0 * act[:, t, 0]
-        x = np.stack([x[:, 0] + dt * x[:, 1], x[:, 1] + dt * acc], 1)
+    """The damped oscillator of ``test_models_training`` (white actions; the action is a function
+    of (o_t, o_{t+1}), so an inverse head can recover it) as episodes."""
+    obs, act = oscillator_windows(n, T, seed)
     return Episodes(list(obs), list(act))
 
 
