@@ -49,9 +49,9 @@ class InverseFeedForward:
     (``smoothing_window=w``, odd): the chain runs ``w // 2`` steps ahead of the control step on
     the reference's coming samples (the controller's ``lookahead`` grows to match) and the term
     is the mean of its outputs over the ``w`` steps centred on now (fewer at the start). The
-    refitted panda head's term changes by 0.31-0.49 of the half range per step on references 11
-    and 12 (command change RMS), mostly a step-to-step alternation; ``w=5`` cut that 7-9x for
-    2 % more tracking error (0.0162 -> 0.0165 rad over references 11-13, a one-off study run).
+    refitted panda head's term changes by 0.15-0.49 of the half range per step on references
+    11-13 (command change RMS), mostly a step-to-step alternation; ``w=5`` cut that 7-10x for
+    2 % more tracking error (0.0162 -> 0.0165 rad, a one-off study run).
 
     Args:
         model: a trained ac-RKN with an inverse head.
@@ -129,9 +129,13 @@ class InverseFeedForward:
         reference's sample ``j``, asks the head for sample ``j + 1`` and predicts with its own
         output."""
         model = self.tracker.model
+        q, qd = np.asarray(reference.q), np.asarray(reference.qd)
+        if len(q) < self._ahead + 2:
+            raise ValueError(
+                f"the reference window has {len(q)} rows; this feed-forward needs lookahead + 1 = {self._ahead + 2}"
+            )
         while self._chain_next <= self._step + self._ahead:
             row = self._chain_next - self._step
-            q, qd = np.asarray(reference.q), np.asarray(reference.qd)
             self.tracker.update(reference_obs(q[row : row + 1], qd[row : row + 1], model.obs_dim)[0])
             desired = reference_obs(q[row + 1 : row + 2], qd[row + 1 : row + 2], model.obs_dim)
             last = self.tracker.last_action
