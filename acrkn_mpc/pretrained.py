@@ -70,11 +70,12 @@ PANDA_COLLECT = CollectConfig(speed=(0.15, 0.45), noise_frac=0.15, noise_cutoff_
 PANDA_COLLECT_MPC = {"position_weight": 1e5, "terminal_factor": 1.0, "rate_weight": 100.0}
 PANDA_MPC = {"position_weight": 2e5, "terminal_factor": 1.0, "rate_weight": 100.0}  # see PRETRAINED_MPC
 # The inverse-head stage of pam and panda: PD (+ gravity) tracking from random start poses, the
-# command noise white (a 1000 Hz cutoff at 200 Hz sampling: consecutive noise samples are
-# independent), two collections of the first one's size; the head is refitted on them with the
-# forward model frozen, at the model's training imputation (docs/mpc.md, "The inverse head as a
-# feed-forward term"). PD + inverse head on references 11-13 with the belief on the reference
-# (study runs with the same beliefs and fit, one-off scripts): panda 0.030 -> 0.015-0.017 rad over
+# command noise white (a 1000 Hz cutoff at 100-200 Hz control rates: consecutive noise samples
+# are independent), two collections of the first one's size; the head is refitted on them with
+# the forward model frozen, at the model's training imputation (docs/mpc.md, "The inverse head
+# refitted on white-noise data"). Rebuilt this way, PD + inverse head on references 11-13 with
+# the belief on the reference: pam 0.0163, panda 0.0162 rad. The study runs behind the choice
+# (one-off scripts, the same fit on 90 % of each collection's episodes): panda 0.030 -> 0.015-0.017 rad over
 # two fit seeds (PD 0.045; 0.017-0.022 with one collection, 0.018 with four; the noise at 25 %
 # instead of 15 %: 0.020; the beliefs without dropped observations: 0.029), pam 0.024 ->
 # 0.016 (PD 0.040; one collection 0.018-0.019; 5 % noise 0.024, 25 % 0.025). With the
