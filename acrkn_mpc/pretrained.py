@@ -78,10 +78,10 @@ PANDA_MPC = {"position_weight": 2e5, "terminal_factor": 1.0, "rate_weight": 100.
 # (one-off scripts, the same fit on 90 % of each collection's episodes): panda 0.030 -> 0.015-0.017 rad over
 # two fit seeds (PD 0.045; 0.017-0.022 with one collection, 0.018 with four; the noise at 25 %
 # instead of 15 %: 0.020; the beliefs without dropped observations: 0.029), pam 0.024 ->
-# 0.016 (PD 0.040; one collection 0.018-0.019; 5 % noise 0.024, 25 % 0.025). With the
-# band-limited noise of the first collections, a refit gave 0.031 (panda, imputation 0.75) and
-# 0.080 (no dropped observations). The panda MPC on references 11-13 with the refitted head
-# (which gives its warm start): iLQR 0.0041 against 0.0042.
+# 0.016 (PD 0.040; one collection 0.018-0.019; 5 % noise 0.024, 25 % 0.025). Refitted the same
+# way on the first collection (band-limited noise) instead: panda 0.0345 / pam 0.0218, with no
+# observation dropped 0.0328 / 0.0175 (scripts/inverse_head_study.py). The panda MPC on
+# references 11-13 with the refitted head (which gives its warm start): iLQR 0.0041 against 0.0042.
 WHITE_NOISE_HZ = 1000.0
 PANDA_WHITE = replace(PANDA_COLLECT, noise_cutoff_hz=WHITE_NOISE_HZ, start="random")
 PAM_WHITE = CollectConfig(noise_frac=0.15, noise_cutoff_hz=WHITE_NOISE_HZ, start="random")

@@ -26,6 +26,7 @@ ORDER = [
     "sim_prediction",
     "inverse",
     "tracking",
+    "inverse_head_study",
     "mpc_timing",
     "mpc_optimality",
 ]

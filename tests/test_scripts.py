@@ -251,3 +251,27 @@ def test_mpc_optimality_resolves_the_recorded_problems(tmp_path):
     assert doc["summary"]["ilqr_rti"]["over_ipopt_max"] == pytest.approx(max(ratio))
     assert doc["summary"]["ilqr_rti"]["over_best_median"] == pytest.approx(np.median(lowest))
     assert "| ilqr_rti |" in out.with_suffix(".md").read_text()
+
+
+@pytest.mark.mujoco
+def test_inverse_head_study_script_smoke(tmp_path):
+    out = tmp_path / "ih"
+    args = ["--smoke", "--robots", "pam", "--seeds", "11", "--steps", "30", "--cache", tmp_path / "c", "--out", out]
+    _run([SCRIPTS / "inverse_head_study.py", *args], tmp_path)
+    doc = json.loads(out.with_suffix(".json").read_text())
+    rows = doc["robots"]["pam"]["rows"]
+    assert set(rows) == {
+        "pd",
+        "computed_torque",
+        "joint",
+        "refit_first_data",
+        "refit_first_data_all_observed",
+        "refit_white",
+        "refit_white_smooth3",
+        "refit_white_smooth5",
+    }
+    assert all(r["finite"] and np.isfinite(r["rmse"]) and len(r["rmse_per_reference"]) == 1 for r in rows.values())
+    fits = doc["robots"]["pam"]["fits"]
+    assert fits["refit_first_data_all_observed"]["imputation"] == 0.0
+    assert fits["refit_first_data"]["imputation"] == doc["robots"]["pam"]["fit"]["imputation"] > 0
+    assert "| refitted on white-noise data (shipped) |" in out.with_suffix(".md").read_text()
