@@ -298,6 +298,16 @@ def build_pretrained(
     return card
 
 
+def _pd_collection_card(spec: RobotModelSpec, seed: int, config: CollectConfig) -> dict[str, Any]:
+    """A card's entry for one more PD collection (``spec.episodes x spec.steps``)."""
+    return {
+        "seed": seed,
+        "excitation": dataclasses.asdict(config),
+        "file": collection_name(spec.robot, seed, spec.episodes, spec.steps, config),
+        "command": collect_command(spec.robot, seed, spec.episodes, spec.steps, config),
+    }
+
+
 def _finetune_card(spec: RobotModelSpec, meta: dict[str, Any]) -> dict[str, Any] | None:
     """The second training stage of a card: extra data sets, settings, both stages' figures."""
     if spec.finetune is None:
@@ -312,12 +322,7 @@ def _finetune_card(spec: RobotModelSpec, meta: dict[str, Any]) -> dict[str, Any]
                 "file": mpc_collection_name(spec.robot, spec.model, seed, spec.steps, config),
                 "command": mpc_collect_command(spec.robot, first, seed, spec.steps, config),
             }
-        return {
-            "seed": seed,
-            "excitation": dataclasses.asdict(config),
-            "file": collection_name(spec.robot, seed, spec.episodes, spec.steps, config),
-            "command": collect_command(spec.robot, seed, spec.episodes, spec.steps, config),
-        }
+        return _pd_collection_card(spec, seed, config)
 
     return {
         "collections": [collection(seed, config) for seed, config in spec.finetune.collections],
@@ -332,15 +337,7 @@ def _inverse_head_card(spec: RobotModelSpec, meta: dict[str, Any]) -> dict[str, 
     if spec.inverse_head is None:
         return None
     return {
-        "collections": [
-            {
-                "seed": seed,
-                "excitation": dataclasses.asdict(config),
-                "file": collection_name(spec.robot, seed, spec.episodes, spec.steps, config),
-                "command": collect_command(spec.robot, seed, spec.episodes, spec.steps, config),
-            }
-            for seed, config in spec.inverse_head.collections
-        ],
+        "collections": [_pd_collection_card(spec, seed, config) for seed, config in spec.inverse_head.collections],
         "fit_config": dataclasses.asdict(replace(spec.inverse_head.fit, seed=spec.model_seed)),
         "result": meta.get("inverse_head"),
     }

@@ -76,32 +76,24 @@ def refit(base, data_path: Path, fit) -> tuple:
     return model, {"val_loss": result.val_loss, "val_loss_before": result.val_loss_before, "seconds": result.seconds}
 
 
-def feedforward_runs(robot_name: str, model, seeds: list[int], steps: int | None, window: int) -> dict:
+def runs(robot_name: str, make, seeds: list[int], steps: int | None) -> dict:
+    """``make(robot)``'s closed loop on each reference: mean RMSE, per reference, command change."""
     robot = make_robot(robot_name)
-    rows = []
-    for s in seeds:
-        ctrl = InverseFeedForward.for_robot(robot, model, belief="reference", smoothing_window=window)
-        m = run_closed_loop(robot, ctrl, make_reference(robot, n_waypoints=3, seed=s), seed=s, n_steps=steps).metrics
-        rows.append({"seed": s, "rmse": m["rmse"], "action_rate_rms": m["action_rate_rms"], "finite": m["finite"]})
-    return summary(rows)
-
-
-def summary(rows: list[dict]) -> dict:
+    metrics = [
+        run_closed_loop(robot, make(robot), make_reference(robot, n_waypoints=3, seed=s), seed=s, n_steps=steps).metrics
+        for s in seeds
+    ]
     return {
-        "rmse": float(np.mean([r["rmse"] for r in rows])),
-        "rmse_per_reference": [r["rmse"] for r in rows],
-        "action_rate_rms": float(np.mean([r["action_rate_rms"] for r in rows])),
-        "finite": all(r["finite"] for r in rows),
+        "rmse": float(np.mean([m["rmse"] for m in metrics])),
+        "rmse_per_reference": [m["rmse"] for m in metrics],
+        "action_rate_rms": float(np.mean([m["action_rate_rms"] for m in metrics])),
+        "finite": all(m["finite"] for m in metrics),
     }
 
 
-def baseline(robot_name: str, make, seeds: list[int], steps: int | None) -> dict:
-    robot = make_robot(robot_name)
-    rows = []
-    for s in seeds:
-        m = run_closed_loop(robot, make(robot), make_reference(robot, n_waypoints=3, seed=s), seed=s, n_steps=steps)
-        rows.append({"rmse": m.metrics["rmse"], "action_rate_rms": m.metrics["action_rate_rms"], "finite": True})
-    return summary(rows)
+def feedforward(model, window: int):
+    """PD + ``model``'s inverse head, the belief on the reference, averaged over ``window`` steps."""
+    return lambda robot: InverseFeedForward.for_robot(robot, model, belief="reference", smoothing_window=window)
 
 
 def study(robot: str, args) -> dict:
@@ -110,17 +102,17 @@ def study(robot: str, args) -> dict:
     fit = replace(m["spec"].inverse_head.fit, seed=m["spec"].model_seed, progress=False)
     out = {"files": files, "fit": asdict(fit), "rows": {}, "fits": {}}
     seeds, steps = args.seeds, args.steps
-    out["rows"]["pd"] = baseline(robot, PD.for_robot, seeds, steps)
-    out["rows"]["computed_torque"] = baseline(robot, ComputedTorque.for_robot, seeds, steps)
-    out["rows"]["joint"] = feedforward_runs(robot, m["base"], seeds, steps, 1)
+    out["rows"]["pd"] = runs(robot, PD.for_robot, seeds, steps)
+    out["rows"]["computed_torque"] = runs(robot, ComputedTorque.for_robot, seeds, steps)
+    out["rows"]["joint"] = runs(robot, feedforward(m["base"], 1), seeds, steps)
     for name, imputation in (("refit_first_data", fit.imputation), ("refit_first_data_all_observed", 0.0)):
         model, info = refit(m["base"], m["first_data"], replace(fit, imputation=imputation))
         out["fits"][name] = info | {"imputation": imputation}
-        out["rows"][name] = feedforward_runs(robot, model, seeds, steps, 1)
+        out["rows"][name] = runs(robot, feedforward(model, 1), seeds, steps)
         print(f"{robot} {name}: {out['rows'][name]['rmse']:.4f} rad", flush=True)
-    out["rows"]["refit_white"] = feedforward_runs(robot, m["final"], seeds, steps, 1)
+    out["rows"]["refit_white"] = runs(robot, feedforward(m["final"], 1), seeds, steps)
     for w in SMOOTHING:
-        out["rows"][f"refit_white_smooth{w}"] = feedforward_runs(robot, m["final"], seeds, steps, w)
+        out["rows"][f"refit_white_smooth{w}"] = runs(robot, feedforward(m["final"], w), seeds, steps)
     out["seconds"] = time.perf_counter() - t0
     print(f"{robot}: refit_white {out['rows']['refit_white']['rmse']:.4f} rad ({out['seconds']:.0f} s)", flush=True)
     return out
