@@ -24,6 +24,8 @@ class BoxQPResult:
         H_free: (nf, nf) the Hessian restricted to the free set (positive definite).
         ok: False if the Hessian of the free set was not positive definite.
         free_index: the indices of ``free``, ascending.
+        factor: :func:`cholesky`'s factor of ``H_free`` when the solver already has it (its
+            last Newton system was on the final free set), else None (made on demand).
     """
 
     x: np.ndarray
@@ -31,10 +33,11 @@ class BoxQPResult:
     H_free: np.ndarray
     ok: bool
     free_index: list[int]
+    factor: np.ndarray | None = None
 
     def solve_free(self, rhs: np.ndarray) -> np.ndarray:
         """``H_free^-1 rhs`` for a (nf,) or (nf, m) right-hand side."""
-        factor = cholesky(self.H_free)
+        factor = self.factor if self.factor is not None else cholesky(self.H_free)
         if factor is None:
             raise np.linalg.LinAlgError("H_free is not positive definite")
         return cho_solve(factor, rhs)
@@ -116,14 +119,16 @@ def box_qp(
         return BoxQPResult(x, np.ones(n, dtype=bool), H, True, list(range(n)))
     x, lo, hi = x_box, _as_list(lower, n), _as_list(upper, n)
     Hx = H @ x
-    value, grad = x @ (g + 0.5 * Hx), g + Hx
+    grad = g + Hx
+    value = x @ (g + 0.5 * Hx)
+    factor, factor_idx = None, None  # the last Newton system's factor and its free set
+    idx = _free_index(x, grad, lo, hi)
     for _ in range(max_iter):
-        idx = _free_index(x, grad, lo, hi)
         grad_free = grad.take(idx)
         if not idx or grad_free @ grad_free < grad_tol * grad_tol:
             break
         # Newton step on the free set with the clamped components held.
-        factor = cholesky(H.take(idx, 0).take(idx, 1))
+        factor, factor_idx = cholesky(H.take(idx, 0).take(idx, 1)), idx
         if factor is None:  # cannot happen for a PD H; stop at the current feasible point
             break
         step_free = cho_solve(factor, grad_free)
@@ -143,9 +148,10 @@ def box_qp(
         else:
             break
         improvement, x, value, grad = value - cand_value, cand, cand_value, g + Hc
+        idx = _free_index(x, grad, lo, hi)  # (also the result's free set if the loop ends here)
         if improvement < 1e-14 * max(1.0, abs(value)):
             break
-    idx = _free_index(x, grad, lo, hi)
     free = np.zeros(n, dtype=bool)
     free[idx] = True
-    return BoxQPResult(x, free, H.take(idx, 0).take(idx, 1), True, idx)
+    H_free = H.take(idx, 0).take(idx, 1)
+    return BoxQPResult(x, free, H_free, True, idx, factor if factor_idx == idx else None)

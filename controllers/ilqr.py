@@ -248,7 +248,10 @@ class ILQR:
         ``F' Vxx F`` for ``F = [W, B]``: two products a step. ``V`` is kept as one array
         ``[Vzz | Vz]`` so that each product also carries the gradient, and the value update is
         one product as well: ``[Vzz | Vz] = [Qzz | Qz] + [K ; Quz]' [[Quu K + Quz, Quu k + Qu] ;
-        [K, k]]``.
+        [K, k]]``. ``V`` is not symmetrised after the update: the products keep it symmetric
+        to rounding, and ``Quu``, the only block factorised, is symmetrised (on the benchmark
+        problem of ``scripts/bench_mpc.py`` the symmetrisation changed the gains by 5e-15
+        relative and cost a tenth of the pass).
         """
         T, nx = lin.A.shape[0], lin.A.shape[1]
         nu = us.shape[1]
@@ -314,8 +317,6 @@ class ILQR:
             right[:nu, nz] = Quu_k + Qu
             right[nu:, :nz], right[nu:, nz] = K, kk
             V = Q + left.T @ right
-            Vzz = V[:, :nz]
-            Vzz[:] = 0.5 * (Vzz + Vzz.T)
         return _Policy(ks, Ks, (e_lin, e_quad))
 
     @staticmethod
@@ -328,11 +329,10 @@ class ILQR:
         factor = cholesky(H)
         if factor is None:
             return None, None
-        sol = cho_solve(factor, np.column_stack([g, Quz]))
-        x = -sol[:, 0]
+        x = -cho_solve(factor, g)  # (the gains' solve waits until the step is known to be inside)
         if np.count_nonzero(~((x >= lower) & (x <= upper))):  # (NaN counts as outside, as in box_qp)
             return None, x
-        K[:] = -sol[:, 1:]
+        K[:] = -cho_solve(factor, Quz)
         return x, x
 
     @staticmethod

@@ -47,7 +47,7 @@ def _problem(rng, n, scale):
 @pytest.mark.parametrize("n", [1, 3, 5])
 def test_box_qp_reaches_the_exhaustive_minimum(n):
     rng = np.random.default_rng(n)
-    active_seen = 0
+    active_seen = reused = 0
     for trial in range(60):
         H, g, lower, upper = _problem(rng, n, scale=[0.1, 3.0, 30.0][trial % 3])
         res = box_qp(H, g, lower, upper)
@@ -62,11 +62,16 @@ def test_box_qp_reaches_the_exhaustive_minimum(n):
         np.testing.assert_allclose(grad[res.free], 0.0, atol=1e-7)
         assert res.free_index == np.flatnonzero(res.free).tolist()
         np.testing.assert_array_equal(res.H_free, H[np.ix_(res.free, res.free)])
+        if res.free.any():  # the gains' solve, from the kept factor if there is one
+            rhs = np.random.default_rng(trial).normal(size=(int(res.free.sum()), 3))
+            np.testing.assert_allclose(res.solve_free(rhs), np.linalg.solve(res.H_free, rhs), rtol=1e-9, atol=1e-12)
+            reused += res.factor is not None
         at_lo, at_hi = res.x <= lower, res.x >= upper
         assert (grad[~res.free] * np.where(at_lo[~res.free], 1.0, -1.0) > 0).all()
         assert (at_lo | at_hi)[~res.free].all()
         active_seen += int((~res.free).any())
     assert active_seen > 20  # the bounds mattered in most trials
+    assert reused > 10 or n == 1  # the last Newton system's factor kept (n = 1: free means unclamped)
 
 
 def test_box_qp_given_the_unconstrained_step_matches():
