@@ -4,13 +4,13 @@ the "inverse model as a feed-forward term" (Shaj et al. 2020, section 5)."""
 from __future__ import annotations
 
 import time
-from collections import deque
 from typing import Any
 
 import numpy as np
 import torch
 
 from acrkn_mpc.belief import BeliefTracker, reference_obs
+from acrkn_mpc.inverse_chain import ReferenceInverseChain
 from controllers import PD, FeedForwardPD
 from learned_models.acrkn import ACRKN
 
@@ -85,18 +85,21 @@ class InverseFeedForward:
         if smoothing_window > 1 and belief != "reference":
             raise ValueError("smoothing_window > 1 needs belief='reference' (a term of the reference alone)")
         self.leak, self.belief = float(leak), belief
-        self._ahead = int(smoothing_window) // 2
-        self._outputs: deque[np.ndarray] = deque(maxlen=2 * self._ahead + 1)
-        self._step = self._chain_next = 0
         if not model.config.inverse:
             raise ValueError("InverseFeedForward needs a model with an inverse head (config.inverse=True)")
-        self.tracker = BeliefTracker(model, (pd.action_low + pd.action_high) / 2)
+        ahead = int(smoothing_window) // 2
+        self.chain = (
+            ReferenceInverseChain(model, pd.action_low, pd.action_high, ahead, 2 * ahead + 1)
+            if belief == "reference"
+            else None
+        )  # the belief is the chain's, or one that follows the robot
+        self.tracker = self.chain.tracker if self.chain else BeliefTracker(model, (pd.action_low + pd.action_high) / 2)
         # an absolute head's output is the feed-forward itself; a difference head's is chained
         self._chained = getattr(model.config, "inverse_target", "difference") == "difference"
         self._low, self._high = pd.action_low, pd.action_high
         self._ff: np.ndarray | None = None  # the last feed-forward term (None: none yet)
         self._inner = FeedForwardPD(pd, self._feedforward, action_to_torque)
-        self.lookahead = max(1, pd.lookahead, self._ahead + 1)
+        self.lookahead = max(1, pd.lookahead, ahead + 1)
 
     @classmethod
     def for_robot(cls, robot: Any, model: ACRKN, **overrides: Any) -> InverseFeedForward:
@@ -116,36 +119,15 @@ class InverseFeedForward:
 
     def reset(self) -> None:
         self.tracker.reset()
+        if self.chain is not None:
+            self.chain.reset()
         self._inner.reset()
         self._ff = None
-        self._outputs.clear()
-        self._step = 0  # control steps done
-        self._chain_next = 0  # the next step the reference-driven chain computes
 
-    @torch.no_grad()
     def _reference_term(self, reference: Any) -> np.ndarray:
-        """Advance the reference-driven chain to ``_ahead`` steps past now and return the mean of
-        its outputs around now. Chain step ``j`` (row ``j - now`` of the window) filters the
-        reference's sample ``j``, asks the head for sample ``j + 1`` and predicts with its own
-        output."""
-        model = self.tracker.model
-        q, qd = np.asarray(reference.q), np.asarray(reference.qd)
-        if len(q) < self._ahead + 2:
-            raise ValueError(
-                f"the reference window has {len(q)} rows; this feed-forward needs lookahead + 1 = {self._ahead + 2}"
-            )
-        while self._chain_next <= self._step + self._ahead:
-            row = self._chain_next - self._step
-            self.tracker.update(reference_obs(q[row : row + 1], qd[row : row + 1], model.obs_dim)[0])
-            desired = reference_obs(q[row + 1 : row + 2], qd[row + 1 : row + 2], model.obs_dim)
-            last = self.tracker.last_action
-            a = model.action(self.tracker.belief, torch.from_numpy(desired), torch.from_numpy(last[None]))[0].numpy()
-            a = np.clip(a, self._low, self._high)
-            self.tracker.applied(a)
-            self._outputs.append(a)
-            self._chain_next += 1
-        self._step += 1
-        return self._outputs[0] if len(self._outputs) == 1 else np.mean(self._outputs, axis=0)
+        """The chain's centred mean around now (:class:`ReferenceInverseChain`)."""
+        outputs = self.chain.advance(reference)
+        return outputs[0] if len(outputs) == 1 else np.mean(outputs, axis=0)
 
     @torch.no_grad()
     def _feedforward(self, obs: np.ndarray, reference: Any) -> np.ndarray:

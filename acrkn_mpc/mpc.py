@@ -20,6 +20,7 @@ import numpy as np
 
 from acrkn_mpc.belief import BeliefTracker, ObservationTracker, reference_obs
 from acrkn_mpc.dynamics import ACRKNDynamics, FFNNDynamics
+from acrkn_mpc.inverse_chain import ReferenceInverseChain
 from controllers import (
     ILQR,
     OSQPMPC,
@@ -35,6 +36,7 @@ from learned_models.acrkn import ACRKN
 from learned_models.baselines import FFNN
 
 WARM_STARTS = ("inverse", "shift", "none")
+EFFORT_REFERENCES = ("zero", "inverse")
 
 
 @dataclass(frozen=True)
@@ -50,6 +52,13 @@ class MPCConfig:
         position_weight, velocity_weight: output weights (1/rad^2, 1/(rad/s)^2).
         terminal_factor: terminal output weight = factor x stage weight.
         effort_weight, rate_weight: on normalised ``u - u_ref`` and ``u_k - u_{k-1}``.
+        effort_reference: what the effort term pulls toward: "zero" (``u_ref = 0``) or
+            "inverse", the inverse head's feed-forward along the reference (the reference-driven
+            chain of ``InverseFeedForward(belief="reference")``, run ``horizon - 1`` steps
+            ahead, :class:`~acrkn_mpc.inverse_chain.ReferenceInverseChain`). Where the tracking
+            cost leaves the actions partly free (pam's two muscles per joint: the pressure sum,
+            the co-contraction, hardly moves the joint), the plan then keeps the head's choice
+            instead of whatever its first plan started from.
         rate_limit: hard bound on ``|u_k - u_{k-1}|`` per control step (the first step against
             the last applied action) as a share of each action's half range; None = no bound.
             A learned model knows little about fast torque changes its data never had, and a
@@ -72,6 +81,7 @@ class MPCConfig:
     velocity_weight: float = 1e1
     terminal_factor: float = 5.0
     effort_weight: float = 1e-2
+    effort_reference: str = "zero"
     rate_weight: float = 1e-1
     rate_limit: float | None = None
     max_iterations: int = 1
@@ -84,6 +94,8 @@ class MPCConfig:
             raise ValueError(f"solver must be 'ilqr' or 'qp', got {self.solver!r}")
         if self.warm_start not in WARM_STARTS:
             raise ValueError(f"warm_start must be one of {WARM_STARTS}, got {self.warm_start!r}")
+        if self.effort_reference not in EFFORT_REFERENCES:
+            raise ValueError(f"effort_reference must be one of {EFFORT_REFERENCES}, got {self.effort_reference!r}")
         if self.horizon < 1:
             raise ValueError(f"horizon must be >= 1, got {self.horizon}")
         if self.rate_limit is not None and not self.rate_limit > 0:
@@ -189,8 +201,9 @@ class MPC:
         base = config or model_mpc_config(model)
         overrides = {k: v for k, v in (("horizon", horizon), ("solver", solver), ("warm_start", warm_start)) if v}
         self.config = MPCConfig(**{**base.__dict__, **overrides})
-        if self.config.warm_start == "inverse" and not getattr(model.config, "inverse", False):
-            raise ValueError("warm_start='inverse' needs a model with an inverse head (config.inverse=True)")
+        for field in ("warm_start", "effort_reference"):
+            if getattr(self.config, field) == "inverse" and not getattr(model.config, "inverse", False):
+                raise ValueError(f"{field}='inverse' needs a model with an inverse head (config.inverse=True)")
         self.low, self.high = _limits(model, action_low, action_high)
         if isinstance(model, FFNN):
             self.dynamics = FFNNDynamics(model)
@@ -202,6 +215,12 @@ class MPC:
             raise TypeError(f"MPC plans on an ACRKN or FFNN model, got {type(model).__name__}")
         self.fallback = fallback
         self.lookahead = self.config.horizon
+        H = self.config.horizon  # the chain's last row asks for the window's last row
+        self.chain = (
+            ReferenceInverseChain(model, self.low, self.high, ahead=H - 1, keep=H)
+            if self.config.effort_reference == "inverse"
+            else None
+        )
         self.bounds = action_bounds(self.config, self.low, self.high)
         self.solver = self._make_solver()
         self.cost = self._make_cost()
@@ -225,6 +244,8 @@ class MPC:
 
     def reset(self) -> None:
         self.tracker.reset()
+        if self.chain is not None:
+            self.chain.reset()
         self.solver.reset()
         self.receding.reset()
         self._last_ref: np.ndarray | None = None
@@ -261,7 +282,8 @@ class MPC:
         )
         self._last_ref = ref_obs[1] if H > 1 else ref_obs[0]
         guess = self._guess(ref_obs, jump)
-        cost = self.cost.build(ref_obs, u_prev=self.tracker.last_action)
+        u_ref = None if self.chain is None else np.stack(self.chain.advance(reference))  # (H, d_a)
+        cost = self.cost.build(ref_obs, u_prev=self.tracker.last_action, u_ref=u_ref)
         action, sol = self.receding.step(lambda: self.solver.solve(x0, cost, warm_start=guess))
         self.tracker.applied(action)
         self._record(sol, t0, jump)

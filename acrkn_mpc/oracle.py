@@ -96,7 +96,8 @@ class OracleMPC:
     resting inside it would never leave).
 
     Differences to :class:`~acrkn_mpc.mpc.MPC`: there is no inverse head, so
-    ``warm_start="inverse"`` (the config default) means "shift"; ``time_budget_s=None`` means
+    ``warm_start="inverse"`` (the config default) means "shift", and ``effort_reference`` must
+    be "zero" (the default; "inverse" is an error); ``time_budget_s=None`` means
     no budget (the oracle measures the achievable tracking, not real-time speed: one
     simulator linearisation costs milliseconds per horizon step).
 
@@ -119,6 +120,11 @@ class OracleMPC:
         base = config or MPCConfig()
         overrides = {k: v for k, v in (("horizon", horizon), ("solver", solver)) if v}
         self.config = MPCConfig(**{**base.__dict__, **overrides})
+        if self.config.effort_reference != "zero":
+            raise ValueError(
+                f"the oracle has no inverse head: effort_reference={self.config.effort_reference!r} needs one "
+                "(plan with effort_reference='zero')"
+            )
         self.robot = robot
         self.low = np.asarray(robot.action_low, dtype=np.float64).copy()
         self.high = np.asarray(robot.action_high, dtype=np.float64).copy()

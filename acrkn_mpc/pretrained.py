@@ -153,10 +153,18 @@ PRETRAINED_SPECS: dict[str, RobotModelSpec] = {
 #   0.17; 10: 0.0225, 0.13; 100: 0.0137, 0.025; iLQR 0.1: 0.0251, 0.69; 1: 0.0243, 0.35; 100:
 #   0.0188, 0.040. So 100: better tracking and 16-17x smoother (pam's loop amplifies rounding, so
 #   single RMSE figures there move by about 10 %, docs/mpc.md).
+# - pam: effort_reference "inverse" with effort_weight 30 (default "zero", 0.01): the effort term
+#   pulls the plan toward the inverse head's feed-forward along the reference, which fixes the
+#   co-contraction that the tracking cost leaves free. References 11-13 (``scripts/tune_mpc.py``,
+#   rate_weight 100, RMSE rad): iLQR zero 0.0167; inverse 1: 0.0115, 3: 0.0082, 10: 0.0067, 30:
+#   0.0064 (0.0067 / 0.0062 / 0.0064), 100: 0.0077; QP zero 0.0117; inverse 3: 0.0062, 10: 0.0064,
+#   30: 0.0063 (0.0064 / 0.0063 / 0.0063). 30: the most even over the references. The panda and the
+#   hydraulic arm keep "zero" (panda iLQR 0.0041 -> 0.0041 / 0.0043 at 10 / 100; hydraulic 0.0044
+#   -> 0.0045 / 0.0055 at 1 / 10; one-off runs of the same variant).
 PRETRAINED_MPC: dict[str, dict[str, Any]] = {
     "panda": PANDA_MPC,
     "hydraulic": {"rate_weight": 10.0},
-    "pam": {"rate_weight": 100.0},
+    "pam": {"rate_weight": 100.0, "effort_reference": "inverse", "effort_weight": 30.0},
 }
 # Feed-forward settings an ac-RKN carries (metadata "feedforward", read by
 # ``InverseFeedForward.for_robot``). Chosen on references 11-13 (PD + inverse head, joint RMSE):
@@ -167,6 +175,7 @@ PRETRAINED_MPC: dict[str, dict[str, Any]] = {
 # change RMS 0.15-0.49 of the half range on references 11-13); a centred mean over 5 steps of the
 # chain, run ahead on the reference, cuts that 7-10x for 2 % more error (0.0162 -> 0.0165 rad; 3
 # steps: 0.0164, 3.5x). pam's term is smooth already (0.013; 5 steps would not change its error).
+CARRIED_KEYS = ("mpc", "feedforward")  # the metadata entries of the settings a model carries
 PRETRAINED_FEEDFORWARD: dict[str, dict[str, Any]] = {
     "pam": {"belief": "reference"},
     "panda": {"belief": "reference", "smoothing_window": 5},
@@ -248,11 +257,7 @@ def build_pretrained(
             ", plus the inverse-head stage" + ("" if head.get("collect_seconds") is not None else " (its data cached)")
         )
     shutil.copyfile(trained.checkpoint, target)
-    carried = {
-        "mpc": PRETRAINED_MPC.get(robot),
-        "feedforward": PRETRAINED_FEEDFORWARD.get(robot) if kind == "acrkn" else None,
-    }
-    carried = {k: v for k, v in carried.items() if v}
+    carried = carried_settings(robot, kind)
     if carried:
         SequenceModel.load(target).save(target, **carried)
     card = {
@@ -293,6 +298,33 @@ def build_pretrained(
         "machine": f"{platform.node()} ({platform.system()} {platform.release()}, {platform.machine()})",
         "versions": _versions(),
     }
+    target.with_suffix(".json").write_text(json.dumps(card, indent=1) + "\n")
+    target.with_suffix(".md").write_text(card_markdown(card))
+    return card
+
+
+def carried_settings(robot: str, kind: str) -> dict[str, dict[str, Any]]:
+    """The settings a shipped model carries in its metadata: ``"mpc"`` (:data:`PRETRAINED_MPC`)
+    and, for an ac-RKN, ``"feedforward"`` (:data:`PRETRAINED_FEEDFORWARD`); empty ones left out."""
+    carried = {
+        "mpc": PRETRAINED_MPC.get(robot),
+        "feedforward": PRETRAINED_FEEDFORWARD.get(robot) if kind == "acrkn" else None,
+    }
+    return {k: v for k, v in carried.items() if v}
+
+
+def update_carried_settings(robot: str, kind: str, out_dir: Path = PRETRAINED_DIR) -> dict[str, Any]:
+    """Write :func:`carried_settings` into a shipped model's file and card, the weights and every
+    other entry untouched: how a change of the tuned settings reaches the shipped models without a
+    rebuild (``python scripts/make_pretrained.py --settings-only``). Returns the updated card."""
+    target = Path(out_dir) / f"{robot}_{kind}.pt"
+    carried = carried_settings(robot, kind)
+    model = SequenceModel.load(target)
+    for key in CARRIED_KEYS:
+        model.metadata.pop(key, None)
+    model.save(target, **carried)
+    card = json.loads(target.with_suffix(".json").read_text())
+    card.update({key: carried.get(key) for key in CARRIED_KEYS}, size_bytes=target.stat().st_size)
     target.with_suffix(".json").write_text(json.dumps(card, indent=1) + "\n")
     target.with_suffix(".md").write_text(card_markdown(card))
     return card
@@ -463,7 +495,8 @@ def _num(v: Any, fmt: str = ".4g") -> str:
 
 
 def _fmt(d: dict[str, Any]) -> str:
-    return ", ".join(f"{k} {v}" for k, v in d.items() if k not in ("progress",))
+    """``key value, ...``; a list (a tuple read back from the JSON card) printed as the tuple."""
+    return ", ".join(f"{k} {tuple(v) if isinstance(v, list) else v}" for k, v in d.items() if k not in ("progress",))
 
 
 def _versions() -> dict[str, str]:

@@ -5,6 +5,7 @@ write ``learned_models/pretrained/<robot>_<kind>.{pt,json,md}``.
     python scripts/make_pretrained.py                      # all robots (about 70 min on 2 cores)
     python scripts/make_pretrained.py --robots hydraulic   # one robot
     python scripts/make_pretrained.py --smoke --out /tmp/p # tiny models, checks the pipeline only
+    python scripts/make_pretrained.py --settings-only      # only the settings the models carry
 
 Data and checkpoints are cached in --cache (delete a file there to redo that step).
 """
@@ -34,8 +35,19 @@ def main(argv=None) -> int:
     p.add_argument("--cache", type=Path, default=ROOT / ".cache" / "pretrained")
     p.add_argument("--out", type=Path, default=PRETRAINED_DIR)
     p.add_argument("--smoke", action="store_true", help="tiny data and models (seconds), for the tests")
+    p.add_argument(
+        "--settings-only",
+        action="store_true",
+        help="only write the MPC / feed-forward settings the models carry into the shipped files and cards",
+    )
     args = p.parse_args(argv)
     torch.set_num_threads(1)
+    if args.settings_only:
+        for robot in args.robots:
+            for kind in args.kinds:
+                card = pretrained.update_carried_settings(robot, kind, args.out)
+                print(f"{robot} {kind}: carries mpc {card['mpc']}, feedforward {card['feedforward']}")
+        return 0
     if args.smoke:
         smoke = {r: s.smoke() for r, s in pretrained.PRETRAINED_SPECS.items()}
         pretrained.PRETRAINED_SPECS.update(smoke)

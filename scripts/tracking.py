@@ -29,7 +29,7 @@ sys.path.insert(0, str(ROOT))
 
 from acrkn_mpc import MPC, make_reference, make_robot, run_closed_loop  # noqa: E402
 from acrkn_mpc.demo import DEFAULT_HORIZON, make_demo_controller  # noqa: E402
-from acrkn_mpc.mpc import model_mpc_config  # noqa: E402
+from acrkn_mpc.mpc import MPCConfig  # noqa: E402
 from acrkn_mpc.pipeline import collect_and_train  # noqa: E402
 from acrkn_mpc.pretrained import PRETRAINED_SPECS, spec_for  # noqa: E402
 from learned_models.pretrained import load_card, load_pretrained  # noqa: E402
@@ -82,6 +82,19 @@ class PerturbedObservations:
 # d step / d u is 0 and a plan resting there never left it (0.57 rad RMSE). The oracle therefore
 # linearises with the deadzone's outer slope (SimulatorDynamics, robot.linearize(smooth=True)).
 ORACLE_WARM_START: dict[str, str] = {}
+# The oracle has no inverse head: where the ac-RKN's settings pull the plan toward the head's
+# feed-forward (effort_reference "inverse", pam), the oracle keeps the default effort term
+# (toward zero, weight 0.01) and every other setting.
+ORACLE_EFFORT_FIELDS = ("effort_reference", "effort_weight")
+
+
+def oracle_settings(acrkn) -> dict:
+    """The MPC settings the oracle plans with: those the ac-RKN carries, less its effort term
+    when that needs an inverse head (:data:`ORACLE_EFFORT_FIELDS`)."""
+    settings = dict(acrkn.metadata.get("mpc") or {})
+    if settings.get("effort_reference", "zero") != "zero":
+        settings = {k: v for k, v in settings.items() if k not in ORACLE_EFFORT_FIELDS}
+    return settings
 
 
 def robot_models(robot: str, args) -> tuple[dict, dict]:
@@ -126,7 +139,7 @@ def make_controller(name: str, robot, models: dict, horizon: int):
         from acrkn_mpc.oracle import OracleMPC
 
         warm = ORACLE_WARM_START.get(robot.name, "shift")
-        config = replace(model_mpc_config(acrkn), horizon=horizon, warm_start=warm)
+        config = replace(MPCConfig(**oracle_settings(acrkn)), horizon=horizon, warm_start=warm)
         return OracleMPC.for_robot(robot, config=config, solver="ilqr")
     raise ValueError(name)
 
@@ -157,7 +170,8 @@ def cache_tag(name: str, models: dict) -> str:
     tag = f"_{model_tag(models[MODEL_OF[name]])}" if name in MODEL_OF else ""
     key = SETTINGS_OF.get(name)
     if key:
-        settings = models[MODEL_OF.get(name, "acrkn")].metadata.get(key)
+        model = models[MODEL_OF.get(name, "acrkn")]
+        settings = oracle_settings(model) if name == "oracle" else model.metadata.get(key)
         if settings:
             tag += "_" + hashlib.sha256(json.dumps(settings, sort_keys=True).encode()).hexdigest()[:10]
     return tag

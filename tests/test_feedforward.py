@@ -133,7 +133,7 @@ def test_feedforward_settings_are_checked():
     with pytest.raises(ValueError, match="needs belief='reference'"):
         InverseFeedForward(model, PD.for_robot(robot), belief="robot", smoothing_window=3)
     smooth = InverseFeedForward(model, PD.for_robot(robot), belief="reference", smoothing_window=3)
-    with pytest.raises(ValueError, match="window has 2 rows; this feed-forward needs lookahead \\+ 1 = 3"):
+    with pytest.raises(ValueError, match="window has 2 rows; the inverse chain needs lookahead \\+ 1 = 3"):
         smooth.act(robot.reset(0), make_reference(robot, n_waypoints=2, seed=1).window(0, 1))
     model.metadata["feedforward"] = {"belief": "reference", "gain": 2}
     with pytest.raises(ValueError, match="unknown feed-forward settings \\['gain'\\]"):

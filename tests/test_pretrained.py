@@ -89,3 +89,42 @@ def test_card_rebuild_time_says_what_it_leaves_out():
     assert _timing_words([{"collect_seconds": 20.0}, timed], panda) == (
         "the recorded collection and training times of both stages"
     )
+
+
+def test_carried_settings_update_leaves_the_weights_and_the_rest_of_the_card(tmp_path, monkeypatch):
+    """``make_pretrained.py --settings-only``: the new settings reach the file and the card; the
+    weights and every other card entry stay as they were."""
+    import json
+    import shutil
+
+    import torch
+
+    from acrkn_mpc import pretrained
+    from learned_models.base import SequenceModel
+    from learned_models.pretrained import PRETRAINED_DIR
+
+    for suffix in (".pt", ".json", ".md"):
+        shutil.copy(PRETRAINED_DIR / f"hydraulic_acrkn{suffix}", tmp_path)
+    md_before = (tmp_path / "hydraulic_acrkn.md").read_text().splitlines()
+    before = SequenceModel.load(tmp_path / "hydraulic_acrkn.pt")
+    card_before = json.loads((tmp_path / "hydraulic_acrkn.json").read_text())
+    monkeypatch.setitem(pretrained.PRETRAINED_MPC, "hydraulic", {"rate_weight": 3.0, "effort_weight": 0.5})
+    monkeypatch.setitem(pretrained.PRETRAINED_FEEDFORWARD, "hydraulic", None)
+    card = pretrained.update_carried_settings("hydraulic", "acrkn", tmp_path)
+    after = SequenceModel.load(tmp_path / "hydraulic_acrkn.pt")
+    assert after.metadata["mpc"] == {"rate_weight": 3.0, "effort_weight": 0.5}
+    assert "feedforward" not in after.metadata
+    for key, value in before.state_dict().items():
+        assert torch.equal(value, after.state_dict()[key]), key
+    assert {k: v for k, v in after.metadata.items() if k not in pretrained.CARRIED_KEYS} == {
+        k: v for k, v in before.metadata.items() if k not in pretrained.CARRIED_KEYS
+    }
+    assert card == json.loads((tmp_path / "hydraulic_acrkn.json").read_text())
+    assert card["mpc"] == {"rate_weight": 3.0, "effort_weight": 0.5} and card["feedforward"] is None
+    changed = {k for k in card if card[k] != card_before.get(k)}
+    assert changed <= {"mpc", "feedforward", "size_bytes"}
+    md = (tmp_path / "hydraulic_acrkn.md").read_text().splitlines()
+    carries = [line for line in md if line.startswith("- Carries MPC settings")]
+    assert carries and carries[0].endswith(": rate_weight 3.0, effort_weight 0.5.")
+    assert [line for line in md if line not in carries] == [line for line in md_before if "Carries MPC" not in line]
+    assert MPC(after).config.rate_weight == 3.0

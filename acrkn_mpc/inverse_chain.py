@@ -1,0 +1,86 @@
+"""The inverse head's feed-forward as a function of the reference alone.
+
+``ReferenceInverseChain`` runs a belief that filters the reference's samples as if they were the
+observations and predicts with the chain's own actions (no feedback from the robot): chain step
+``j`` filters reference sample ``j``, asks the head for the action that takes it to sample
+``j + 1`` and predicts with that action. It runs ``ahead`` steps past the control step and keeps
+its last ``keep`` outputs. Two users:
+
+- :class:`~acrkn_mpc.feedforward.InverseFeedForward` with ``belief="reference"``: the term for
+  now is the centred mean of the outputs ``now - ahead .. now + ahead`` (``keep = 2 ahead + 1``;
+  ``ahead = 0``: the output for now alone);
+- :class:`~acrkn_mpc.mpc.MPC` with ``effort_reference="inverse"``: the outputs for
+  ``now .. now + H - 1`` (``ahead = H - 1``, ``keep = H``) are the effort term's ``u_ref``.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from typing import Any
+
+import numpy as np
+import torch
+
+from acrkn_mpc.belief import BeliefTracker, reference_obs
+from learned_models.acrkn import ACRKN
+
+
+class ReferenceInverseChain:
+    """The reference-driven inverse-head chain.
+
+    Args:
+        model: a trained ac-RKN with an inverse head.
+        low, high: ``(d_a,)`` actuator limits the outputs are clipped to (the chain predicts
+            with the clipped action, as a controller would send it).
+        ahead: steps the chain runs past the current control step (the reference window must
+            have ``ahead + 2`` rows).
+        keep: how many of its latest outputs :meth:`advance` returns (``1 <= keep``).
+    """
+
+    def __init__(self, model: ACRKN, low: np.ndarray, high: np.ndarray, ahead: int, keep: int) -> None:
+        if not getattr(model.config, "inverse", False):
+            raise ValueError(
+                "the reference-driven inverse chain needs a model with an inverse head (config.inverse=True)"
+            )
+        if int(ahead) != ahead or ahead < 0 or int(keep) != keep or keep < 1:
+            raise ValueError(f"ahead must be an integer >= 0 and keep one >= 1, got {ahead}, {keep}")
+        self.low, self.high = np.asarray(low, dtype=np.float64), np.asarray(high, dtype=np.float64)
+        self.ahead = int(ahead)
+        self.tracker = BeliefTracker(model, (self.low + self.high) / 2)
+        self.outputs: deque[np.ndarray] = deque(maxlen=int(keep))
+        self.reset()
+
+    @property
+    def rows_needed(self) -> int:
+        """Reference window rows (``lookahead + 1``) that :meth:`advance` needs."""
+        return self.ahead + 2
+
+    def reset(self) -> None:
+        self.tracker.reset()
+        self.outputs.clear()
+        self._step = 0  # control steps done
+        self._next = 0  # the next step the chain computes
+
+    @torch.no_grad()
+    def advance(self, reference: Any) -> list[np.ndarray]:
+        """Run the chain to ``ahead`` steps past this control step (row 0 of ``reference``, a
+        window with ``q, qd``) and return its latest outputs, oldest first: up to ``keep`` of
+        them, ending at step ``now + ahead`` (fewer at the start). One call per control step."""
+        model = self.tracker.model
+        q, qd = np.asarray(reference.q), np.asarray(reference.qd)
+        if len(q) < self.rows_needed:
+            raise ValueError(
+                f"the reference window has {len(q)} rows; the inverse chain needs lookahead + 1 = {self.rows_needed}"
+            )
+        while self._next <= self._step + self.ahead:
+            row = self._next - self._step
+            self.tracker.update(reference_obs(q[row : row + 1], qd[row : row + 1], model.obs_dim)[0])
+            desired = reference_obs(q[row + 1 : row + 2], qd[row + 1 : row + 2], model.obs_dim)
+            last = self.tracker.last_action
+            a = model.action(self.tracker.belief, torch.from_numpy(desired), torch.from_numpy(last[None]))[0].numpy()
+            a = np.clip(a, self.low, self.high)
+            self.tracker.applied(a)
+            self.outputs.append(a)
+            self._next += 1
+        self._step += 1
+        return list(self.outputs)
