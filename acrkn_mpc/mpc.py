@@ -102,6 +102,15 @@ class MPCConfig:
             raise ValueError(f"rate_limit must be > 0 (share of the half action range) or None, got {self.rate_limit}")
 
 
+def without_inverse_effort(settings: dict[str, Any]) -> dict[str, Any]:
+    """MPC settings (``MPCConfig`` fields) for a planner without an inverse head (the FFNN
+    model, the oracle): where ``effort_reference`` is "inverse", the effort term reverts to the
+    defaults (``effort_reference`` and ``effort_weight`` dropped); other settings are kept."""
+    if settings.get("effort_reference", "zero") == "zero":
+        return dict(settings)
+    return {k: v for k, v in settings.items() if k not in ("effort_reference", "effort_weight")}
+
+
 def action_bounds(config: MPCConfig, low: np.ndarray, high: np.ndarray) -> Bounds:
     """The hard actuator bounds, with ``config.rate_limit`` as a per-step rate bound (shared by
     :class:`MPC` and the oracle MPC)."""

@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from acrkn_mpc.mpc import without_inverse_effort
 from acrkn_mpc.mpc_collect import MPCCollectConfig, mpc_collect_command, mpc_collection_name
 from acrkn_mpc.pipeline import (
     FineTune,
@@ -304,10 +305,12 @@ def build_pretrained(
 
 
 def carried_settings(robot: str, kind: str) -> dict[str, dict[str, Any]]:
-    """The settings a shipped model carries in its metadata: ``"mpc"`` (:data:`PRETRAINED_MPC`)
-    and, for an ac-RKN, ``"feedforward"`` (:data:`PRETRAINED_FEEDFORWARD`); empty ones left out."""
+    """The settings a shipped model carries in its metadata: ``"mpc"`` (:data:`PRETRAINED_MPC`;
+    for the FFNN without the effort term's pull toward an inverse head it does not have) and, for
+    an ac-RKN, ``"feedforward"`` (:data:`PRETRAINED_FEEDFORWARD`); empty ones left out."""
+    mpc = PRETRAINED_MPC.get(robot)
     carried = {
-        "mpc": PRETRAINED_MPC.get(robot),
+        "mpc": mpc if kind == "acrkn" or mpc is None else without_inverse_effort(mpc),  # (no head: no pull to it)
         "feedforward": PRETRAINED_FEEDFORWARD.get(robot) if kind == "acrkn" else None,
     }
     return {k: v for k, v in carried.items() if v}

@@ -29,7 +29,7 @@ sys.path.insert(0, str(ROOT))
 
 from acrkn_mpc import MPC, make_reference, make_robot, run_closed_loop  # noqa: E402
 from acrkn_mpc.demo import DEFAULT_HORIZON, make_demo_controller  # noqa: E402
-from acrkn_mpc.mpc import MPCConfig  # noqa: E402
+from acrkn_mpc.mpc import MPCConfig, without_inverse_effort  # noqa: E402
 from acrkn_mpc.pipeline import collect_and_train  # noqa: E402
 from acrkn_mpc.pretrained import PRETRAINED_SPECS, spec_for  # noqa: E402
 from learned_models.pretrained import load_card, load_pretrained  # noqa: E402
@@ -84,17 +84,13 @@ class PerturbedObservations:
 ORACLE_WARM_START: dict[str, str] = {}
 # The oracle has no inverse head: where the ac-RKN's settings pull the plan toward the head's
 # feed-forward (effort_reference "inverse", pam), the oracle keeps the default effort term
-# (toward zero, weight 0.01) and every other setting.
-ORACLE_EFFORT_FIELDS = ("effort_reference", "effort_weight")
+# (toward zero, weight 0.01) and every other setting (acrkn_mpc.mpc.without_inverse_effort).
 
 
 def oracle_settings(acrkn) -> dict:
     """The MPC settings the oracle plans with: those the ac-RKN carries, less its effort term
-    when that needs an inverse head (:data:`ORACLE_EFFORT_FIELDS`)."""
-    settings = dict(acrkn.metadata.get("mpc") or {})
-    if settings.get("effort_reference", "zero") != "zero":
-        settings = {k: v for k, v in settings.items() if k not in ORACLE_EFFORT_FIELDS}
-    return settings
+    when that needs an inverse head."""
+    return without_inverse_effort(acrkn.metadata.get("mpc") or {})
 
 
 def robot_models(robot: str, args) -> tuple[dict, dict]:

@@ -114,3 +114,13 @@ def test_effort_reference_checks():
         MPC(_model("acrkn"), config=MPCConfig(warm_start="shift", effort_reference="inverse"))
     with pytest.raises(ValueError, match="no inverse head"):
         OracleMPC(make_robot("hydraulic"), config=MPCConfig(effort_reference="inverse"))
+
+
+def test_planners_without_a_head_keep_every_setting_but_the_pull_toward_it():
+    from acrkn_mpc.mpc import without_inverse_effort
+
+    pulled = {"rate_weight": 100.0, "effort_reference": "inverse", "effort_weight": 30.0}
+    assert without_inverse_effort(pulled) == {"rate_weight": 100.0}
+    plain = {"rate_weight": 1.0, "effort_weight": 3.0}
+    assert without_inverse_effort(plain) == plain
+    assert MPCConfig(**without_inverse_effort(pulled)).effort_weight == MPCConfig().effort_weight

@@ -128,3 +128,18 @@ def test_carried_settings_update_leaves_the_weights_and_the_rest_of_the_card(tmp
     assert carries and carries[0].endswith(": rate_weight 3.0, effort_weight 0.5.")
     assert [line for line in md if line not in carries] == [line for line in md_before if "Carries MPC" not in line]
     assert MPC(after).config.rate_weight == 3.0
+
+
+@pytest.mark.parametrize(("robot", "kind"), SHIPPED)
+def test_shipped_files_carry_the_current_settings_and_the_mpc_accepts_them(robot, kind):
+    """A change of PRETRAINED_MPC / PRETRAINED_FEEDFORWARD must reach the shipped files
+    (``make_pretrained.py --settings-only``), and what a file carries must build its MPC (the
+    FFNN has no inverse head, so it carries no pull toward one)."""
+    from acrkn_mpc.pretrained import CARRIED_KEYS, carried_settings
+
+    model = load_pretrained(robot, kind)
+    expected = carried_settings(robot, kind)
+    for key in CARRIED_KEYS:
+        assert model.metadata.get(key) == expected.get(key), (robot, kind, key)
+    warm = "inverse" if kind == "acrkn" else "shift"
+    assert MPC(model, horizon=3, warm_start=warm).config.rate_weight == PRETRAINED_MPC[robot]["rate_weight"]
