@@ -23,18 +23,41 @@ from acrkn_mpc.acrkn_numpy import NumpyACRKNStep, softmax
 
 def mlp_forward_and_jacobian_t(layers, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Output ``(T, d_out)`` and transposed Jacobian ``(T, d_in, d_out)`` of a Linear/ReLU MLP
-    (``(W (d_in, d_out), b, relu_after)`` per layer) at ``x (T, d_in)``."""
+    (``(W (d_in, d_out), b, relu_after)`` per layer) at ``x (T, d_in)``.
+
+    The Jacobian is the product ``W_1 D_1 W_2 D_2 ... W_L`` (``D_i`` the ReLU masks). It is
+    accumulated from the narrower end: from the input (``(T, d_in, width)`` carried, the control
+    MLP: 7 actions in) or from the output (``(T, width, d_out)`` carried, the decoder: 14
+    observations out of 60 latent states, where the input side carried 4x more numbers and took
+    half the linearisation's time). Either way each layer is one matrix product over the horizon.
+    """
     T = x.shape[0]
-    h, JT = x, None
+    h, masks = x, []
     for W, b, relu in layers:
         h = h @ W + b
+        if relu:
+            mask = h > 0
+            h = h * mask
+        masks.append(mask if relu else None)
+    d_in, d_out = layers[0][0].shape[0], layers[-1][0].shape[1]
+    if d_out < d_in:  # from the output: R_i = W_i D_i R_{i+1}, R (T, width_i, d_out)
+        R = None
+        for (W, _, _), mask in zip(layers[::-1], masks[::-1], strict=True):
+            if R is None:
+                R = np.broadcast_to(W, (T, *W.shape))
+                R = R * mask[:, None, :] if mask is not None else R
+                continue
+            if mask is not None:
+                R = R * mask[:, :, None]  # D_i acts on the rows of R_{i+1}
+            R = (W @ R.transpose(1, 0, 2).reshape(W.shape[1], -1)).reshape(W.shape[0], T, d_out).transpose(1, 0, 2)
+        return h, R
+    JT = None
+    for (W, _, _), mask in zip(layers, masks, strict=True):
         if JT is None:
             JT = np.broadcast_to(W, (T, *W.shape))
         else:  # one product over the whole horizon
             JT = (JT.reshape(-1, W.shape[0]) @ W).reshape(T, -1, W.shape[1])
-        if relu:
-            mask = h > 0
-            h = h * mask
+        if mask is not None:
             JT = JT * mask[:, None, :]
     return h, JT
 
