@@ -395,7 +395,13 @@ def markdown(doc: dict) -> str:
             f"observation entries (positions in rad and velocities in rad/s) {m['test_rmse']}."
             + (
                 f" Its MPC settings {settings} (carried by the model) apply to every MPC row here, the "
-                "FFNN's and the oracle's included."
+                "FFNN's and the oracle's included"
+                + (
+                    f" (those two, having no inverse head, plan with {without_inverse_effort(settings)}: "
+                    "the default effort term)."
+                    if without_inverse_effort(settings) != settings
+                    else "."
+                )
                 if settings
                 else ""
             ),
