@@ -124,3 +124,24 @@ def test_planners_without_a_head_keep_every_setting_but_the_pull_toward_it():
     plain = {"rate_weight": 1.0, "effort_weight": 3.0}
     assert without_inverse_effort(plain) == plain
     assert MPCConfig(**without_inverse_effort(pulled)).effort_weight == MPCConfig().effort_weight
+
+
+@pytest.mark.mujoco
+def test_shipped_pam_mpc_pulled_toward_the_head_beats_computed_torque():
+    """The pam model carries effort_reference="inverse": on the first 400 steps of reference 2 its
+    iLQR MPC tracks with 0.23x computed torque's error; with the default effort term (toward
+    zero, weight 0.01) 0.90x, as the co-contraction then follows the first plan."""
+    from dataclasses import replace
+
+    from acrkn_mpc import ComputedTorque, load_pretrained, make_reference, run_closed_loop
+
+    robot, model = make_robot("pam"), load_pretrained("pam")
+    ref = make_reference(robot, n_waypoints=3, seed=2)
+    mpc = MPC(model, horizon=15)
+    assert (mpc.config.effort_reference, mpc.config.effort_weight) == ("inverse", 30.0)
+    ct = run_closed_loop(robot, ComputedTorque.for_robot(robot), ref, n_steps=400).metrics["rmse"]
+    pulled = run_closed_loop(robot, mpc, ref, n_steps=400).metrics
+    plain = MPC(model, config=replace(mpc.config, effort_reference="zero", effort_weight=MPCConfig().effort_weight))
+    zero = run_closed_loop(robot, plain, ref, n_steps=400).metrics["rmse"]
+    assert pulled["finite"] and pulled["rmse"] < 0.4 * ct, (pulled["rmse"], ct)
+    assert zero > 2 * pulled["rmse"], (zero, pulled["rmse"])
