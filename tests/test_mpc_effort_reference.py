@@ -18,6 +18,7 @@ from sim import make_robot
 SIZES = ModelSizes(lod=8, num_basis=4, encoder_hidden=(24,), decoder_hidden=(24,), control_hidden=(24, 24))
 N_J = 2  # joints; observation [q, qd]
 H = 6
+LOW, HIGH = np.array([-1.0, -0.5]), np.array([1.0, 1.5])  # asymmetric: the chain starts mid-range
 
 
 def _model(name: str = "acrkn_inverse", seed: int = 0):
@@ -30,7 +31,7 @@ def _model(name: str = "acrkn_inverse", seed: int = 0):
         model.transition.basis.add_(torch.randn_like(model.transition.basis) * 0.05)
         if model.config.inverse:
             model.action_decoder[-1].bias.add_(0.3)  # actions well inside the limits, not all zero
-    model.metadata.update(dt=0.01, action_low=[-1.0] * N_J, action_high=[1.0] * N_J)
+    model.metadata.update(dt=0.01, action_low=LOW.tolist(), action_high=HIGH.tolist())
     return model.eval()
 
 
@@ -58,16 +59,18 @@ def _recorded_costs(mpc: MPC) -> list:
 
 def _chain_by_hand(model, q, qd, n: int) -> np.ndarray:
     """The reference-driven chain with the model's torch API: filter reference sample j (after
-    predicting with the chain's previous action), ask the head for sample j + 1, clip."""
+    predicting with the chain's previous action, mid-range before the first), ask the head for
+    sample j + 1, clip to the limits."""
     m = copy.deepcopy(model).double()
     obs = torch.from_numpy(np.concatenate([q, qd], axis=1))
-    b, last, out = m.initial_belief(1, torch.float64), torch.zeros(1, N_J, dtype=torch.float64), []
+    lo, hi = torch.from_numpy(LOW), torch.from_numpy(HIGH)
+    b, last, out = m.initial_belief(1, torch.float64), ((lo + hi) / 2)[None], []
     with torch.no_grad():
         for j in range(n):
             if j > 0:
                 b = m.predict(b, last)
             b = m.filter(b, obs[j : j + 1])
-            last = m.action(b, obs[j + 1 : j + 2], last).clamp(-1.0, 1.0)
+            last = torch.minimum(torch.maximum(m.action(b, obs[j + 1 : j + 2], last), lo), hi)
             out.append(last[0].numpy())
     return np.stack(out)
 

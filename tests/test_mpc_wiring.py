@@ -233,3 +233,37 @@ def test_mpc_plans_on_an_ffnn_model_too():
     assert mpc.diagnostics["missing_observations"] == 1
     with pytest.raises(ValueError, match="inverse head"):
         MPC(model, horizon=6)  # the default warm start needs an inverse head
+
+
+@pytest.mark.parametrize(("sizes", "relu_last"), [((16, 9), False), ((12, 20, 8), True), ((5,), False)])
+@pytest.mark.parametrize(("d_in", "d_out"), [(10, 3), (3, 10)])  # from the output side / the input side
+def test_mlp_jacobian_matches_central_differences(sizes, relu_last, d_in, d_out):
+    """``mlp_forward_and_jacobian_t`` on MLPs of one to three hidden layers, with and without a
+    ReLU after the last layer, both accumulation orders, against central differences (a ReLU
+    MLP is piecewise linear, so they are exact away from the kinks)."""
+    from acrkn_mpc.acrkn_jacobians import mlp_forward_and_jacobian_t
+
+    g = np.random.default_rng(len(sizes) + d_in)
+    widths = [d_in, *sizes, d_out]
+    layers = [
+        (g.normal(size=(a, b)), g.normal(size=b) * 0.5, i < len(widths) - 2 or relu_last)
+        for i, (a, b) in enumerate(zip(widths[:-1], widths[1:], strict=True))
+    ]
+
+    def forward(x):
+        for W, b, relu in layers:
+            x = x @ W + b
+            x = np.maximum(x, 0.0) if relu else x
+        return x
+
+    x = g.normal(size=(4, d_in))
+    out, JT = mlp_forward_and_jacobian_t(layers, x)
+    assert JT.shape == (4, d_in, d_out)
+    np.testing.assert_allclose(out, forward(x), rtol=1e-12, atol=1e-12)
+    eps = 1e-6
+    for i in range(d_in):
+        e = np.zeros(d_in)
+        e[i] = eps
+        fd = (forward(x + e) - forward(x - e)) / (2 * eps)
+        np.testing.assert_allclose(JT[:, i, :], fd, rtol=1e-6, atol=1e-7)
+    assert np.abs(JT).max() > 0.1
