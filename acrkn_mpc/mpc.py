@@ -69,6 +69,13 @@ class MPCConfig:
             scheme: one Gauss-Newton step per control step, warm-started from the shifted plan;
             measured on the hydraulic arm it tracks as well as 10 iterations.
         sqp_iterations: QP solves per step (1 = RTI).
+        qp_max_iterations: OSQP's iteration cap per QP (``QPConfig.max_iter``, whose default
+            of 1000 suits converged solves). On the benchmark problem of ``scripts/bench_mpc.py``
+            a tenth of the real-time steps took 300-825 OSQP iterations, which made the QP step's
+            p99 at horizon 20 twice its p50; capped at 200 the step goes on from OSQP's last
+            iterate (the next step warm-starts from it) and the p99 fell from 15.8 to 8.3 ms,
+            while the QP rows of the tracking table stayed the same to four digits on every
+            reference of every robot (docs/mpc.md, "Where the MPC step time goes").
         time_budget_s: per-step solve budget (s), None = none (missed control periods are
             reported by the runner); an anytime solve stops with its best plan so far.
         jump_threshold: a reference step larger than this (rad) counts as a jump.
@@ -86,6 +93,7 @@ class MPCConfig:
     rate_limit: float | None = None
     max_iterations: int = 1
     sqp_iterations: int = 1
+    qp_max_iterations: int = 200
     time_budget_s: float | None = None
     jump_threshold: float = 0.2
 
@@ -96,6 +104,8 @@ class MPCConfig:
             raise ValueError(f"warm_start must be one of {WARM_STARTS}, got {self.warm_start!r}")
         if self.effort_reference not in EFFORT_REFERENCES:
             raise ValueError(f"effort_reference must be one of {EFFORT_REFERENCES}, got {self.effort_reference!r}")
+        if self.qp_max_iterations < 1:
+            raise ValueError(f"qp_max_iterations must be >= 1, got {self.qp_max_iterations}")
         if self.horizon < 1:
             raise ValueError(f"horizon must be >= 1, got {self.horizon}")
         if self.rate_limit is not None and not self.rate_limit > 0:
@@ -245,7 +255,10 @@ class MPC:
                 self.dynamics, c.horizon, self.bounds, ILQRConfig(max_iterations=c.max_iterations, time_budget_s=budget)
             )
         return OSQPMPC(
-            self.dynamics, c.horizon, self.bounds, QPConfig(sqp_iterations=c.sqp_iterations, time_budget_s=budget)
+            self.dynamics,
+            c.horizon,
+            self.bounds,
+            QPConfig(sqp_iterations=c.sqp_iterations, max_iter=c.qp_max_iterations, time_budget_s=budget),
         )
 
     def _make_cost(self) -> TrackingCost:

@@ -148,7 +148,7 @@ class OracleMPC:
         if c.solver == "ilqr":
             il = ILQRConfig(max_iterations=c.max_iterations, time_budget_s=c.time_budget_s)
             return ILQR(self.dynamics, c.horizon, self.bounds, il)
-        qp = QPConfig(sqp_iterations=c.sqp_iterations, time_budget_s=c.time_budget_s)
+        qp = QPConfig(sqp_iterations=c.sqp_iterations, max_iter=c.qp_max_iterations, time_budget_s=c.time_budget_s)
         return OSQPMPC(self.dynamics, c.horizon, self.bounds, qp)
 
     def reset(self) -> None:

@@ -229,7 +229,9 @@ def bench_horizon(model, dyn, H: int, args, rows: list, details: list) -> None:
         if name == "ilqr":
             solver = ILQR(dyn, H, bounds, ILQRConfig(max_iterations=args.ilqr_iterations))
         else:
-            solver = OSQPMPC(dyn, H, bounds, QPConfig(sqp_iterations=args.sqp_iterations))
+            solver = OSQPMPC(
+                dyn, H, bounds, QPConfig(sqp_iterations=args.sqp_iterations, max_iter=args.qp_max_iterations)
+            )
         x, u_prev, plan, times = np.zeros(dyn.state_dim), np.zeros(dyn.action_dim), None, []
         for k in range(n_total):
             cost = weights.build(ref[k : k + H], u_prev=u_prev)
@@ -247,7 +249,7 @@ def bench_horizon(model, dyn, H: int, args, rows: list, details: list) -> None:
     # the sampled problems: every solver from the same x0, cost, bounds and initial guess
     costs: dict[str, list[float]] = {"ilqr": [], "qp": [], "mpc_pytorch": [], "ipopt": []}
     ext_times: dict[str, list[float]] = {"mpc_pytorch": [], "ipopt": [], "ilqr_same": []}
-    qp = OSQPMPC(dyn, H, bounds, QPConfig(sqp_iterations=args.sqp_iterations))
+    qp = OSQPMPC(dyn, H, bounds, QPConfig(sqp_iterations=args.sqp_iterations, max_iter=args.qp_max_iterations))
     pt = mpc_pytorch_solver(dyn, H, bounds, args.ilqr_iterations) if not args.no_mpc_pytorch else None
     t_build = time.perf_counter()
     use_ipopt = not args.no_ipopt and H in args.ipopt_horizons
@@ -363,7 +365,8 @@ def write_markdown(path: Path, rows, rat, details, args, machine_str, command) -
         f"Panda-sized ac-RKN (obs 14, 7 torques, bounds +-87 Nm x 4 / +-12 Nm x 3, lod {SIZES.lod}, K 15, "
         "control MLP 30-30-30, decoder 240; untrained, normaliser fitted), the cost of `acrkn_mpc.MPC` "
         f"(default `MPCConfig` weights), a reference that needs torques 1.2x beyond the bounds. "
-        f"iLQR {args.ilqr_iterations} iteration(s) per step, QP {args.sqp_iterations} SQP iteration(s) (RTI), "
+        f"iLQR {args.ilqr_iterations} iteration(s) per step, QP {args.sqp_iterations} SQP iteration(s) "
+        f"(RTI, OSQP capped at {args.qp_max_iterations} iterations), "
         f"closed loop on the model itself, {args.steps} timed steps after {args.warmup} warm-up steps.",
         "",
         "One step = one `solver.solve` from the shifted previous plan: linearisation along the horizon "
@@ -456,6 +459,7 @@ def main(argv=None) -> None:
     p.add_argument("--ipopt-horizons", type=int, nargs="+", default=[20], help="IPOPT is slow: only these")
     p.add_argument("--ilqr-iterations", type=int, default=MPCConfig().max_iterations)
     p.add_argument("--sqp-iterations", type=int, default=MPCConfig().sqp_iterations)
+    p.add_argument("--qp-max-iterations", type=int, default=MPCConfig().qp_max_iterations, help="OSQP's cap per QP")
     p.add_argument("--ipopt-tol", type=float, default=1e-8)
     p.add_argument("--ipopt-max-iter", type=int, default=150)
     p.add_argument("--converged-iterations", type=int, default=100, help="iLQR iterations of the converged run")

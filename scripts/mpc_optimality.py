@@ -46,6 +46,7 @@ from bench_mpc import IpoptMX, machine, shared_cost, versions  # noqa: E402
 
 from acrkn_mpc import MPC, load_pretrained, make_reference, make_robot, run_closed_loop  # noqa: E402
 from acrkn_mpc.demo import DEFAULT_HORIZON  # noqa: E402
+from acrkn_mpc.mpc import MPCConfig  # noqa: E402
 from controllers import ILQR, OSQPMPC, QPConfig  # noqa: E402
 
 
@@ -92,7 +93,9 @@ def solve_all(mpc: MPC, problem: dict, iterations: list[int], ipopt: IpoptMX | N
     again = ILQR(dyn, H, bounds, replace(base, max_iterations=1)).solve(x0, cost, guess)
     out["rti_reproduced"] = float(np.abs(again.actions - problem["plan"]).max())
     t0 = time.perf_counter()
-    qp = OSQPMPC(dyn, H, bounds, QPConfig(sqp_iterations=1)).solve(x0, cost, warm_start=guess)
+    qp = OSQPMPC(dyn, H, bounds, QPConfig(sqp_iterations=1, max_iter=MPCConfig().qp_max_iterations)).solve(
+        x0, cost, warm_start=guess
+    )
     score("qp_rti", qp.actions, time.perf_counter() - t0)
     for it in iterations:
         t0 = time.perf_counter()

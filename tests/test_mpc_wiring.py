@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from acrkn_mpc import MPC, PD, InverseFeedForward
+from acrkn_mpc import MPC, PD, InverseFeedForward, MPCConfig
 from acrkn_mpc.dynamics import ACRKNDynamics
 from controllers import finite_difference_linearize
 from controllers.dynamics import output_numpy, step_numpy
@@ -148,6 +148,8 @@ def test_mpc_input_checks():
         MPC(_model("acrkn"), horizon=5, warm_start="inverse")
     with pytest.raises(ValueError, match="solver"):
         MPC(_model(), horizon=5, solver="magic")
+    with pytest.raises(ValueError, match="qp_max_iterations"):
+        MPCConfig(qp_max_iterations=0)
     model = _model()
     model.metadata.pop("action_low")
     with pytest.raises(ValueError, match="action_low"):
@@ -267,3 +269,16 @@ def test_mlp_jacobian_matches_central_differences(sizes, relu_last, d_in, d_out)
         fd = (forward(x + e) - forward(x - e)) / (2 * eps)
         np.testing.assert_allclose(JT[:, i, :], fd, rtol=1e-6, atol=1e-7)
     assert np.abs(JT).max() > 0.1
+
+
+def test_the_mpcs_qp_is_capped_at_qp_max_iterations():
+    """The real-time QP runs OSQP with ``MPCConfig.qp_max_iterations`` (200), not ``QPConfig``'s
+    1000 for converged solves; the step still returns bounded actions when the cap binds."""
+    from controllers import QPConfig
+
+    assert MPC(_model(), horizon=5, solver="qp").solver.config.max_iter == 200 < QPConfig().max_iter
+    mpc = MPC(_model(), config=MPCConfig(horizon=5, solver="qp", qp_max_iterations=1))
+    assert mpc.solver.config.max_iter == 1
+    a = mpc.act(np.zeros(2 * N_J), _reference(5, 2.0))
+    assert np.isfinite(a).all() and np.all(np.abs(a) <= 1.0)
+    assert mpc.diagnostics["status"] is not None
