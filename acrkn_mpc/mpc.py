@@ -72,10 +72,11 @@ class MPCConfig:
         qp_max_iterations: OSQP's iteration cap per QP (``QPConfig.max_iter``, whose default
             of 1000 suits converged solves). On the benchmark problem of ``scripts/bench_mpc.py``
             a tenth of the real-time steps took 300-825 OSQP iterations, which made the QP step's
-            p99 at horizon 20 twice its p50; capped at 200 the step goes on from OSQP's last
-            iterate (the next step warm-starts from it) and the p99 fell from 15.8 to 8.3 ms,
-            while the QP rows of the tracking table stayed the same to four digits on every
-            reference of every robot (docs/mpc.md, "Where the MPC step time goes").
+            p99 at horizon 20 about twice its p50; capped at 200 the step goes on from OSQP's
+            last iterate (the next step warm-starts from it) and the benchmark's QP p99 fell from
+            13.2 to 8.3 ms, while the QP rows of the tracking table stayed the same to four
+            digits on every reference of every robot (docs/mpc.md, "Where the MPC step time
+            goes").
         time_budget_s: per-step solve budget (s), None = none (missed control periods are
             reported by the runner); an anytime solve stops with its best plan so far.
         jump_threshold: a reference step larger than this (rad) counts as a jump.
