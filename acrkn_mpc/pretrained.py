@@ -161,7 +161,7 @@ PRETRAINED_SPECS: dict[str, RobotModelSpec] = {
 #   0.0064 (0.0067 / 0.0062 / 0.0064), 100: 0.0077; QP zero 0.0117; inverse 3: 0.0062, 10: 0.0064,
 #   30: 0.0063 (0.0064 / 0.0063 / 0.0063). 30: the most even over the references. The panda and the
 #   hydraulic arm keep "zero" (panda iLQR 0.0041 -> 0.0041 / 0.0043 at 10 / 100; hydraulic 0.0044
-#   -> 0.0045 / 0.0055 at 1 / 10; one-off runs of the same variant).
+#   -> 0.0045 / 0.0055 at 1 / 10; the same tune_mpc.py runs with --robot panda / hydraulic).
 PRETRAINED_MPC: dict[str, dict[str, Any]] = {
     "panda": PANDA_MPC,
     "hydraulic": {"rate_weight": 10.0},
