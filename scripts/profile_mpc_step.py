@@ -27,11 +27,13 @@ from acrkn_mpc import MPC, load_pretrained, make_reference, make_robot, run_clos
 from acrkn_mpc.demo import DEFAULT_HORIZON  # noqa: E402
 
 
-def profile(robot_name: str, solver: str, seed: int, steps: int, skip: int) -> dict[str, float]:
+def profile(
+    robot_name: str, solver: str, seed: int, steps: int, skip: int, horizon: int | None = None
+) -> dict[str, float]:
     """Medians (ms) over control steps ``skip..steps`` of: the whole ``act``, the filter
     (``BeliefTracker.update``) and each ``*_s`` entry of the solver's timing."""
     robot, model = make_robot(robot_name), load_pretrained(robot_name)
-    mpc = MPC(model, horizon=DEFAULT_HORIZON[robot_name], solver=solver)
+    mpc = MPC(model, horizon=horizon or DEFAULT_HORIZON[robot_name], solver=solver)
     rows: list[dict[str, float]] = []
     act, update = mpc.act, mpc.tracker.update
     filter_s: list[float] = []
@@ -63,10 +65,12 @@ def main(argv=None) -> int:
     p.add_argument("--seed", type=int, default=1, help="the reference (the demo's: 1)")
     p.add_argument("--steps", type=int, default=600)
     p.add_argument("--skip", type=int, default=50, help="steps left out at the start")
+    p.add_argument("--horizon", type=int, default=None, help="default: the demo's (acrkn_mpc.demo.DEFAULT_HORIZON)")
     args = p.parse_args(argv)
     torch.set_num_threads(1)
-    res = {s: profile(args.robot, s, args.seed, args.steps, args.skip) for s in args.solvers}
-    print(f"{args.robot}, reference {args.seed}, medians over steps {args.skip}-{args.steps} (ms)\n")
+    res = {s: profile(args.robot, s, args.seed, args.steps, args.skip, args.horizon) for s in args.solvers}
+    horizon = args.horizon or DEFAULT_HORIZON[args.robot]
+    print(f"{args.robot}, horizon {horizon}, reference {args.seed}, medians over steps {args.skip}-{args.steps} (ms)\n")
     print("| part | " + " | ".join(f"{s} ({r['act']:.1f}, p99 {r['act_p99']:.1f})" for s, r in res.items()) + " |")
     print("|---|" + "---|" * len(res))
     keys = ["filter"] + sorted({k for r in res.values() for k in r if k.endswith("_s")})

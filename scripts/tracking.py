@@ -159,10 +159,11 @@ def model_tag(model) -> str:
     return h.hexdigest()[:10]
 
 
-def cache_tag(name: str, models: dict) -> str:
-    """What a cached run depends on besides the reference: the weights of the model it runs on
-    and the settings that model carries for the controller (:data:`SETTINGS_OF`). Not the
-    code: delete ``.cache/tracking`` after a change to a controller."""
+def cache_tag(name: str, models: dict, horizon: int | None = None) -> str:
+    """What a cached run depends on besides the reference: the weights of the model it runs on,
+    the settings that model carries for the controller (:data:`SETTINGS_OF`) and, for a
+    planner (the MPC rows and the oracle), its ``horizon`` (``_h<H>``). Not the code: delete
+    ``.cache/tracking`` after a change to a controller."""
     tag = f"_{model_tag(models[MODEL_OF[name]])}" if name in MODEL_OF else ""
     key = SETTINGS_OF.get(name)
     if key:
@@ -170,6 +171,8 @@ def cache_tag(name: str, models: dict) -> str:
         settings = oracle_settings(model) if name == "oracle" else model.metadata.get(key)
         if settings:
             tag += "_" + hashlib.sha256(json.dumps(settings, sort_keys=True).encode()).hexdigest()[:10]
+    if horizon is not None and SETTINGS_OF.get(name) == "mpc":
+        tag += f"_h{horizon}"
     return tag
 
 
@@ -195,12 +198,12 @@ def run_one(robot_name: str, name: str, seed: int, models: dict, args, perturbed
     """One closed-loop run (cached); ``perturbed = r > 0``: the r-th run with perturbed
     observations (:class:`PerturbedObservations`, seeded by reference and r)."""
     suffix = f"_perturbed{perturbed}" if perturbed else ""
-    path = args.cache / robot_name / f"{name}_ref{seed}{cache_tag(name, models)}{suffix}.json"
+    horizon = 4 if args.smoke else HORIZON[robot_name]
+    path = args.cache / robot_name / f"{name}_ref{seed}{cache_tag(name, models, horizon)}{suffix}.json"
     if path.is_file():
         return json.loads(path.read_text())
     robot = make_robot(robot_name)
     ref = make_reference(robot, n_waypoints=args.waypoints, seed=seed)
-    horizon = 4 if args.smoke else HORIZON[robot_name]
     controller = make_controller(name, robot, models, horizon)
     if perturbed:
         controller = PerturbedObservations(controller, seed=1000 * seed + perturbed)
@@ -359,7 +362,8 @@ def markdown(doc: dict) -> str:
         "whose solve took longer than the control period on this (shared, loaded) 2-core machine. `code` = the "
         "commit(s) whose code ran the row, its perturbed runs included "
         f"(`+dirty`: with uncommitted changes; `{NOT_RECORDED}`: cached before "
-        "commits were recorded); the run cache is keyed by the model, so rows may come from older code. "
+        "commits were recorded); the run cache is keyed by the model, its settings and the planner's horizon, "
+        "not by the code, so rows may come from older code. "
         "`RMSE, perturbed runs`: where a closed loop amplifies rounding, the learned-model MPC rows are also run "
         "with the observations perturbed by a relative "
         f"{PERTURBATION:g} (seeded): the mean and the range of the table's RMSE over the unperturbed run and "

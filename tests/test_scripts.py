@@ -221,6 +221,10 @@ def test_tracking_cache_key_follows_weights_and_mpc_settings():
     for name in ("mpc_ilqr", "mpc_qp", "mpc_ilqr_no_inverse_warm_start", "mpc_ffnn", "oracle"):
         assert base[name] != retuned[name], name
     assert base["mpc_ilqr"] != rebuilt["mpc_ilqr"]
+    models = {"acrkn": Model({"position_weight": 1e5}), "ffnn": Model({"position_weight": 1e5})}
+    for name in mod.CONTROLLERS:  # a planner's runs are also keyed by its horizon, the others' not
+        planner = name.startswith("mpc") or name == "oracle"
+        assert (mod.cache_tag(name, models, 15) != mod.cache_tag(name, models, 20)) == planner, name
 
 
 @pytest.mark.mujoco
