@@ -17,7 +17,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=1, help="seed of the Ruckig reference (and of the reset)")
     p.add_argument("--waypoints", type=int, default=3, help="waypoints of the reference")
     p.add_argument(
-        "--horizon", type=int, default=None, help="MPC horizon in control steps (default: 20 panda, 15 others)"
+        "--horizon",
+        type=int,
+        default=None,
+        help="MPC horizon in control steps (default: 15, acrkn_mpc.demo.DEFAULT_HORIZON)",
     )
     p.add_argument("--solver", default="ilqr", choices=("ilqr", "qp"))
     p.add_argument("--model", type=Path, default=None, help="a checkpoint to use instead of the shipped model")

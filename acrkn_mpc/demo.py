@@ -27,8 +27,15 @@ LABELS = {
     "mpc": "ac-RKN MPC",
 }
 # The MPC horizon of the demo and of the tracking table (scripts/tracking.py):
-# 20 panda steps (0.1 s), 15 pam / hydraulic steps (0.15 s).
-DEFAULT_HORIZON = {"panda": 20, "pam": 15, "hydraulic": 15}
+# 15 panda steps (75 ms), 15 pam / hydraulic steps (0.15 s). The panda's, on the tuning
+# references 11-13 with its shipped settings (`python scripts/tune_mpc.py --robot panda
+# --solver ilqr|qp --horizon H --set -`), joint RMSE iLQR / QP in rad:
+#   H 10: 0.0085 (reference 13: 0.0154) / -,  H 11: 0.0043 / 0.0041,  H 12: 0.0039 / 0.0039,
+#   H 13: 0.0040 / -,  H 15: 0.0040 / 0.0040,  H 20 (before): 0.0041 / 0.0042;
+# so 15 tracks as well as 20 (a model whose 50-step predictions are poor gains nothing from
+# the longer plan), with smoother commands (command change RMS 0.047 / 0.044 against
+# 0.057 / 0.057) and a quarter less time a step, and stays clear of the drop below 12.
+DEFAULT_HORIZON = {"panda": 15, "pam": 15, "hydraulic": 15}
 
 
 @dataclass(frozen=True)

@@ -61,7 +61,7 @@ def main(argv=None) -> int:
     p.add_argument("--model", type=Path, default=None, help="a checkpoint (default: the shipped ac-RKN)")
     p.add_argument("--seeds", type=int, nargs="+", default=[11, 12, 13], help="tuning reference seeds")
     p.add_argument("--steps", type=int, default=None, help="control steps per reference (default: all)")
-    p.add_argument("--horizon", type=int, default=None, help="default: 20 panda, 15 others")
+    p.add_argument("--horizon", type=int, default=None, help="default: the demo's, acrkn_mpc.demo.DEFAULT_HORIZON")
     p.add_argument("--solver", default="qp", choices=("ilqr", "qp"))
     p.add_argument("--set", dest="settings", action="append", default=None, help="one MPC variant (repeatable)")
     p.add_argument("--feedforward", action="store_true", help="also PD + the model's inverse head")

@@ -27,7 +27,7 @@ def test_demo_runs_every_controller_and_writes_plot_and_summary(tmp_path):
 
 def test_default_demo_is_the_panda(tmp_path):
     summary = run_demo(DemoConfig(controllers=("mpc",), n_steps=30, out=tmp_path, video=False), log=lambda _: None)
-    assert (summary["robot"], summary["horizon"], summary["solver"]) == ("panda", 20, "ilqr")
+    assert (summary["robot"], summary["horizon"], summary["solver"]) == ("panda", 15, "ilqr")
     assert summary["rows"]["mpc"]["diverged"] is None and summary["rows"]["mpc"]["rmse"] < 0.05
 
 
