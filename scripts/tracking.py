@@ -49,9 +49,11 @@ HORIZON = DEFAULT_HORIZON
 # the observations grows into a different trajectory (docs/mpc.md), so one run per reference
 # says little about the learned-model MPC rows' fourth digit. Those rows also get this many runs
 # with the observations perturbed by a relative 1e-13 (PerturbedObservations); the table reports
-# the spread. The Panda's loop does not amplify it (three such runs of reference 1 agreed to
-# 1e-9 rad), so it gets none (its runs are also the longest).
-PERTURBED_RUNS = {"pam": 3, "hydraulic": 3, "panda": 0}
+# the spread. The Panda's loop at horizon 20 did not amplify it (three such runs of reference 1
+# agreed to 1e-9 rad); at horizon 15 its QP lost the reference at a waypoint of reference 5 in
+# an extreme pose, and three perturbed runs of that one ranged over 0.012-0.031 rad (at horizon
+# 20: 0.0045 each), so the Panda gets them too.
+PERTURBED_RUNS = {"pam": 3, "hydraulic": 3, "panda": 3}
 PERTURBED_CONTROLLERS = ("mpc_ilqr", "mpc_qp", "mpc_ilqr_no_inverse_warm_start", "mpc_ffnn")
 PERTURBATION = 1e-13
 
