@@ -27,14 +27,20 @@ LABELS = {
     "mpc": "ac-RKN MPC",
 }
 # The MPC horizon of the demo and of the tracking table (scripts/tracking.py):
-# 15 panda steps (75 ms), 15 pam / hydraulic steps (0.15 s). The panda's, on the tuning
-# references 11-13 with its shipped settings (`python scripts/tune_mpc.py --robot panda
-# --solver ilqr|qp --horizon H --set -`), joint RMSE iLQR / QP in rad:
-#   H 10: 0.0085 (reference 13: 0.0154) / -,  H 11: 0.0043 / 0.0041,  H 12: 0.0039 / 0.0039,
-#   H 13: 0.0040 / -,  H 15: 0.0040 / 0.0040,  H 20 (before): 0.0041 / 0.0042;
+# 15 steps on every robot: 75 ms on the Panda, 0.15 s on pam / the hydraulic arm. The Panda's
+# (it was 20), on tuning references with its shipped settings (`python scripts/tune_mpc.py
+# --robot panda --solver ilqr|qp --horizon H --set - [--seeds 14 15 16 17 18 19 20]`), joint
+# RMSE iLQR / QP in rad:
+#   references 11-13: H 10: 0.0085 (reference 13: 0.0154) / -,  H 11: 0.0043 / 0.0041,
+#     H 12: 0.0039 / 0.0039,  H 13: 0.0040 / -,  H 15: 0.0040 / 0.0040,  H 20: 0.0041 / 0.0042;
+#   references 14-20: H 15: 0.0029 / 0.0029,  H 20: 0.0030 / 0.0031 (per reference
+#     the QP no worse on any, iLQR worse on one by 0.0001);
 # so 15 tracks as well as 20 (a model whose 50-step predictions are poor gains nothing from
-# the longer plan), with smoother commands (command change RMS 0.047 / 0.044 against
-# 0.057 / 0.057) and a quarter less time a step, and stays clear of the drop below 12.
+# the longer plan), with smoother commands (command change RMS 0.026 / 0.027 against
+# 0.045 / 0.043 on references 14-20) and a fifth less time a step (iLQR 4.5 against 5.7-5.9
+# ms p50 on the idle machine, scripts/profile_mpc_step.py --horizon H: under the Panda's 5 ms
+# period), and stays clear of the drop below 12. On the
+# table's reference 5 the QP at 15 is worse (docs/mpc.md, "What the tracking results show").
 DEFAULT_HORIZON = {"panda": 15, "pam": 15, "hydraulic": 15}
 
 

@@ -11,13 +11,14 @@ from pathlib import Path
 import torch
 
 from acrkn_mpc import MPC, PD, ComputedTorque, make_reference, make_robot, run_closed_loop
+from acrkn_mpc.demo import DEFAULT_HORIZON
 from acrkn_mpc.pipeline import model_for_example
 
 p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
 p.add_argument("--robot", default="panda", choices=("panda", "pam", "hydraulic"))
 p.add_argument("--model", type=Path, default=None, help="a trained ac-RKN checkpoint for this robot")
 p.add_argument("--solver", default="ilqr", choices=("ilqr", "qp"))
-p.add_argument("--horizon", type=int, default=20)
+p.add_argument("--horizon", type=int, default=None, help="default: the demo's (acrkn_mpc.demo.DEFAULT_HORIZON)")
 p.add_argument("--seed", type=int, default=1, help="reference seed")
 p.add_argument("--out", type=Path, default=Path("runs/example02"))
 p.add_argument("--smoke", action="store_true")
@@ -28,7 +29,7 @@ model = model_for_example(args.robot, args.model, args.out, args.smoke)
 robot = make_robot(args.robot)
 ref = make_reference(robot, n_waypoints=2 if args.smoke else 4, seed=args.seed)
 n_steps = 60 if args.smoke else None
-horizon = 5 if args.smoke else args.horizon
+horizon = 5 if args.smoke else (args.horizon or DEFAULT_HORIZON[args.robot])
 controllers = {
     "PD": PD.for_robot(robot),
     "PD + rigid-body feed-forward": ComputedTorque.for_robot(robot),
