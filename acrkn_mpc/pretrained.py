@@ -69,7 +69,7 @@ PANDA_COLLECT = CollectConfig(speed=(0.15, 0.45), noise_frac=0.15, noise_cutoff_
 # The MPC settings the panda second-stage data was collected with (the shipped settings then);
 # kept as they were so that the shipped model rebuilds bit-identically.
 PANDA_COLLECT_MPC = {"position_weight": 1e5, "terminal_factor": 1.0, "rate_weight": 100.0}
-PANDA_MPC = {"position_weight": 2e5, "terminal_factor": 1.0, "rate_weight": 300.0}  # see PRETRAINED_MPC
+PANDA_MPC = {"position_weight": 2e5, "terminal_factor": 1.0, "rate_weight": 100.0}  # see PRETRAINED_MPC
 # The inverse-head stage of pam and panda: PD (+ gravity) tracking from random start poses, the
 # command noise white (a 1000 Hz cutoff at 100-200 Hz control rates: consecutive noise samples
 # are independent), two collections of the first one's size; the head is refitted on them with
@@ -144,13 +144,18 @@ PRETRAINED_SPECS: dict[str, RobotModelSpec] = {
 #   random-start data: 1e5 0.0059, 3e5 0.0047, 5e5 0.0044, 1e6 0.0043, 2e6 0.0090; at 1e5 a
 #   higher velocity or rate weight was worse, velocity 30 / 100: 0.0072 / 0.0107, rate 300 /
 #   1000: 0.0064 / 0.0074, a lower one a little better, velocity 3 / 1: 0.0052 / 0.0051.)
-#   rate_weight 300 (was 100): at the demo's horizon of 15 (acrkn_mpc.demo.DEFAULT_HORIZON), on
-#   references 11-20 (``scripts/tune_mpc.py --robot panda --solver ilqr|qp --seeds 11 ... 20``,
-#   RMSE rad, command change RMS of the half range; computed torque 0.0073, 0.0044): iLQR 100:
-#   0.0033, 0.032; 300: 0.0035, 0.012; 1000: 0.0040, 0.0051; QP 100: 0.0033, 0.032; 300: 0.0035,
-#   0.013; 1000: 0.0040, 0.0058. So 300: 7 % more tracking error for 2.6x smoother torques (the
-#   hydraulic arm's trade below), still under half of computed torque's error; 1000 would cost
-#   22 %. Without it single-step torque changes were far past what a real Panda accepts.
+#   rate_weight 300, tried and taken back: at the demo's horizon of 15
+#   (acrkn_mpc.demo.DEFAULT_HORIZON), on references 11-20 (``scripts/tune_mpc.py --robot panda
+#   --solver ilqr|qp --seeds 11 ... 20``, RMSE rad, command change RMS of the half range;
+#   computed torque 0.0073, 0.0044): iLQR 100: 0.0033, 0.032; 300: 0.0035, 0.012; 1000: 0.0040,
+#   0.0051; QP 100: 0.0033, 0.032; 300: 0.0035, 0.013; 1000: 0.0040, 0.0058. On the tracking
+#   table's references 1-5 (scripts/tracking.py, settings hash e248751f3f in the run cache) 300
+#   did not keep that promise: iLQR 0.0041 against 0.0030 (reference 1 0.0056 against 0.0037,
+#   max error 0.039 against 0.019), command change 0.027 against 0.034 RMS and the largest single
+#   change no smaller (0.65 against 0.61 of the half range; about 1-1.5 on references 1 and 5,
+#   where the arm stops in poses the model knows poorly); QP 0.0040 against 0.0048. So the Panda
+#   keeps 100 (a choice made after seeing references 1-5, said here so that nobody reads it as a
+#   tuning result).
 # - hydraulic and pam: rate_weight (default 0.1). With the default the plans switch between the
 #   actuator limits from one control step to the next (command change RMS 0.33 / 0.41-0.69 of the
 #   half range per step, against 0.003-0.005 for PD and computed torque), which the plant
@@ -334,12 +339,7 @@ def update_carried_settings(robot: str, kind: str, out_dir: Path = PRETRAINED_DI
         model.metadata.pop(key, None)
     model.save(target, **carried)
     card = json.loads(target.with_suffix(".json").read_text())
-    for key in CARRIED_KEYS:  # a setting the model does not carry is left out, as a full build does
-        if key in carried:
-            card[key] = carried[key]
-        else:
-            card.pop(key, None)
-    card["size_bytes"] = target.stat().st_size
+    card.update({key: carried.get(key) for key in CARRIED_KEYS}, size_bytes=target.stat().st_size)
     target.with_suffix(".json").write_text(json.dumps(card, indent=1) + "\n")
     target.with_suffix(".md").write_text(card_markdown(card))
     return card

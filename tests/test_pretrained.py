@@ -120,7 +120,7 @@ def test_carried_settings_update_leaves_the_weights_and_the_rest_of_the_card(tmp
         k: v for k, v in before.metadata.items() if k not in pretrained.CARRIED_KEYS
     }
     assert card == json.loads((tmp_path / "hydraulic_acrkn.json").read_text())
-    assert card["mpc"] == {"rate_weight": 3.0, "effort_weight": 0.5} and "feedforward" not in card
+    assert card["mpc"] == {"rate_weight": 3.0, "effort_weight": 0.5} and card["feedforward"] is None
     changed = {k for k in card if card[k] != card_before.get(k)}
     assert changed <= {"mpc", "feedforward", "size_bytes"}
     md = (tmp_path / "hydraulic_acrkn.md").read_text().splitlines()
