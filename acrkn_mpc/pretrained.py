@@ -138,7 +138,8 @@ PRETRAINED_SPECS: dict[str, RobotModelSpec] = {
 #   PD 0.045, computed torque 0.0073: 0.0088 rad, against 0.0153 at rate 10 with the other
 #   defaults); without a heavy rate weight the plan is bang-bang at the torque limits, far
 #   outside the training data (docs/learned_models.md, "The panda model"). The position weight
-#   is tuned on the shipped second-stage model (iLQR, references 11-13, ``scripts/tune_mpc.py``):
+#   is tuned on the shipped second-stage model (iLQR, references 11-13, horizon 20,
+#   ``scripts/tune_mpc.py --horizon 20``):
 #   1e5 0.0045, 2e5 0.0042, 3e5 0.0041, 5e5 0.0058 (reference 13 starts to break, 0.0116),
 #   1e6 0.0093 (0.0205). 2e5 keeps a factor 2.5 from that edge. (On the model before the
 #   random-start data: 1e5 0.0059, 3e5 0.0047, 5e5 0.0044, 1e6 0.0043, 2e6 0.0090; at 1e5 a
@@ -147,15 +148,17 @@ PRETRAINED_SPECS: dict[str, RobotModelSpec] = {
 #   rate_weight 300, tried and taken back: at the demo's horizon of 15
 #   (acrkn_mpc.demo.DEFAULT_HORIZON), on references 11-20 (``scripts/tune_mpc.py --robot panda
 #   --solver ilqr|qp --seeds 11 ... 20``, RMSE rad, command change RMS of the half range;
-#   computed torque 0.0073, 0.0044): iLQR 100: 0.0033, 0.032; 300: 0.0035, 0.012; 1000: 0.0040,
+#   computed torque 0.0073, 0.0044; the figures at 100 are the runs of references 11-13 and 14-20
+#   behind acrkn_mpc.demo.DEFAULT_HORIZON, taken together): iLQR 100: 0.0033, 0.032; 300: 0.0035, 0.012; 1000: 0.0040,
 #   0.0051; QP 100: 0.0033, 0.032; 300: 0.0035, 0.013; 1000: 0.0040, 0.0058. On the tracking
-#   table's references 1-5 (scripts/tracking.py, settings hash e248751f3f in the run cache) 300
-#   did not keep that promise: iLQR 0.0041 against 0.0030 (reference 1 0.0056 against 0.0037,
-#   max error 0.039 against 0.019), command change 0.027 against 0.034 RMS and the largest single
-#   change no smaller (0.65 against 0.61 of the half range; about 1-1.5 on references 1 and 5,
-#   where the arm stops in poses the model knows poorly); QP 0.0040 against 0.0048. So the Panda
-#   keeps 100 (a choice made after seeing references 1-5, said here so that nobody reads it as a
-#   tuning result).
+#   table's references 1-5 (scripts/tracking.py at 3e0bc27, settings hash e248751f3f in the run
+#   cache) 300
+#   did not keep that promise: iLQR 0.0041 against 0.0030 (reference 1 0.0056 against 0.0037;
+#   max error, mean over the references, 0.039 against 0.019), command change 0.027 against
+#   0.034 RMS and the largest single change no smaller (0.65 against 0.61 of the half range;
+#   about 1-1.5 on references 1 and 5, where the arm stops in poses the model knows poorly); QP
+#   0.0040 against 0.0048. So the Panda keeps 100 (a choice made after seeing references 1-5,
+#   said here so that nobody reads it as a tuning result).
 # - hydraulic and pam: rate_weight (default 0.1). With the default the plans switch between the
 #   actuator limits from one control step to the next (command change RMS 0.33 / 0.41-0.69 of the
 #   half range per step, against 0.003-0.005 for PD and computed torque), which the plant
