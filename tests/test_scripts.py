@@ -229,7 +229,9 @@ def test_tracking_cache_key_follows_weights_and_mpc_settings():
 
 @pytest.mark.mujoco
 def test_profile_mpc_step_prints_the_split(tmp_path):
-    out = _run([SCRIPTS / "profile_mpc_step.py", "--robot", "hydraulic", "--steps", "30", "--skip", "5"], tmp_path)
+    args = ["--robot", "hydraulic", "--steps", "30", "--skip", "5", "--horizon", "4"]
+    out = _run([SCRIPTS / "profile_mpc_step.py", *args], tmp_path)
+    assert out.startswith("hydraulic, horizon 4,"), out
     rows = {line.split("|")[1].strip(): line for line in out.splitlines() if line.startswith("| ")}
     assert {"filter", "linearize_s", "backward_s", "forward_s", "qp_build_s", "osqp_s"} <= set(rows), out
     assert float(rows["backward_s"].split("|")[2]) > 0.0  # the iLQR column carries the solver's own timer
