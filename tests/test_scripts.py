@@ -238,6 +238,26 @@ def test_profile_mpc_step_prints_the_split(tmp_path):
 
 
 @pytest.mark.mujoco
+def test_profile_mpc_step_profiles_the_horizon_asked_for(monkeypatch):
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("profile_script", SCRIPTS / "profile_mpc_step.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    built = []
+
+    class Recorded(mod.MPC):
+        def __init__(self, *a, **k):
+            super().__init__(*a, **k)
+            built.append(self.config.horizon)
+
+    monkeypatch.setattr(mod, "MPC", Recorded)
+    mod.profile("hydraulic", "ilqr", seed=1, steps=8, skip=2, horizon=4)
+    mod.profile("hydraulic", "ilqr", seed=1, steps=8, skip=2)
+    assert built == [4, mod.DEFAULT_HORIZON["hydraulic"]]
+
+
+@pytest.mark.mujoco
 def test_mpc_optimality_resolves_the_recorded_problems(tmp_path):
     out = tmp_path / "opt"
     args = ["--robot", "hydraulic", "--sample-steps", "5", "20", "35", "--iterations", "3", "--ipopt-max-iter", "3"]
