@@ -152,13 +152,12 @@ PRETRAINED_SPECS: dict[str, RobotModelSpec] = {
 #   behind acrkn_mpc.demo.DEFAULT_HORIZON, taken together): iLQR 100: 0.0033, 0.032; 300: 0.0035, 0.012; 1000: 0.0040,
 #   0.0051; QP 100: 0.0033, 0.032; 300: 0.0035, 0.013; 1000: 0.0040, 0.0058. On the tracking
 #   table's references 1-5 (scripts/tracking.py at 3e0bc27, settings hash e248751f3f in the run
-#   cache) 300
-#   did not keep that promise: iLQR 0.0041 against 0.0030 (reference 1 0.0056 against 0.0037;
-#   max error, mean over the references, 0.039 against 0.019), command change 0.027 against
-#   0.034 RMS and the largest single change no smaller (0.65 against 0.61 of the half range;
-#   about 1-1.5 on references 1 and 5, where the arm stops in poses the model knows poorly); QP
-#   0.0040 against 0.0048. So the Panda keeps 100 (a choice made after seeing references 1-5,
-#   said here so that nobody reads it as a tuning result).
+#   cache) 300 did not keep that promise: iLQR 0.0041 against 0.0030 (reference 1 0.0056 against
+#   0.0037; max error, mean over the references, 0.039 against 0.019), command change 0.027
+#   against 0.034 RMS and the largest single change no smaller (0.65 against 0.61 of the half
+#   range; about 1-1.5 on references 1 and 5, around stops in extreme poses, docs/mpc.md
+#   "Command chatter"); QP 0.0040 against 0.0048. So the Panda keeps 100 (a choice made after
+#   seeing references 1-5, said here so that nobody reads it as a tuning result).
 # - hydraulic and pam: rate_weight (default 0.1). With the default the plans switch between the
 #   actuator limits from one control step to the next (command change RMS 0.33 / 0.41-0.69 of the
 #   half range per step, against 0.003-0.005 for PD and computed torque), which the plant
