@@ -148,10 +148,10 @@ PRETRAINED_SPECS: dict[str, RobotModelSpec] = {
 #   rate_weight 300, tried and taken back: at the demo's horizon of 15
 #   (acrkn_mpc.demo.DEFAULT_HORIZON), on references 11-20 (``scripts/tune_mpc.py --robot panda
 #   --solver ilqr|qp --seeds 11 ... 20``, RMSE rad, command change RMS of the half range;
-#   computed torque 0.0073, 0.0044; the figures at 100 are the runs of references 11-13 and
-#   14-20 behind acrkn_mpc.demo.DEFAULT_HORIZON, taken together): iLQR 100: 0.0033, 0.032; 300:
-#   0.0035, 0.012; 1000: 0.0040, 0.0051; QP 100: 0.0033, 0.032; 300: 0.0035, 0.013; 1000:
-#   0.0040, 0.0058. On the tracking
+#   computed torque 0.0073, 0.0044): iLQR 100: 0.0032, 0.032 (largest single change 0.91 of the
+#   half range, max error 0.048); 300: 0.0035, 0.012 (0.55, 0.051); 1000: 0.0040, 0.0051; QP 100
+#   (the runs of references 11-13 and 14-20 behind acrkn_mpc.demo.DEFAULT_HORIZON, taken
+#   together): 0.0033, 0.032; 300: 0.0035, 0.013; 1000: 0.0040, 0.0058. On the tracking
 #   table's references 1-5 (scripts/tracking.py at 3e0bc27, settings hash e248751f3f in the run
 #   cache) 300 did not keep that promise: iLQR 0.0041 against 0.0030 (reference 1 0.0056 against
 #   0.0037; max error, mean over the references, 0.039 against 0.019), command change 0.027

@@ -90,9 +90,11 @@ def main(argv=None) -> int:
         rmse = [m["rmse"] for m in metrics]
         per = " / ".join(f"{r:.4f}" for r in rmse)
         rate = np.mean([m["action_rate_rms"] for m in metrics])  # command chatter, share of the half range
+        largest = max(m["action_rate_max"] for m in metrics)  # the largest single change, any reference
+        worst = max(m["max_error"] for m in metrics)
         print(
-            f"  {name:32s} mean {np.mean(rmse):.4f} rad ({per}), command change rms {rate:.4f}, "
-            f"{time.perf_counter() - t0:.0f} s",
+            f"  {name:32s} mean {np.mean(rmse):.4f} rad ({per}), command change rms {rate:.4f} "
+            f"(largest {largest:.2f}), max error {worst:.4f} rad, {time.perf_counter() - t0:.0f} s",
             flush=True,
         )
     return 0

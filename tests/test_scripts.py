@@ -187,6 +187,8 @@ def test_tune_mpc_script_runs_each_variant(tmp_path):
     assert any(line.startswith("MPC rate_weight=10,solver=ilqr") for line in lines), out
     assert any(line.startswith("PD + inverse head") for line in lines), out
     assert sum(line.startswith(("PD", "computed torque", "MPC")) for line in lines) == 5, out
+    row = next(line for line in lines if line.startswith("MPC -"))
+    assert "command change rms" in row and "(largest " in row and "max error " in row, row
 
 
 def test_tracking_cache_key_follows_weights_and_mpc_settings():
