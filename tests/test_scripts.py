@@ -303,3 +303,22 @@ def test_inverse_head_study_script_smoke(tmp_path):
     assert fits["refit_first_data_all_observed"]["imputation"] == 0.0
     assert fits["refit_first_data"]["imputation"] == doc["robots"]["pam"]["fit"]["imputation"] > 0
     assert "| refitted on white-noise data (shipped) |" in out.with_suffix(".md").read_text()
+
+
+@pytest.mark.mujoco
+def test_prediction_along_reference_rates_a_segment(tmp_path):
+    args = ["--robot", "hydraulic", "--seeds", "1", "--steps", "80", "--k", "5", "--context", "10"]
+    out = _run([SCRIPTS / "prediction_along_reference.py", *args, "--segments", "1:30-70", "--worst", "2"], tmp_path)
+    lines = out.splitlines()
+    assert lines[0].startswith("hydraulic: 5-step prediction after 10 filtered steps"), out
+    segment = next(line for line in lines if "segment 30-70" in line)
+    share = float(segment.split("below it ")[1].split(")")[0])
+    assert 0.0 <= share <= 1.0, segment
+    assert sum("worst: step" in line for line in lines) == 2, out
+    bad = subprocess.run(
+        [sys.executable, SCRIPTS / "prediction_along_reference.py", "--robot", "hydraulic", "--segments", "1:70-30"],
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+    )
+    assert bad.returncode != 0 and "is empty" in bad.stderr, bad.stderr
