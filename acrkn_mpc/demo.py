@@ -39,8 +39,8 @@ LABELS = {
 # the longer plan), with smoother commands (command change RMS 0.026 / 0.027 against
 # 0.045 / 0.043 on references 14-20) and a fifth less time a step (iLQR 4.5 against 5.7-5.9
 # ms p50 on the idle machine, scripts/profile_mpc_step.py --horizon H: under the Panda's 5 ms
-# period), and stays clear of the drop at 10-11. On the
-# table's reference 5 the QP at 15 is worse (docs/mpc.md, "What the tracking results show").
+# period), and stays clear of the drop at 10-11. On the table's reference 5 the QP at 15 is
+# worse (docs/mpc.md, "What the tracking results show").
 DEFAULT_HORIZON = {"panda": 15, "pam": 15, "hydraulic": 15}
 
 

@@ -46,7 +46,7 @@ def main(argv=None) -> int:
         for robot in args.robots:
             for kind in args.kinds:
                 card = pretrained.update_carried_settings(robot, kind, args.out)
-                print(f"{robot} {kind}: carries mpc {card['mpc']}, feedforward {card.get('feedforward')}")
+                print(f"{robot} {kind}: carries mpc {card['mpc']}, feedforward {card['feedforward']}")
         return 0
     if args.smoke:
         smoke = {r: s.smoke() for r, s in pretrained.PRETRAINED_SPECS.items()}

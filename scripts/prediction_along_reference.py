@@ -76,10 +76,10 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     if min(args.k, args.context, args.stride) < 1:
         raise SystemExit("--k, --context and --stride must be >= 1")
+    segments = parse_segments(args.segments)
     torch.set_num_threads(1)
     robot = make_robot(args.robot)
     model = SequenceModel.load(args.model) if args.model else load_pretrained(args.robot)
-    segments = parse_segments(args.segments)
     nj = robot.n_joints
     print(f"{args.robot}: {args.k}-step prediction after {args.context} filtered steps, along computed torque's runs")
     for seed in args.seeds:

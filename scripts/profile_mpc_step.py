@@ -68,8 +68,8 @@ def main(argv=None) -> int:
     p.add_argument("--horizon", type=int, default=None, help="default: the demo's (acrkn_mpc.demo.DEFAULT_HORIZON)")
     args = p.parse_args(argv)
     torch.set_num_threads(1)
-    res = {s: profile(args.robot, s, args.seed, args.steps, args.skip, args.horizon) for s in args.solvers}
     horizon = args.horizon or DEFAULT_HORIZON[args.robot]
+    res = {s: profile(args.robot, s, args.seed, args.steps, args.skip, horizon) for s in args.solvers}
     print(f"{args.robot}, horizon {horizon}, reference {args.seed}, medians over steps {args.skip}-{args.steps} (ms)\n")
     print("| part | " + " | ".join(f"{s} ({r['act']:.1f}, p99 {r['act_p99']:.1f})" for s, r in res.items()) + " |")
     print("|---|" + "---|" * len(res))
