@@ -102,8 +102,12 @@ class RobotModelSpec:
             or "absolute" (see ``ACRKNConfig.inverse_target``).
         collect: the first collection's excitation (None: ``CollectConfig()``, the defaults).
         finetune: an optional second stage (:class:`FineTune`).
-        inverse_head: an optional last stage that refits the inverse head alone
+        inverse_head: an optional stage that refits the inverse head alone
             (:class:`InverseHeadStage`).
+        aggregate: an optional further round of data aggregation after those (a
+            :class:`FineTune` whose MPC collections run the model the earlier stages made, head
+            refitted included, and which trains on the first data plus its own collections);
+            with ``inverse_head`` the head is refitted again after it.
     """
 
     robot: str = "hydraulic"
@@ -124,17 +128,10 @@ class RobotModelSpec:
     finetune: FineTune | None = None
     collect: CollectConfig | None = None
     inverse_head: InverseHeadStage | None = None
+    aggregate: FineTune | None = None
 
     def smoke(self) -> RobotModelSpec:
         """A tiny variant (seconds to collect and train) that only checks a pipeline runs."""
-        finetune = self.finetune and replace(
-            self.finetune,
-            collections=tuple(
-                (seed, replace(c, references=2, steps=360) if isinstance(c, MPCCollectConfig) else c)
-                for seed, c in self.finetune.collections
-            ),
-            train=replace(self.finetune.train, epochs=1),
-        )
         inverse_head = self.inverse_head and replace(self.inverse_head, fit=replace(self.inverse_head.fit, epochs=1))
         return replace(
             self,
@@ -145,9 +142,22 @@ class RobotModelSpec:
             ks=(1,),
             sizes=SMOKE_SIZES,
             train=replace(self.train, epochs=1),
-            finetune=finetune,
+            finetune=_smoke_stage(self.finetune),
             inverse_head=inverse_head,
+            aggregate=_smoke_stage(self.aggregate),
         )
+
+
+def _smoke_stage(stage: FineTune | None) -> FineTune | None:
+    """A training stage with tiny MPC collections and one epoch."""
+    return stage and replace(
+        stage,
+        collections=tuple(
+            (seed, replace(c, references=2, steps=360) if isinstance(c, MPCCollectConfig) else c)
+            for seed, c in stage.collections
+        ),
+        train=replace(stage.train, epochs=1),
+    )
 
 
 SMOKE_SIZES = ModelSizes(lod=4, num_basis=2, encoder_hidden=(8,), decoder_hidden=(8,), control_hidden=(8,))
@@ -207,8 +217,9 @@ def _result_meta(result: TrainResult, collect_s: float | None, untimed: int | No
 def collect_and_train(spec: RobotModelSpec, out_dir: str | Path, progress: bool = True) -> TrainedModel:
     """Collect ``spec.episodes`` on the robot and train ``spec.model``; files in ``out_dir``.
     With ``spec.finetune`` a second stage follows (see :class:`FineTune`), with
-    ``spec.inverse_head`` a last one (:class:`InverseHeadStage`); the last stage's checkpoint is
-    the result and the earlier ones stay in ``out_dir``.
+    ``spec.inverse_head`` one that refits the head (:class:`InverseHeadStage`), with
+    ``spec.aggregate`` a round of data aggregation with that model (and the head refitted again);
+    the last stage's checkpoint is the result and the earlier ones stay in ``out_dir``.
 
     An existing data file or checkpoint with the same name is reused (delete it to redo).
     The checkpoint's metadata carries the robot's (``dt``, action limits, names), so
@@ -221,9 +232,12 @@ def collect_and_train(spec: RobotModelSpec, out_dir: str | Path, progress: bool 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     trained = _forward_stages(spec, out, progress)
-    if spec.inverse_head is None:
+    if spec.inverse_head is not None:
+        trained = _inverse_head_stage(spec, trained, out, progress)
+    if spec.aggregate is None:
         return trained
-    return _inverse_head_stage(spec, trained, out, progress)
+    trained = _aggregate_stage(spec, trained, out, progress)
+    return trained if spec.inverse_head is None else _inverse_head_stage(spec, trained, out, progress)
 
 
 def _forward_stages(spec: RobotModelSpec, out: Path, progress: bool) -> TrainedModel:
@@ -232,7 +246,7 @@ def _forward_stages(spec: RobotModelSpec, out: Path, progress: bool) -> TrainedM
     ckpt = out / f"{spec.robot}_{spec.model}_seed{spec.model_seed}.pt"
     final = ckpt.with_name(ckpt.stem + "_finetuned.pt") if spec.finetune else ckpt
     if final.is_file():
-        return TrainedModel(_cached(final, data, _finetune_names(spec)), final, data, None, None)
+        return TrainedModel(_cached(final, data, _stage_names(spec, spec.finetune)), final, data, None, None)
     episodes = load_episodes(data)
     meta = {
         k: episodes.metadata[k]
@@ -248,15 +262,15 @@ def _forward_stages(spec: RobotModelSpec, out: Path, progress: bool) -> TrainedM
     return _finetune(spec, model, episodes, out, ckpt, final, meta, data, progress)
 
 
-def _finetune_names(spec: RobotModelSpec) -> list[str] | None:
-    """The file names of the second stage's data sets (None without a second stage)."""
-    if spec.finetune is None:
+def _stage_names(spec: RobotModelSpec, stage: FineTune | None) -> list[str] | None:
+    """The file names of a training stage's data sets (None without the stage)."""
+    if stage is None:
         return None
     return [
         mpc_collection_name(spec.robot, spec.model, seed, spec.steps, c)
         if isinstance(c, MPCCollectConfig)
         else collection_name(spec.robot, seed, spec.episodes, spec.steps, c)
-        for seed, c in spec.finetune.collections
+        for seed, c in stage.collections
     ]
 
 
@@ -301,7 +315,7 @@ def _train_first_stage(spec, episodes, ckpt, meta, data, collect_s, progress):
 
 
 def _collect_with_mpc(spec, out: Path, seed: int, config: MPCCollectConfig, first: Path, progress: bool):
-    """The data file of an MPC-in-the-loop collection with the first stage ``first`` (collected
+    """The data file of an MPC-in-the-loop collection with the model ``first`` (collected
     unless it exists; an existing one made with another model is an error) and its time."""
     path = out / mpc_collection_name(spec.robot, spec.model, seed, spec.steps, config)
     if path.is_file():
@@ -314,25 +328,46 @@ def _collect_with_mpc(spec, out: Path, seed: int, config: MPCCollectConfig, firs
     return path, time.perf_counter() - t0
 
 
-def _finetune(spec, model, episodes, out, first, final, meta, data, progress) -> TrainedModel:
-    extra, collect_s, untimed = [], 0.0, 0
-    for seed, config in spec.finetune.collections:
+def _stage_collections(spec, stage: FineTune, out: Path, mpc_model: Path, progress: bool):
+    """A training stage's data files (collected unless they exist; MPC collections with
+    ``mpc_model``), their summed collect time and how many were cached."""
+    paths, collect_s, untimed = [], 0.0, 0
+    for seed, config in stage.collections:
         if isinstance(config, MPCCollectConfig):
-            path, seconds = _collect_with_mpc(spec, out, seed, config, first, progress)
+            path, seconds = _collect_with_mpc(spec, out, seed, config, mpc_model, progress)
         else:
             path, seconds = _collect(spec, out, seed, config, progress)
-        extra.append(path)
+        paths.append(path)
         collect_s += seconds or 0.0
         untimed += seconds is None
+    return paths, (collect_s if untimed < len(paths) else None), untimed
+
+
+def _train_stage(spec, model, episodes, extra: list[Path], train: TrainConfig, progress: bool, before=None):
+    """Continue training ``model`` (normaliser kept) on the first data ``episodes`` plus the
+    ``extra`` data sets; returns the result and the k-step scores on the joined test split and on
+    the first data's. ``before``: a dict that gets the joined test split's scores before training."""
     split = _joined_split([episodes] + [load_episodes(p) for p in extra])
     windows = [make_windows(p, spec.window, spec.stride) for p in (split.train, split.val, split.test)]
-    first = {"test_rmse": model.metadata.get("test_rmse"), "train": model.metadata.get("train")}
+    if before is not None:
+        before.update(_rmse(k_step_rmse(model, *windows[2], ks=spec.ks)))
     model.train()
-    cfg = TrainConfig(**{**asdict(spec.finetune.train), "seed": spec.model_seed, "progress": progress})
+    cfg = TrainConfig(**{**asdict(train), "seed": spec.model_seed, "progress": progress})
     result = train_model(model, windows[0], windows[1], cfg, fit_normalizer=False)
     score = k_step_rmse(model, *windows[2], ks=spec.ks)
     base_test = make_windows(split_episodes(episodes, seed=0).test, spec.window, spec.stride)
     base_score = k_step_rmse(model, *base_test, ks=spec.ks)
+    return result, score, base_score
+
+
+def _rmse(score: KStepResult) -> dict[str, float]:
+    return {str(k): v for k, v in score.rmse.items()}
+
+
+def _finetune(spec, model, episodes, out, first, final, meta, data, progress) -> TrainedModel:
+    extra, collect_s, untimed = _stage_collections(spec, spec.finetune, out, first, progress)
+    first = {"test_rmse": model.metadata.get("test_rmse"), "train": model.metadata.get("train")}
+    result, score, base_score = _train_stage(spec, model, episodes, extra, spec.finetune.train, progress)
     model.save(
         final,
         **meta,
@@ -340,13 +375,49 @@ def _finetune(spec, model, episodes, out, first, final, meta, data, progress) ->
         finetune_data=[p.name for p in extra],
         model_name=spec.model,
         seed=spec.model_seed,
-        test_rmse={str(k): v for k, v in score.rmse.items()},
-        test_rmse_first_data={str(k): v for k, v in base_score.rmse.items()},
+        test_rmse=_rmse(score),
+        test_rmse_first_data=_rmse(base_score),
         first_stage=first,
-        train=_result_meta(result, collect_s if untimed < len(extra) else None, untimed),
+        train=_result_meta(result, collect_s, untimed),
     )
     model.metadata.update(SequenceModel.load(final).metadata)
     return TrainedModel(model, final, data, result, score)
+
+
+def _aggregate_stage(spec: RobotModelSpec, base: TrainedModel, out: Path, progress: bool) -> TrainedModel:
+    """Collect with ``base``'s own MPC (and the stage's other data sets), then train ``base`` on
+    them and the first data (cached as ``<base>_aggregated.pt``; one made from another base or
+    other data is an error). The checkpoint's ``aggregate`` entry records the stage, its
+    ``test_rmse`` is the joined test split's; the earlier stages' entries stay."""
+    stage = spec.aggregate
+    final = base.checkpoint.with_name(base.checkpoint.stem + "_aggregated.pt")
+    names = _stage_names(spec, stage)
+    if final.is_file():
+        model = SequenceModel.load(final)
+        seen = model.metadata.get("aggregate") or {}
+        if (seen.get("base"), seen.get("data")) != (base.checkpoint.name, names):
+            raise ValueError(
+                f"{final} continues {seen.get('base')!r} on {seen.get('data')!r}, not {base.checkpoint.name!r} on "
+                f"{names!r}: delete it to retrain"
+            )
+        return TrainedModel(model, final, base.data, None, None)
+    extra, collect_s, untimed = _stage_collections(spec, stage, out, base.checkpoint, progress)
+    model = SequenceModel.load(base.checkpoint)  # as written: a refitted head leaves the forward weights frozen
+    first_head = model.metadata.pop("inverse_head", None)  # trained on with the rest: no longer that fit's head
+    before: dict[str, float] = {}
+    episodes = load_episodes(base.data)
+    result, score, base_score = _train_stage(spec, model, episodes, extra, stage.train, progress, before)
+    record = {
+        "base": base.checkpoint.name,
+        "data": names,
+        "test_rmse_before": before,
+        "test_rmse_first_data": _rmse(base_score),
+        "train": _result_meta(result, collect_s, untimed),
+        "base_inverse_head": first_head,
+    }
+    model.save(final, aggregate=record, test_rmse=_rmse(score))
+    model.metadata.update(SequenceModel.load(final).metadata)
+    return TrainedModel(model, final, base.data, result, score)
 
 
 def _inverse_head_stage(spec: RobotModelSpec, base: TrainedModel, out: Path, progress: bool) -> TrainedModel:

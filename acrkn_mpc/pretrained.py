@@ -204,7 +204,8 @@ FRESH_EPISODES = 30
 
 def spec_for(robot: str, kind: str = "acrkn") -> RobotModelSpec:
     """The spec of a shipped model: ``kind`` ``acrkn`` (ac-RKN + inverse head) or ``ffnn`` (the
-    feed-forward baseline on the same data, same layer widths, no imputation)."""
+    feed-forward baseline on the same data, same layer widths, no imputation; without an
+    aggregation round, whose data the ac-RKN's own MPC collects)."""
     if robot not in PRETRAINED_SPECS:
         raise ValueError(f"no pretrained spec for robot {robot!r}; known: {sorted(PRETRAINED_SPECS)}")
     spec = PRETRAINED_SPECS[robot]
@@ -213,7 +214,12 @@ def spec_for(robot: str, kind: str = "acrkn") -> RobotModelSpec:
     if kind == "ffnn":
         finetune = spec.finetune and replace(spec.finetune, train=replace(spec.finetune.train, imputation=0.0))
         return replace(
-            spec, model="ffnn", train=replace(spec.train, imputation=0.0), finetune=finetune, inverse_head=None
+            spec,
+            model="ffnn",
+            train=replace(spec.train, imputation=0.0),
+            finetune=finetune,
+            inverse_head=None,
+            aggregate=None,  # an aggregation round collects with the ac-RKN's own MPC: not the FFNN's data
         )
     raise ValueError(f"unknown kind {kind!r}; known: {KINDS}")
 
@@ -233,17 +239,22 @@ def fresh_rmse(
 
 
 def _timing_words(stages: list[dict[str, Any]], spec: RobotModelSpec) -> str:
-    """What a card's rebuild time sums (the times the checkpoint recorded) and what it leaves out."""
+    """What a card's rebuild time sums (the times the checkpoint recorded) and what it leaves out;
+    ``stages``: the first stage's record, then the second's and the aggregation round's, if any."""
     untimed = [st.get("collect_seconds") is None for st in stages]
     words = f"the recorded {'training' if all(untimed) else 'collection and training'} times"
-    if spec.finetune is None:
+    later = [(name, stage) for name, stage in (("second stage", spec.finetune), ("aggregation round", spec.aggregate))]
+    later = [(name, stage) for name, stage in later if stage is not None]
+    if not later:
         return words + (", the collection not timed" if untimed[0] else "")
-    n_extra = len(spec.finetune.collections)
-    cached = stages[1].get("collections_untimed", n_extra if untimed[1] else 0)
     missing = ["the first collection"] if untimed[0] else []
-    if cached:
-        missing.append(f"{cached} of the second stage's {n_extra} collections (cached)")
-    return words + " of both stages" + (f", {' and '.join(missing)} not timed" if missing else "")
+    for (name, stage), record, none in zip(later, stages[1:], untimed[1:], strict=True):
+        n_extra = len(stage.collections)
+        cached = record.get("collections_untimed", n_extra if none else 0)
+        if cached:
+            missing.append(f"{cached} of the {name}'s {n_extra} collections (cached)")
+    scope = " of both stages" if len(stages) == 2 else f" of all {len(stages)} stages"
+    return words + scope + (f", {' and '.join(missing)} not timed" if missing else "")
 
 
 def build_pretrained(
@@ -260,17 +271,22 @@ def build_pretrained(
     target.parent.mkdir(parents=True, exist_ok=True)
     meta = trained.model.metadata
     timing = None  # wall time of this run
-    if spec.finetune is not None or trained.train is None:  # (partly) cached: the times the checkpoint recorded
+    if spec.finetune is not None or spec.aggregate is not None or trained.train is None:  # the times recorded
         stages = [meta.get("train") or {}]
         if spec.finetune is not None:
             stages.insert(0, (meta.get("first_stage") or {}).get("train") or {})
+        if spec.aggregate is not None:
+            stages.append((meta.get("aggregate") or {}).get("train") or {})
         wall = sum((st.get("seconds") or 0.0) + (st.get("collect_seconds") or 0.0) for st in stages) or None
         timing = _timing_words(stages, spec)
-    head = meta.get("inverse_head") if spec.inverse_head is not None else None
-    if head:  # the inverse-head stage is always read from the checkpoint
-        wall = (wall or 0.0) + (head.get("seconds") or 0.0) + (head.get("collect_seconds") or 0.0)
+    heads = [meta.get("inverse_head"), (meta.get("aggregate") or {}).get("base_inverse_head")]
+    heads = [h for h in heads if h] if spec.inverse_head is not None else []
+    if heads:  # the inverse-head stage(s) always read from the checkpoint
+        wall = (wall or 0.0) + sum((h.get("seconds") or 0.0) + (h.get("collect_seconds") or 0.0) for h in heads)
+        cached = all(h.get("collect_seconds") is None for h in heads)
         timing = (timing or "the collection and training time of this run") + (
-            ", plus the inverse-head stage" + ("" if head.get("collect_seconds") is not None else " (its data cached)")
+            f", plus the inverse-head stage{'s' if len(heads) > 1 else ''}"
+            + (" (their data cached)" if cached and len(heads) > 1 else " (its data cached)" if cached else "")
         )
     shutil.copyfile(trained.checkpoint, target)
     carried = carried_settings(robot, kind)
@@ -301,6 +317,7 @@ def build_pretrained(
         "model_seed": spec.model_seed,
         "training": meta.get("train"),
         "finetune": _finetune_card(spec, meta),
+        "aggregate": _aggregate_card(spec, meta),
         "inverse_head": _inverse_head_card(spec, meta),
         "mpc": carried.get("mpc"),
         "feedforward": carried.get("feedforward"),
@@ -358,27 +375,43 @@ def _pd_collection_card(spec: RobotModelSpec, seed: int, config: CollectConfig) 
     }
 
 
+def _stage_collection_card(spec: RobotModelSpec, seed: int, config: Any, mpc_model: str) -> dict[str, Any]:
+    """A card's entry for one collection of a training stage (MPC ones run ``mpc_model``)."""
+    if isinstance(config, MPCCollectConfig):
+        return {
+            "seed": seed,
+            "excitation": dataclasses.asdict(config) | {"controller": "mpc", "model": mpc_model},
+            "file": mpc_collection_name(spec.robot, spec.model, seed, spec.steps, config),
+            "command": mpc_collect_command(spec.robot, mpc_model, seed, spec.steps, config),
+        }
+    return _pd_collection_card(spec, seed, config)
+
+
 def _finetune_card(spec: RobotModelSpec, meta: dict[str, Any]) -> dict[str, Any] | None:
     """The second training stage of a card: extra data sets, settings, both stages' figures."""
     if spec.finetune is None:
         return None
     first = f"{spec.robot}_{spec.model}_seed{spec.model_seed}.pt"  # the first stage's checkpoint
-
-    def collection(seed: int, config: CollectConfig | MPCCollectConfig) -> dict[str, Any]:
-        if isinstance(config, MPCCollectConfig):
-            return {
-                "seed": seed,
-                "excitation": dataclasses.asdict(config) | {"controller": "mpc", "model": first},
-                "file": mpc_collection_name(spec.robot, spec.model, seed, spec.steps, config),
-                "command": mpc_collect_command(spec.robot, first, seed, spec.steps, config),
-            }
-        return _pd_collection_card(spec, seed, config)
-
     return {
-        "collections": [collection(seed, config) for seed, config in spec.finetune.collections],
+        "collections": [_stage_collection_card(spec, seed, c, first) for seed, c in spec.finetune.collections],
         "train_config": dataclasses.asdict(spec.finetune.train),
         "first_stage": meta.get("first_stage"),
         "test_rmse_first_data": meta.get("test_rmse_first_data"),
+    }
+
+
+def _aggregate_card(spec: RobotModelSpec, meta: dict[str, Any]) -> dict[str, Any] | None:
+    """The aggregation round of a card: its data sets, settings, figures before and after."""
+    if spec.aggregate is None:
+        return None
+    record = meta.get("aggregate") or {}
+    base = record.get("base", "?")  # the checkpoint whose MPC collected
+    return {
+        "collections": [_stage_collection_card(spec, seed, c, base) for seed, c in spec.aggregate.collections],
+        "train_config": dataclasses.asdict(spec.aggregate.train),
+        "train": record.get("train"),
+        "test_rmse_before": record.get("test_rmse_before"),
+        "test_rmse_first_data": record.get("test_rmse_first_data"),
     }
 
 
@@ -398,8 +431,9 @@ def _inverse_head_lines(card: dict[str, Any]) -> list[str]:
     if not ih:
         return []
     r = ih.get("result") or {}
+    when = "Then" if card.get("aggregate") else "Last"
     lines = [
-        "- Last, the inverse head alone, fitted again from a fresh initialisation with the forward model frozen "
+        f"- {when}, the inverse head alone, fitted again from a fresh initialisation with the forward model frozen "
         "(`learned_models.inverse_head`), on new data with white command noise:",
     ]
     lines += [f"  - `{c['command']}`" for c in ih["collections"]]
@@ -409,6 +443,28 @@ def _inverse_head_lines(card: dict[str, Any]) -> list[str]:
         f"{_num(r.get('test_loss'))}; {_num(r.get('seconds'), '.0f')} s. "
         "The forward model's figures below do not change."
     )
+    return lines
+
+
+def _aggregate_lines(card: dict[str, Any]) -> list[str]:
+    ag = card.get("aggregate")
+    if not ag:
+        return []
+    t = ag.get("train") or {}
+    ks = list(ag.get("test_rmse_before") or {})
+    before = ", ".join(f"k={k} {_num(ag['test_rmse_before'][k])}" for k in ks)
+    after = ", ".join(f"k={k} {_num(card['test_rmse'][k])}" for k in ks if k in card["test_rmse"])
+    lines = [
+        "- Then a round of data aggregation: that model (head included) with its own MPC in the loop, and from "
+        "its weights (normaliser kept) on the first data plus:",
+    ]
+    lines += [f"  - `{c['command']}`" for c in ag["collections"]]
+    lines += [
+        f"  with {_fmt(ag['train_config'])}: {t.get('epochs_run')} epochs, best validation loss "
+        f"{_num(t.get('best_val'))} at epoch {t.get('best_epoch')} (stopped by {t.get('stopped_by', '?')}, "
+        f"{_num(t.get('seconds'), '.0f')} s). Its test split (below) before the round: {before}; after: {after}.",
+        "- Last, the inverse head refitted again as above, on the same data; the head's figures above are of this fit.",
+    ]
     return lines
 
 
@@ -452,6 +508,7 @@ def card_markdown(card: dict[str, Any]) -> str:
         f"{t.get('best_epoch')} (stopped by {t.get('stopped_by', '?')}, "
         f"{_num(t.get('seconds'), '.0f')} s of training).",
         *_inverse_head_lines(card),
+        *_aggregate_lines(card),
         *(
             [f"- Carries MPC settings (used by `MPC(model)` unless a config is given): {_fmt(card['mpc'])}."]
             if card.get("mpc")
@@ -493,6 +550,8 @@ def card_markdown(card: dict[str, Any]) -> str:
 
 def _stage_words(card: dict[str, Any]) -> str:
     """Which stage the card's ``training`` figures are of."""
+    if card.get("aggregate"):  # its own figures are in its lines
+        return "The second stage ran" if card.get("finetune") else "The first stage ran"
     if card.get("inverse_head"):
         return "The last forward-model stage ran" if card.get("finetune") else "The first stage ran"
     return "The last stage ran" if card.get("finetune") else "Ran"
@@ -502,7 +561,7 @@ INVERSE_TARGET_WORDS = {"difference": "action differences (the paper's)", "absol
 
 
 def _first_data_row(card: dict[str, Any], ks: list[str]) -> list[str]:
-    first = (card.get("finetune") or {}).get("test_rmse_first_data")
+    first = (card.get("aggregate") or card.get("finetune") or {}).get("test_rmse_first_data")
     if not first:
         return []
     return ["| test split of the first collection only | " + " | ".join(_num(first[k]) for k in ks) + " |"]

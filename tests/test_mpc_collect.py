@@ -82,3 +82,49 @@ def test_mpc_collection_works_for_a_model_without_an_inverse_head(tmp_path):
     data = load_episodes(tmp_path / name)
     assert data.metadata["collection"]["model_sha256"] == file_sha256(tmp_path / "hydraulic_ffnn_seed0.pt")
     assert len(data.obs) == 6
+
+
+def test_aggregation_round_collects_with_the_refitted_model_trains_on_and_refits_the_head(tmp_path):
+    """``RobotModelSpec.aggregate``: after the head stage, that model's own MPC collects, the
+    forward model trains on, and the head is refitted again; every step cached and checked."""
+    from dataclasses import replace
+
+    import torch
+
+    from acrkn_mpc.pipeline import InverseHeadStage, collection_name
+    from learned_models.inverse_head import InverseHeadFitConfig
+    from sim.collect import CollectConfig
+
+    white = CollectConfig(noise_frac=0.15, noise_cutoff_hz=1000.0, start="random")
+    head = InverseHeadStage(collections=((51, white),), fit=InverseHeadFitConfig(epochs=2, imputation=0.5, skip=2))
+    spec = RobotModelSpec(
+        robot="hydraulic",
+        inverse_target="absolute",
+        inverse_head=head,
+        aggregate=FineTune(collections=((6, DAGGER),), train=TrainConfig(epochs=1, lr=1e-3)),
+    ).smoke()
+    tm = collect_and_train(spec, tmp_path, progress=False)
+    base = tmp_path / "hydraulic_acrkn_inverse_seed0_head.pt"
+    assert tm.checkpoint.name == "hydraulic_acrkn_inverse_seed0_head_aggregated_head.pt"
+    ((seed, config),) = spec.aggregate.collections
+    name = mpc_collection_name("hydraulic", "acrkn_inverse", seed, 120, config)
+    collected = load_episodes(tmp_path / name).metadata["collection"]
+    assert collected["model"] == base.name and collected["model_sha256"] == file_sha256(base)
+    aggregated = SequenceModel.load(tmp_path / "hydraulic_acrkn_inverse_seed0_head_aggregated.pt")
+    record = aggregated.metadata["aggregate"]
+    assert record["base"] == base.name and record["data"] == [name]
+    assert set(record["test_rmse_before"]) == set(aggregated.metadata["test_rmse"]) == {"1"}
+    assert record["train"]["epochs_run"] == 1 and record["train"]["collect_seconds"] > 0
+    assert "inverse_head" not in aggregated.metadata  # its head trained on with the rest
+    before = SequenceModel.load(base).state_dict()
+    changed = [k for k, v in aggregated.state_dict().items() if not torch.equal(v, before[k])]
+    assert any(k.startswith("encoder") for k in changed), "the forward model did not train"
+    final = SequenceModel.load(tm.checkpoint)
+    assert final.metadata["inverse_head"]["base"] == "hydraulic_acrkn_inverse_seed0_head_aggregated.pt"
+    assert final.metadata["inverse_head"]["data"] == [collection_name("hydraulic", 51, 6, 120, white)]
+    again = collect_and_train(spec, tmp_path, progress=False)
+    assert again.checkpoint == tm.checkpoint and again.train is None
+    other = replace(spec, aggregate=replace(spec.aggregate, collections=((7, DAGGER),)))
+    (tmp_path / "hydraulic_acrkn_inverse_seed0_head_aggregated_head.pt").unlink()
+    with pytest.raises(ValueError, match="delete it to retrain"):
+        collect_and_train(other, tmp_path, progress=False)

@@ -74,18 +74,28 @@ def test_corrupted_model_names_the_file_and_the_rebuild_command(tmp_path):
 
 def test_card_rebuild_time_says_what_it_leaves_out():
     """A card's rebuild time sums the times its checkpoint recorded; cached steps are named."""
+    from dataclasses import replace
+
     from acrkn_mpc.pretrained import _timing_words
 
     panda, pam = spec_for("panda", "acrkn"), spec_for("pam", "acrkn")
     assert _timing_words([{"collect_seconds": 3.0}], pam) == "the recorded collection and training times"
     assert _timing_words([{"collect_seconds": None}], pam) == "the recorded training times, the collection not timed"
-    n = len(panda.finetune.collections)
+    from acrkn_mpc.pipeline import FineTune
+
+    three = replace(panda, aggregate=FineTune(collections=panda.finetune.collections, train=panda.finetune.train))
+    n = m = len(panda.finetune.collections)
     first, second = {"collect_seconds": None}, {"collect_seconds": 27.0, "collections_untimed": 1}
-    assert _timing_words([first, second], panda) == (
-        "the recorded collection and training times of both stages, the first collection and "
-        f"1 of the second stage's {n} collections (cached) not timed"
+    third = {"collect_seconds": 250.0, "collections_untimed": 1}  # one data set shared with the second
+    assert _timing_words([first, second, third], three) == (
+        "the recorded collection and training times of all 3 stages, the first collection and "
+        f"1 of the second stage's {n} collections (cached) and 1 of the aggregation round's {m} collections "
+        "(cached) not timed"
     )
     timed = {"collect_seconds": 300.0, "collections_untimed": 0}
+    assert _timing_words([{"collect_seconds": 20.0}, timed, timed], three) == (
+        "the recorded collection and training times of all 3 stages"
+    )
     assert _timing_words([{"collect_seconds": 20.0}, timed], panda) == (
         "the recorded collection and training times of both stages"
     )
@@ -143,3 +153,45 @@ def test_shipped_files_carry_the_current_settings_and_the_mpc_accepts_them(robot
         assert model.metadata.get(key) == expected.get(key), (robot, kind, key)
     warm = "inverse" if kind == "acrkn" else "shift"
     assert MPC(model, horizon=3, warm_start=warm).config.rate_weight == PRETRAINED_MPC[robot]["rate_weight"]
+
+
+@pytest.mark.mujoco
+def test_card_of_a_model_with_an_aggregation_round_describes_every_stage(tmp_path, monkeypatch):
+    """A spec with a second stage, a head refit and an aggregation round (the panda's shape, tiny):
+    the card names the round's MPC collection with the model that ran it, its figures before and
+    after, and sums all three stages' times."""
+    import json
+    from dataclasses import replace
+
+    from acrkn_mpc import pretrained
+    from acrkn_mpc.mpc_collect import MPCCollectConfig
+    from acrkn_mpc.pipeline import FineTune, InverseHeadStage, RobotModelSpec
+    from learned_models.inverse_head import InverseHeadFitConfig
+    from learned_models.train import TrainConfig
+    from sim.collect import CollectConfig
+
+    white = CollectConfig(noise_frac=0.15, noise_cutoff_hz=1000.0, start="random")
+    stage = FineTune(collections=((5, CollectConfig(start="random")),), train=TrainConfig(epochs=1))
+    dagger = MPCCollectConfig(references=2, steps=360, mpc={"horizon": 4})
+    spec = RobotModelSpec(
+        robot="hydraulic",
+        inverse_target="absolute",
+        finetune=stage,
+        inverse_head=InverseHeadStage(collections=((51, white),), fit=InverseHeadFitConfig(epochs=1, skip=2)),
+        aggregate=replace(stage, collections=((5, CollectConfig(start="random")), (61, dagger))),
+    ).smoke()
+    monkeypatch.setitem(pretrained.PRETRAINED_SPECS, "hydraulic", spec)
+    monkeypatch.setattr(pretrained, "FRESH_EPISODES", 2)
+    pretrained.build_pretrained("hydraulic", "acrkn", tmp_path / "cache", tmp_path / "out", progress=False)
+    card = json.loads((tmp_path / "out" / "hydraulic_acrkn.json").read_text())
+    agg = card["aggregate"]
+    base = "hydraulic_acrkn_inverse_seed0_finetuned_head.pt"
+    assert agg["collections"][1]["excitation"]["model"] == base
+    assert f"--mpc-model {base} " in agg["collections"][1]["command"]
+    assert agg["collections"][0]["file"] == card["finetune"]["collections"][0]["file"]  # shared, collected once
+    assert set(agg["test_rmse_before"]) == set(card["test_rmse"]) == {"1"}
+    assert card["inverse_head"]["result"]["base"] == "hydraulic_acrkn_inverse_seed0_finetuned_head_aggregated.pt"
+    assert "of all 3 stages" in card["rebuild_timing"] and "plus the inverse-head stages" in card["rebuild_timing"]
+    md = (tmp_path / "out" / "hydraulic_acrkn.md").read_text()
+    assert "- The second stage ran 1 epochs" in md and "- Then a round of data aggregation" in md
+    assert "- Last, the inverse head refitted again" in md and "- Then, the inverse head alone" in md
