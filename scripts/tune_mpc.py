@@ -65,6 +65,12 @@ def main(argv=None) -> int:
     p.add_argument("--solver", default="qp", choices=("ilqr", "qp"))
     p.add_argument("--set", dest="settings", action="append", default=None, help="one MPC variant (repeatable)")
     p.add_argument("--feedforward", action="store_true", help="also PD + the model's inverse head")
+    p.add_argument(
+        "--fail-above",
+        type=float,
+        default=0.05,
+        help="a reference whose max joint error exceeds this (rad) is listed as lost (default 0.05)",
+    )
     args = p.parse_args(argv)
     torch.set_num_threads(1)
     from acrkn_mpc.demo import DEFAULT_HORIZON
@@ -92,9 +98,11 @@ def main(argv=None) -> int:
         rate = np.mean([m["action_rate_rms"] for m in metrics])  # command chatter, share of the half range
         largest = max(m["action_rate_max"] for m in metrics)  # the largest single change, any reference
         worst = max(m["max_error"] for m in metrics)
+        lost = [s for s, m in zip(args.seeds, metrics, strict=True) if m["max_error"] > args.fail_above]
         print(
-            f"  {name:32s} mean {np.mean(rmse):.4f} rad ({per}), command change rms {rate:.4f} "
-            f"(largest {largest:.2f}), max error {worst:.4f} rad, {time.perf_counter() - t0:.0f} s",
+            f"  {name:32s} mean {np.mean(rmse):.4f} rad ({per}), median {np.median(rmse):.4f}, command change rms "
+            f"{rate:.4f} (largest {largest:.2f}), max error {worst:.4f} rad, lost (max error > {args.fail_above:g}) "
+            f"{len(lost)} of {len(metrics)} {lost}, {time.perf_counter() - t0:.0f} s",
             flush=True,
         )
     return 0
