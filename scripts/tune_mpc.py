@@ -69,7 +69,7 @@ def main(argv=None) -> int:
         "--fail-above",
         type=float,
         default=0.05,
-        help="a reference whose max joint error exceeds this (rad) is listed as lost (default 0.05)",
+        help="list the references whose max joint error exceeds this (rad; default 0.05, computed torque's is under 0.02)",
     )
     args = p.parse_args(argv)
     torch.set_num_threads(1)
@@ -101,7 +101,7 @@ def main(argv=None) -> int:
         lost = [s for s, m in zip(args.seeds, metrics, strict=True) if m["max_error"] > args.fail_above]
         print(
             f"  {name:32s} mean {np.mean(rmse):.4f} rad ({per}), median {np.median(rmse):.4f}, command change rms "
-            f"{rate:.4f} (largest {largest:.2f}), max error {worst:.4f} rad, lost (max error > {args.fail_above:g}) "
+            f"{rate:.4f} (largest {largest:.2f}), max error {worst:.4f} rad, above {args.fail_above:g} on "
             f"{len(lost)} of {len(metrics)} {lost}, {time.perf_counter() - t0:.0f} s",
             flush=True,
         )

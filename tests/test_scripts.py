@@ -189,9 +189,9 @@ def test_tune_mpc_script_runs_each_variant(tmp_path):
     assert sum(line.startswith(("PD", "computed torque", "MPC")) for line in lines) == 5, out
     row = next(line for line in lines if line.startswith("MPC -"))
     assert "command change rms" in row and "(largest " in row and "max error " in row, row
-    # PD lags the first 20 steps of a reference by more than 4 mrad; the lost list names the seeds
+    # PD lags the first 20 steps of a reference by more than 4 mrad; the list names the seeds
     pd = next(line for line in lines if line.startswith("PD "))
-    assert "lost (max error > 0.004) 2 of 2 [11, 12]" in pd, pd
+    assert "above 0.004 on 2 of 2 [11, 12]" in pd, pd
 
 
 def test_tracking_cache_key_follows_weights_and_mpc_settings():
