@@ -54,6 +54,7 @@ HORIZON = DEFAULT_HORIZON
 # an extreme pose, and three perturbed runs of that one ranged over 0.012-0.031 rad (at horizon
 # 20: 0.0045 each), so the Panda gets them too.
 PERTURBED_RUNS = {"pam": 3, "hydraulic": 3, "panda": 3}
+LOST_ABOVE = 0.05  # rad of max joint error: a reference lost (computed torque stays under 0.02 everywhere)
 PERTURBED_CONTROLLERS = ("mpc_ilqr", "mpc_qp", "mpc_ilqr_no_inverse_warm_start", "mpc_ffnn")
 PERTURBATION = 1e-13
 
@@ -277,6 +278,11 @@ def main(argv=None) -> int:
     p.add_argument("--out", type=Path, default=ROOT / "docs")
     p.add_argument("--smoke", action="store_true")
     p.add_argument(
+        "--name",
+        default="tracking",
+        help="the fragment's name: docs/results/NAME.{md,json}, plots NAME_<robot>.png (default tracking, the table)",
+    )
+    p.add_argument(
         "--perturbed-runs",
         type=int,
         default=None,
@@ -294,6 +300,8 @@ def main(argv=None) -> int:
         "command": command,
         "horizon": HORIZON,
         "waypoints": args.waypoints,
+        "name": args.name,
+        "lost_above": LOST_ABOVE,
         "machine": f"{platform.machine()}, torch {torch.__version__}, python {platform.python_version()}",
     }
     for robot in args.robots:
@@ -329,6 +337,8 @@ def main(argv=None) -> int:
                 },
                 "all_finite": all(r["finite"] for r in recs),
                 "rmse_per_seed": [r["rmse"] for r in recs],
+                "max_error_per_seed": [r["max_error"] for r in recs],
+                "lost_seeds": [s for s, r in zip(args.seeds, recs, strict=True) if r["max_error"] > LOST_ABOVE],
                 "code": sorted({r.get("code", NOT_RECORDED) for r in recs + sum(perturbed.get(name, []), [])}),
             }
             | ({"rmse_realisations": realisations[name], "perturbation": PERTURBATION} if name in realisations else {})
@@ -339,9 +349,9 @@ def main(argv=None) -> int:
             robot,
             {n: recs[0] for n, recs in per.items()},
             dt,
-            args.out / f"tracking_{robot}{'_smoke' if args.smoke else ''}.png",
+            args.out / f"{args.name}_{robot}{'_smoke' if args.smoke else ''}.png",
         )
-    name = "tracking_smoke" if args.smoke else "tracking"
+    name = f"{args.name}_smoke" if args.smoke else args.name
     (args.out / "results").mkdir(parents=True, exist_ok=True)
     (args.out / "results" / f"{name}.json").write_text(json.dumps(doc, indent=1))
     (args.out / "results" / f"{name}.md").write_text(markdown(doc))
@@ -350,10 +360,13 @@ def main(argv=None) -> int:
 
 
 def markdown(doc: dict) -> str:
+    seeds = sorted({s["seed"] for s in doc["scenarios"]})
+    name = doc.get("name", "tracking")
+    title = "on the simulated robots" if name == "tracking" else f"on {len(seeds)} more references (`{name}`)"
     lines = [
-        "## Closed-loop tracking on the simulated robots",
+        f"## Closed-loop tracking {title}",
         "",
-        f"Mean over the references {sorted({s['seed'] for s in doc['scenarios']})} (Ruckig, {doc['waypoints']} random "
+        f"Mean over the references {seeds} (Ruckig, {doc['waypoints']} random "
         "waypoints, speed 0.3 of the robot's limits); joint RMSE and max error in rad; solve time per control step "
         "(ms, the controller's own timing; p50 / p99 are means over the references); violations = joint-limit "
         "violations, limit hits = clipped action components; `command change` = how much the applied command "
@@ -369,26 +382,30 @@ def markdown(doc: dict) -> str:
         "`RMSE, perturbed runs`: where a closed loop amplifies rounding, the learned-model MPC rows are also run "
         "with the observations perturbed by a relative "
         f"{PERTURBATION:g} (seeded): the mean and the range of the table's RMSE over the unperturbed run and "
-        "those (`PERTURBED_RUNS` in the script).",
+        "those (`PERTURBED_RUNS` in the script). `lost` = the references whose max error exceeds "
+        f"{doc.get('lost_above', LOST_ABOVE):g} rad (computed torque's stays under 0.02 on every robot): a mean over "
+        "references hides a controller that tracks most of them well and loses one.",
         "",
     ]
     for robot, rows in doc["robots"].items():
         lines += [
             f"### {robot}",
             "",
-            f"![max joint error over time, first reference](tracking_{robot}.png)",
+            f"![max joint error over time, first reference]({name}_{robot}.png)",
             "",
-            "| controller | RMSE | RMSE, perturbed runs | max error | command change rms / max | p50 ms | p99 ms "
-            "| missed | violations | limit hits | code |",
-            "|---|---|---|---|---|---|---|---|---|---|---|",
+            "| controller | RMSE | RMSE, perturbed runs | max error | lost | command change rms / max | p50 ms "
+            "| p99 ms | missed | violations | limit hits | code |",
+            "|---|---|---|---|---|---|---|---|---|---|---|---|",
         ]
-        for name, r in rows.items():
+        for row, r in rows.items():
             runs = r.get("rmse_realisations")
             spread = f"{np.mean(runs):.4f} ({min(runs):.4f}-{max(runs):.4f})" if runs else ""
             rate = r.get("action_rate_rms")
             rate = f"{rate:.4f} / {r['action_rate_max']:.2f}" if rate is not None else ""
+            lost = r.get("lost_seeds")
+            lost = "" if lost is None else f"{len(lost)}" + (f" ({', '.join(map(str, lost))})" if lost else "")
             lines.append(
-                f"| {name} | {r['rmse']:.4f} | {spread} | {r['max_error']:.4f} | {rate} | "
+                f"| {row} | {r['rmse']:.4f} | {spread} | {r['max_error']:.4f} | {lost} | {rate} | "
                 f"{r['solve_ms_p50']:.2f} | {r['solve_ms_p99']:.2f} "
                 f"| {r['missed_period_share']:.0%} | {r['violations']} | {r['limit_hits']} "
                 f"| {', '.join(r.get('code', [NOT_RECORDED]))} |"

@@ -90,6 +90,24 @@ def test_tracking_script_smoke(tmp_path):
         runs = rows[name]["rmse_realisations"]
         assert len(runs) == 4 and runs[0] == rows[name]["rmse"]
     assert "rmse_realisations" not in rows["pd"] and "rmse_realisations" not in rows["oracle"]
+    # lost = the references whose max error is above LOST_ABOVE, from the per-reference figures
+    for r in rows.values():
+        assert r["lost_seeds"] == [1] * (r["max_error_per_seed"][0] > doc["lost_above"])
+    # a second fragment from the same cache under another name, for more references: the table stays
+    _run(
+        [SCRIPTS / "tracking.py", "--smoke", "--robots", "hydraulic", "--seeds", "1", "2", "--out", tmp_path]
+        + ["--cache", tmp_path / "cache", "--controllers", "pd", "--name", "wide", "--perturbed-runs", "0"],
+        tmp_path,
+    )
+    wide = json.loads((tmp_path / "results" / "wide_smoke.json").read_text())
+    assert wide["robots"]["hydraulic"]["pd"]["rmse_per_seed"][0] == rows["pd"]["rmse"]  # the cached run
+    pd = wide["robots"]["hydraulic"]["pd"]
+    assert pd["lost_seeds"] == [
+        s for s, e in zip((1, 2), pd["max_error_per_seed"], strict=True) if e > wide["lost_above"]
+    ]
+    md = (tmp_path / "results" / "wide_smoke.md").read_text()
+    assert md.startswith("## Closed-loop tracking on 2 more references (`wide`)") and "(wide_hydraulic.png)" in md
+    assert (tmp_path / "wide_hydraulic_smoke.png").is_file() and (tmp_path / "results" / "tracking_smoke.md").is_file()
 
 
 def test_perturbed_observations_are_a_seeded_relative_change():
