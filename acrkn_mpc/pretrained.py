@@ -63,6 +63,13 @@ from sim.collect import CollectConfig
 #   0.0059 on references 11-13, below computed torque's 0.0073 (0.0044 with the position
 #   weight retuned on it). Then the PD excitation again from random start poses in the same
 #   second stage: 0.0042 (see PRETRAINED_MPC); docs/learned_models.md, "The panda model".
+#   Then a second round of data aggregation with that model's MPC at horizon 15 (`aggregate`):
+#   on references 21-50 the model before it lost 4 of 30 with either solver (max error above
+#   0.05 rad; two at 0.2-0.7 rad RMSE), after it iLQR 1 and the QP 3; references 11-20 iLQR /
+#   QP 0.0032 / 0.0033 -> 0.0027 / 0.0026 (computed torque 0.0073). It ran on the weights
+#   shipped before it, which a rebuild from nothing no longer reproduces on this machine
+#   (docs/learned_models.md, "The second round of data aggregation"). The MPC settings were
+#   not retuned on it.
 # The panda's PD excitation: the first collection, and again from random start poses in the
 # second stage.
 PANDA_COLLECT = CollectConfig(speed=(0.15, 0.45), noise_frac=0.15, noise_cutoff_hz=10.0, open_loop_share=0.0)
@@ -70,6 +77,9 @@ PANDA_COLLECT = CollectConfig(speed=(0.15, 0.45), noise_frac=0.15, noise_cutoff_
 # kept as they were so that the shipped model rebuilds bit-identically.
 PANDA_COLLECT_MPC = {"position_weight": 1e5, "terminal_factor": 1.0, "rate_weight": 100.0}
 PANDA_MPC = {"position_weight": 2e5, "terminal_factor": 1.0, "rate_weight": 100.0}  # see PRETRAINED_MPC
+# The MPC of the panda's aggregation round: the settings shipped when it was added, at the demo's
+# horizon then (acrkn_mpc.demo.DEFAULT_HORIZON); written out so that the rebuild stays the same.
+PANDA_AGGREGATE_MPC = {"position_weight": 2e5, "terminal_factor": 1.0, "rate_weight": 100.0, "horizon": 15}
 # The inverse-head stage of pam and panda: PD (+ gravity) tracking from random start poses, the
 # command noise white (a 1000 Hz cutoff at 100-200 Hz control rates: consecutive noise samples
 # are independent), two collections of the first one's size; the head is refitted on them with
@@ -127,6 +137,17 @@ PRETRAINED_SPECS: dict[str, RobotModelSpec] = {
         ),
         inverse_head=InverseHeadStage(
             collections=((51, PANDA_WHITE), (52, PANDA_WHITE)), fit=InverseHeadFitConfig(epochs=30, imputation=0.75)
+        ),
+        # a second round of data aggregation: the model of the stages above (head refitted) with
+        # its shipped MPC in the loop on 32 more references, then 30 epochs on the first data, the
+        # random-start PD data and those; the head refitted again (docs/learned_models.md, "The
+        # second round of data aggregation", for the figures and for which weights it ran on)
+        aggregate=FineTune(
+            collections=(
+                (41, replace(PANDA_COLLECT, start="random")),
+                (61, MPCCollectConfig(references=32, steps=1600, mpc=PANDA_AGGREGATE_MPC)),
+            ),
+            train=TrainConfig(epochs=30, batch_size=32, lr=1e-3, imputation=0.75, max_minutes=40, patience=30),
         ),
     ),
 }
@@ -192,6 +213,15 @@ PRETRAINED_MPC: dict[str, dict[str, Any]] = {
 # chain, run ahead on the reference, cuts that 7-10x for 2 % more error (0.0162 -> 0.0165 rad; 3
 # steps: 0.0164, 3.5x). pam's term is smooth already (0.013; 5 steps would not change its error).
 CARRIED_KEYS = ("mpc", "feedforward")  # the metadata entries of the settings a model carries
+# What a card says about where its weights came from, where a rebuild from nothing does not give
+# them bit for bit (ac-RKN cards; written by a build and by --settings-only).
+PRETRAINED_NOTES: dict[str, str] = {
+    "panda": "Stages 1-3 are the weights shipped before the aggregation round was added (trained on an "
+    "earlier machine); rebuilt from nothing on the machine of that round they came out different, and so "
+    "did the round's result (docs/learned_models.md, 'The second round of data aggregation'). With that "
+    "stage-3 file in the cache as `.cache/pretrained/panda/panda_acrkn_inverse_seed0_finetuned_head.pt`, "
+    "the rebuild made this file's weights bit for bit.",
+}
 PRETRAINED_FEEDFORWARD: dict[str, dict[str, Any]] = {
     "pam": {"belief": "reference"},
     "panda": {"belief": "reference", "smoothing_window": 5},
@@ -322,6 +352,7 @@ def build_pretrained(
         "mpc": carried.get("mpc"),
         "feedforward": carried.get("feedforward"),
         "rebuild": REBUILD.format(robot=robot),
+        "note": PRETRAINED_NOTES.get(robot) if kind == "acrkn" else None,
         "rebuild_wall_s": wall,
         "rebuild_timing": timing,
         "validation_loss": (meta.get("train") or {}).get("best_val"),
@@ -360,6 +391,7 @@ def update_carried_settings(robot: str, kind: str, out_dir: Path = PRETRAINED_DI
     model.save(target, **carried)
     card = json.loads(target.with_suffix(".json").read_text())
     card.update({key: carried.get(key) for key in CARRIED_KEYS}, size_bytes=target.stat().st_size)
+    card["note"] = PRETRAINED_NOTES.get(robot) if kind == "acrkn" else None
     target.with_suffix(".json").write_text(json.dumps(card, indent=1) + "\n")
     target.with_suffix(".md").write_text(card_markdown(card))
     return card
@@ -527,6 +559,7 @@ def card_markdown(card: dict[str, Any]) -> str:
             if card.get("rebuild_wall_s")
             else "."
         ),
+        *([f"- Note: {card['note']}"] if card.get("note") else []),
         f"- Machine: {card['machine']}; {_fmt(card['versions'])}.",
         "",
         "k-step RMSE over all observation dimensions (positions rad, velocities rad/s), k in control steps:",

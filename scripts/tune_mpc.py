@@ -69,7 +69,7 @@ def main(argv=None) -> int:
         "--fail-above",
         type=float,
         default=0.05,
-        help="list the references whose max joint error exceeds this (rad; default 0.05, computed torque's is under 0.02)",
+        help="list the references whose max joint error exceeds this (rad; default 0.05; computed torque: under 0.02)",
     )
     args = p.parse_args(argv)
     torch.set_num_threads(1)

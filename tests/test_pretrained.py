@@ -96,7 +96,7 @@ def test_card_rebuild_time_says_what_it_leaves_out():
     assert _timing_words([{"collect_seconds": 20.0}, timed, timed], three) == (
         "the recorded collection and training times of all 3 stages"
     )
-    assert _timing_words([{"collect_seconds": 20.0}, timed], panda) == (
+    assert _timing_words([{"collect_seconds": 20.0}, timed], replace(panda, aggregate=None)) == (
         "the recorded collection and training times of both stages"
     )
 
@@ -195,3 +195,15 @@ def test_card_of_a_model_with_an_aggregation_round_describes_every_stage(tmp_pat
     md = (tmp_path / "out" / "hydraulic_acrkn.md").read_text()
     assert "- The second stage ran 1 epochs" in md and "- Then a round of data aggregation" in md
     assert "- Last, the inverse head refitted again" in md and "- Then, the inverse head alone" in md
+
+
+@pytest.mark.parametrize("robot", ["hydraulic", "pam", "panda"])
+def test_shipped_acrkn_cards_carry_the_current_provenance_note(robot):
+    """A note on where the weights came from (``PRETRAINED_NOTES``) reaches the card, in both forms."""
+    from acrkn_mpc.pretrained import PRETRAINED_NOTES
+    from learned_models.pretrained import PRETRAINED_DIR
+
+    note = PRETRAINED_NOTES.get(robot)
+    assert load_card(robot, "acrkn").get("note") == note
+    md = (PRETRAINED_DIR / f"{robot}_acrkn.md").read_text()
+    assert (f"- Note: {note}" in md) if note else ("- Note:" not in md)
