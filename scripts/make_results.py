@@ -8,6 +8,8 @@ table can be regenerated without rerunning the others:
     python scripts/sim_baselines.py                   # docs/results/sim_baselines.{md,json}
     python scripts/sim_prediction.py                  # docs/results/sim_prediction.*, inverse.*
     python scripts/tracking.py                        # docs/results/tracking.{md,json}
+    python scripts/tracking.py --robots panda --seeds 21 ... 50 --controllers pd pd_rbd_ff \
+        pd_acrkn_ff mpc_ilqr mpc_qp --perturbed-runs 0 --name tracking_wide   # tracking_wide.*
     python scripts/bench_mpc.py                       # docs/results/mpc_timing.{md,json}
     python scripts/mpc_optimality.py                  # docs/results/mpc_optimality.{md,json}
     python scripts/make_results.py                    # docs/RESULTS.md
@@ -26,6 +28,7 @@ ORDER = [
     "sim_prediction",
     "inverse",
     "tracking",
+    "tracking_wide",
     "inverse_head_study",
     "mpc_timing",
     "mpc_optimality",

@@ -361,6 +361,7 @@ def main(argv=None) -> int:
 
 def markdown(doc: dict) -> str:
     seeds = sorted({s["seed"] for s in doc["scenarios"]})
+    lost_above = doc.get("lost_above", LOST_ABOVE)
     name = doc.get("name", "tracking")
     title = "on the simulated robots" if name == "tracking" else f"on {len(seeds)} more references (`{name}`)"
     lines = [
@@ -382,9 +383,9 @@ def markdown(doc: dict) -> str:
         "`RMSE, perturbed runs`: where a closed loop amplifies rounding, the learned-model MPC rows are also run "
         "with the observations perturbed by a relative "
         f"{PERTURBATION:g} (seeded): the mean and the range of the table's RMSE over the unperturbed run and "
-        "those (`PERTURBED_RUNS` in the script). `lost` = the references whose max error exceeds "
-        f"{doc.get('lost_above', LOST_ABOVE):g} rad (computed torque's stays under 0.02 on every robot): a mean over "
-        "references hides a controller that tracks most of them well and loses one.",
+        "those (`PERTURBED_RUNS` in the script). `over {x}` = the references whose max error exceeds {x} rad "
+        "(computed torque's stays under 0.02 on every robot; PD's lag alone exceeds it): a mean over references "
+        "hides a controller that tracks most of them well and loses one.".replace("{x}", f"{lost_above:g}"),
         "",
     ]
     for robot, rows in doc["robots"].items():
@@ -393,8 +394,8 @@ def markdown(doc: dict) -> str:
             "",
             f"![max joint error over time, first reference]({name}_{robot}.png)",
             "",
-            "| controller | RMSE | RMSE, perturbed runs | max error | lost | command change rms / max | p50 ms "
-            "| p99 ms | missed | violations | limit hits | code |",
+            f"| controller | RMSE | RMSE, perturbed runs | max error | over {lost_above:g} | command change rms / max "
+            "| p50 ms | p99 ms | missed | violations | limit hits | code |",
             "|---|---|---|---|---|---|---|---|---|---|---|---|",
         ]
         for row, r in rows.items():
