@@ -53,7 +53,9 @@ def models(robot: str, cache: Path, smoke: bool) -> tuple[dict, dict]:
     """The base model (before the inverse-head stage), the shipped-recipe model (after it) and the
     first collection's data file, from the pretrained-model cache (collected / trained if
     missing; ``smoke``: tiny ones)."""
-    spec = spec_for(robot)
+    # the head stage on the forward stages it was chosen on: without a later aggregation round
+    # (which would train the forward model on and refit the head again)
+    spec = replace(spec_for(robot), aggregate=None)
     if spec.inverse_head is None:
         raise SystemExit(f"{robot}'s shipped spec has no inverse-head stage")
     if smoke:
