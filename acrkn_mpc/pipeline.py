@@ -328,7 +328,7 @@ def _collect_with_mpc(spec, out: Path, seed: int, config: MPCCollectConfig, firs
     return path, time.perf_counter() - t0
 
 
-def _stage_collections(spec, stage: FineTune, out: Path, mpc_model: Path, progress: bool):
+def _stage_collections(spec, stage: FineTune | InverseHeadStage, out: Path, mpc_model: Path, progress: bool):
     """A training stage's data files (collected unless they exist; MPC collections with
     ``mpc_model``), their summed collect time and how many were cached."""
     paths, collect_s, untimed = [], 0.0, 0
@@ -384,6 +384,22 @@ def _finetune(spec, model, episodes, out, first, final, meta, data, progress) ->
     return TrainedModel(model, final, data, result, score)
 
 
+def _reuse(final: Path, key: str, base: TrainedModel, names: list[str], verb: str, redo: str) -> TrainedModel | None:
+    """A later stage's cached checkpoint ``final``, if its metadata entry ``key`` says it was made
+    from ``base`` on the data sets ``names``; None if there is none; an error if it was made
+    otherwise (the file name does not say from what)."""
+    if not final.is_file():
+        return None
+    model = SequenceModel.load(final)
+    seen = model.metadata.get(key) or {}
+    if (seen.get("base"), seen.get("data")) != (base.checkpoint.name, names):
+        raise ValueError(
+            f"{final} {verb} {seen.get('base')!r} on {seen.get('data')!r}, not {base.checkpoint.name!r} on "
+            f"{names!r}: delete it to {redo}"
+        )
+    return TrainedModel(model, final, base.data, None, None)
+
+
 def _aggregate_stage(spec: RobotModelSpec, base: TrainedModel, out: Path, progress: bool) -> TrainedModel:
     """Collect with ``base``'s own MPC (and the stage's other data sets), then train ``base`` on
     them and the first data (cached as ``<base>_aggregated.pt``; one made from another base or
@@ -392,15 +408,9 @@ def _aggregate_stage(spec: RobotModelSpec, base: TrainedModel, out: Path, progre
     stage = spec.aggregate
     final = base.checkpoint.with_name(base.checkpoint.stem + "_aggregated.pt")
     names = _stage_names(spec, stage)
-    if final.is_file():
-        model = SequenceModel.load(final)
-        seen = model.metadata.get("aggregate") or {}
-        if (seen.get("base"), seen.get("data")) != (base.checkpoint.name, names):
-            raise ValueError(
-                f"{final} continues {seen.get('base')!r} on {seen.get('data')!r}, not {base.checkpoint.name!r} on "
-                f"{names!r}: delete it to retrain"
-            )
-        return TrainedModel(model, final, base.data, None, None)
+    cached = _reuse(final, "aggregate", base, names, "continues", "retrain")
+    if cached is not None:
+        return cached
     extra, collect_s, untimed = _stage_collections(spec, stage, out, base.checkpoint, progress)
     model = SequenceModel.load(base.checkpoint)  # as written: a refitted head leaves the forward weights frozen
     first_head = model.metadata.pop("inverse_head", None)  # trained on with the rest: no longer that fit's head
@@ -426,21 +436,10 @@ def _inverse_head_stage(spec: RobotModelSpec, base: TrainedModel, out: Path, pro
     stage = spec.inverse_head
     final = base.checkpoint.with_name(base.checkpoint.stem + "_head.pt")
     names = [collection_name(spec.robot, seed, spec.episodes, spec.steps, c) for seed, c in stage.collections]
-    if final.is_file():
-        model = SequenceModel.load(final)
-        seen = model.metadata.get("inverse_head") or {}
-        if (seen.get("base"), seen.get("data")) != (base.checkpoint.name, names):
-            raise ValueError(
-                f"{final} refits {seen.get('base')!r} on {seen.get('data')!r}, not {base.checkpoint.name!r} on "
-                f"{names!r}: delete it to refit"
-            )
-        return TrainedModel(model, final, base.data, None, None)
-    paths, collect_s, untimed = [], 0.0, 0
-    for seed, config in stage.collections:
-        path, seconds = _collect(spec, out, seed, config, progress)
-        paths.append(path)
-        collect_s += seconds or 0.0
-        untimed += seconds is None
+    cached = _reuse(final, "inverse_head", base, names, "refits", "refit")
+    if cached is not None:
+        return cached
+    paths, collect_s, _ = _stage_collections(spec, stage, out, base.checkpoint, progress)
     split = _joined_split([load_episodes(p) for p in paths])
     fit = replace(stage.fit, seed=spec.model_seed, progress=progress)
     model = base.model
@@ -457,7 +456,7 @@ def _inverse_head_stage(spec: RobotModelSpec, base: TrainedModel, out: Path, pro
             "train_loss": result.train_loss,
             "samples": {"train": result.train_samples, "val": result.val_samples, "test": len(test)},
             "seconds": result.seconds,
-            "collect_seconds": collect_s if untimed < len(paths) else None,
+            "collect_seconds": collect_s,
         },
     )
     model.metadata.update(SequenceModel.load(final).metadata)
