@@ -74,7 +74,8 @@ from sim.collect import CollectConfig
 # second stage.
 PANDA_COLLECT = CollectConfig(speed=(0.15, 0.45), noise_frac=0.15, noise_cutoff_hz=10.0, open_loop_share=0.0)
 # The MPC settings the panda second-stage data was collected with (the shipped settings then);
-# kept as they were so that the shipped model rebuilds bit-identically.
+# kept as they were so that the shipped model rebuilds bit-identically (on one machine: across
+# machines the training is not, see PRETRAINED_NOTES).
 PANDA_COLLECT_MPC = {"position_weight": 1e5, "terminal_factor": 1.0, "rate_weight": 100.0}
 PANDA_MPC = {"position_weight": 2e5, "terminal_factor": 1.0, "rate_weight": 100.0}  # see PRETRAINED_MPC
 # The MPC of the panda's aggregation round: the settings shipped when it was added, at the demo's
