@@ -330,7 +330,8 @@ def _collect_with_mpc(spec, out: Path, seed: int, config: MPCCollectConfig, firs
 
 def _stage_collections(spec, stage: FineTune | InverseHeadStage, out: Path, mpc_model: Path, progress: bool):
     """A training stage's data files (collected unless they exist; MPC collections with
-    ``mpc_model``), their summed collect time and how many were cached."""
+    ``mpc_model``), their summed collect time (None when every one was cached) and how many were
+    cached."""
     paths, collect_s, untimed = [], 0.0, 0
     for seed, config in stage.collections:
         if isinstance(config, MPCCollectConfig):
