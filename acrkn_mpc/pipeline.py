@@ -262,7 +262,7 @@ def _forward_stages(spec: RobotModelSpec, out: Path, progress: bool) -> TrainedM
     return _finetune(spec, model, episodes, out, ckpt, final, meta, data, progress)
 
 
-def _stage_names(spec: RobotModelSpec, stage: FineTune | None) -> list[str] | None:
+def _stage_names(spec: RobotModelSpec, stage: FineTune | InverseHeadStage | None) -> list[str] | None:
     """The file names of a training stage's data sets (None without the stage)."""
     if stage is None:
         return None
@@ -436,7 +436,7 @@ def _inverse_head_stage(spec: RobotModelSpec, base: TrainedModel, out: Path, pro
     ``<base>_head.pt``; one made from another base or other data is an error)."""
     stage = spec.inverse_head
     final = base.checkpoint.with_name(base.checkpoint.stem + "_head.pt")
-    names = [collection_name(spec.robot, seed, spec.episodes, spec.steps, c) for seed, c in stage.collections]
+    names = _stage_names(spec, stage)
     cached = _reuse(final, "inverse_head", base, names, "refits", "refit")
     if cached is not None:
         return cached

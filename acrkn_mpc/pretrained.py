@@ -274,8 +274,7 @@ def _timing_words(stages: list[dict[str, Any]], spec: RobotModelSpec) -> str:
     ``stages``: the first stage's record, then the second's and the aggregation round's, if any."""
     untimed = [st.get("collect_seconds") is None for st in stages]
     words = f"the recorded {'training' if all(untimed) else 'collection and training'} times"
-    later = [(name, stage) for name, stage in (("second stage", spec.finetune), ("aggregation round", spec.aggregate))]
-    later = [(name, stage) for name, stage in later if stage is not None]
+    later = [(n, st) for n, st in (("second stage", spec.finetune), ("aggregation round", spec.aggregate)) if st]
     if not later:
         return words + (", the collection not timed" if untimed[0] else "")
     missing = ["the first collection"] if untimed[0] else []
@@ -315,9 +314,10 @@ def build_pretrained(
     if heads:  # the inverse-head stage(s) always read from the checkpoint
         wall = (wall or 0.0) + sum((h.get("seconds") or 0.0) + (h.get("collect_seconds") or 0.0) for h in heads)
         cached = all(h.get("collect_seconds") is None for h in heads)
+        several = len(heads) > 1
         timing = (timing or "the collection and training time of this run") + (
-            f", plus the inverse-head stage{'s' if len(heads) > 1 else ''}"
-            + (" (their data cached)" if cached and len(heads) > 1 else " (its data cached)" if cached else "")
+            f", plus the inverse-head stage{'s' if several else ''}"
+            + (f" ({'their' if several else 'its'} data cached)" if cached else "")
         )
     shutil.copyfile(trained.checkpoint, target)
     carried = carried_settings(robot, kind)

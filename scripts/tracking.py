@@ -33,6 +33,7 @@ from acrkn_mpc.mpc import MPCConfig, without_inverse_effort  # noqa: E402
 from acrkn_mpc.pipeline import collect_and_train  # noqa: E402
 from acrkn_mpc.pretrained import PRETRAINED_SPECS, spec_for  # noqa: E402
 from learned_models.pretrained import load_card, load_pretrained  # noqa: E402
+from sim.metrics import LOST_ABOVE  # noqa: E402
 
 CONTROLLERS = (
     "pd",
@@ -54,7 +55,6 @@ HORIZON = DEFAULT_HORIZON
 # an extreme pose, and three perturbed runs of that one ranged over 0.012-0.031 rad (at horizon
 # 20: 0.0045 each), so the Panda gets them too.
 PERTURBED_RUNS = {"pam": 3, "hydraulic": 3, "panda": 3}
-LOST_ABOVE = 0.05  # rad of max joint error: a reference lost (computed torque stays under 0.02 everywhere)
 PERTURBED_CONTROLLERS = ("mpc_ilqr", "mpc_qp", "mpc_ilqr_no_inverse_warm_start", "mpc_ffnn")
 PERTURBATION = 1e-13
 
@@ -383,9 +383,9 @@ def markdown(doc: dict) -> str:
         "`RMSE, perturbed runs`: where a closed loop amplifies rounding, the learned-model MPC rows are also run "
         "with the observations perturbed by a relative "
         f"{PERTURBATION:g} (seeded): the mean and the range of the table's RMSE over the unperturbed run and "
-        "those (`PERTURBED_RUNS` in the script). `over {x}` = the references whose max error exceeds {x} rad "
-        "(computed torque's stays under 0.02 on every robot; PD's lag alone exceeds it): a mean over references "
-        "hides a controller that tracks most of them well and loses one.".replace("{x}", f"{lost_above:g}"),
+        f"those (`PERTURBED_RUNS` in the script). `over {lost_above:g}` = the references whose max error exceeds "
+        f"{lost_above:g} rad (computed torque's stays under 0.02 on every robot; PD's lag alone exceeds it): a mean "
+        "over references hides a controller that tracks most of them well and loses one.",
         "",
     ]
     for robot, rows in doc["robots"].items():

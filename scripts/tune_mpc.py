@@ -37,6 +37,7 @@ from acrkn_mpc import (  # noqa: E402
 from acrkn_mpc.mpc import model_mpc_config  # noqa: E402
 from learned_models.base import SequenceModel  # noqa: E402
 from learned_models.pretrained import load_pretrained  # noqa: E402
+from sim.metrics import LOST_ABOVE  # noqa: E402
 
 
 def parse_setting(text: str) -> dict:
@@ -68,8 +69,8 @@ def main(argv=None) -> int:
     p.add_argument(
         "--fail-above",
         type=float,
-        default=0.05,
-        help="list the references whose max joint error exceeds this (rad; default 0.05; computed torque: under 0.02)",
+        default=LOST_ABOVE,
+        help=f"list the references whose max joint error exceeds this (rad; default {LOST_ABOVE:g}, sim.metrics)",
     )
     args = p.parse_args(argv)
     torch.set_num_threads(1)

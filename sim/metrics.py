@@ -6,6 +6,10 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
+# Max joint error (rad) above which a tracking run counts as lost in the result tables
+# (scripts/tracking.py, scripts/tune_mpc.py): computed torque stays under 0.02 on every robot.
+LOST_ABOVE = 0.05
+
 
 def tracking_metrics(
     q: np.ndarray,
