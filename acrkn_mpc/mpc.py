@@ -312,6 +312,17 @@ class MPC:
         self._record(sol, t0, jump)
         return action
 
+    def override(self, action: np.ndarray) -> None:
+        """Say that another action than the one :meth:`act` just returned was sent this step
+        (e.g. a :class:`~controllers.supervisor.Supervisor`'s fallback): the belief is predicted
+        with it, the next step's rate bound and cost start from it, and the next plan is warm-started
+        afresh (as on the first step) instead of from this step's unsent plan."""
+        action = np.asarray(action, dtype=np.float64).reshape(-1)
+        if action.shape != self.low.shape or not np.isfinite(action).all():
+            raise ValueError(f"override needs a finite action of shape {self.low.shape}, got {action}")
+        self.tracker.applied(action)
+        self.receding.previous = None
+
     def _record(self, sol: MPCSolution | None, t0: float, jump: bool) -> None:
         self.diagnostics = solution_diagnostics(sol, t0) | {
             "reference_jump": jump,

@@ -2,7 +2,8 @@
 
 Dynamics (protocol, torch with batched Jacobians, numpy adapter), the tracking cost, bounds,
 box-DDP iLQR, RTI/SQP MPC on OSQP, a CasADi + IPOPT reference, PD / feed-forward / computed
-torque, the Controller protocol, and receding-horizon helpers. See docs/controllers.md.
+torque, the Controller protocol, receding-horizon helpers, and a supervisor that hands
+control to a fallback controller while the primary has lost the reference. See docs/controllers.md.
 """
 
 from controllers.baselines import PD, ComputedTorque, FeedForwardPD
@@ -29,6 +30,7 @@ from controllers.problem import (
 from controllers.protocol import Controller, ReferenceWindow
 from controllers.qp import OSQPMPC, QPConfig
 from controllers.receding import RecedingHorizon, shift_plan
+from controllers.supervisor import Supervisor, SupervisorConfig
 
 QPMPC = OSQPMPC
 
@@ -65,4 +67,6 @@ __all__ = [
     "QPConfig",
     "RecedingHorizon",
     "shift_plan",
+    "Supervisor",
+    "SupervisorConfig",
 ]

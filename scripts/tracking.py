@@ -27,7 +27,15 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from acrkn_mpc import MPC, make_reference, make_robot, run_closed_loop  # noqa: E402
+from acrkn_mpc import (  # noqa: E402
+    MPC,
+    ComputedTorque,
+    Supervisor,
+    SupervisorConfig,
+    make_reference,
+    make_robot,
+    run_closed_loop,
+)
 from acrkn_mpc.demo import DEFAULT_HORIZON, make_demo_controller  # noqa: E402
 from acrkn_mpc.mpc import MPCConfig, without_inverse_effort  # noqa: E402
 from acrkn_mpc.pipeline import collect_and_train  # noqa: E402
@@ -45,6 +53,13 @@ CONTROLLERS = (
     "mpc_ffnn",
     "oracle",
 )
+# Not in the table (its JSON has the keys above): the MPC rows under a Supervisor that hands
+# control to computed torque while the joint error is above SUPERVISOR.enter_error (docs/mpc.md,
+# "The supervisor"); ask for them with --controllers.
+SUPERVISED = ("mpc_ilqr_ct_fallback", "mpc_qp_ct_fallback")
+# Picked on the Panda's references 22, 29 and 43 with the QP (two settings tried, a one-off);
+# judged on references 51-80 (docs/results/tracking_supervised.md).
+SUPERVISOR = SupervisorConfig(enter_error=0.03, leave_error=0.02, leave_steps=40)
 HORIZON = DEFAULT_HORIZON
 # Closed loops that amplify rounding: on pam (and the hydraulic arm) a relative 1e-15 change of
 # the observations grows into a different trajectory (docs/mpc.md), so one run per reference
@@ -130,6 +145,9 @@ def make_controller(name: str, robot, models: dict, horizon: int):
         return make_demo_controller(name, robot, acrkn, horizon, "ilqr")
     if name in ("mpc_ilqr", "mpc_qp"):
         return make_demo_controller("mpc", robot, acrkn, horizon, name.removeprefix("mpc_"))
+    if name in SUPERVISED:
+        mpc = make_demo_controller("mpc", robot, acrkn, horizon, name.split("_")[1])
+        return Supervisor(mpc, ComputedTorque.for_robot(robot), SUPERVISOR, position_slice=robot.position_slice)
     if name == "mpc_ilqr_no_inverse_warm_start":
         return MPC(acrkn, horizon=horizon, solver="ilqr", warm_start="shift")
     if name == "mpc_ffnn":
@@ -147,9 +165,10 @@ def make_controller(name: str, robot, models: dict, horizon: int):
 # rebuilt model is never scored with the runs of the one before.
 MODEL_OF = {"pd_acrkn_ff": "acrkn", "mpc_ilqr": "acrkn", "mpc_qp": "acrkn", "mpc_ilqr_no_inverse_warm_start": "acrkn"}
 MODEL_OF["mpc_ffnn"] = "ffnn"
+MODEL_OF.update(dict.fromkeys(SUPERVISED, "acrkn"))
 # Which settings the model carries for a controller (metadata key); the oracle plans with the
 # ac-RKN's MPC settings.
-SETTINGS_OF = {name: "mpc" for name in CONTROLLERS if name.startswith("mpc") or name == "oracle"}
+SETTINGS_OF = {name: "mpc" for name in CONTROLLERS + SUPERVISED if name.startswith("mpc") or name == "oracle"}
 SETTINGS_OF["pd_acrkn_ff"] = "feedforward"
 
 
@@ -176,6 +195,8 @@ def cache_tag(name: str, models: dict, horizon: int | None = None) -> str:
             tag += "_" + hashlib.sha256(json.dumps(settings, sort_keys=True).encode()).hexdigest()[:10]
     if horizon is not None and SETTINGS_OF.get(name) == "mpc":
         tag += f"_h{horizon}"
+    if name in SUPERVISED:
+        tag += "_sup" + hashlib.sha256(json.dumps(SUPERVISOR.__dict__, sort_keys=True).encode()).hexdigest()[:8]
     return tag
 
 
@@ -228,6 +249,7 @@ def run_one(robot_name: str, name: str, seed: int, models: dict, args, perturbed
         "steps": int(m["steps"]),
         "wall_s": time.perf_counter() - t0,
         "code": code_version(),
+        "fallback_steps": getattr(controller, "fallback_steps", None),
         "error": (_joint_error(robot, result).tolist() if seed == args.seeds[0] and not perturbed else None),
     }
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -239,6 +261,31 @@ def run_one(robot_name: str, name: str, seed: int, models: dict, args, perturbed
         flush=True,
     )
     return rec
+
+
+def cpu_model() -> str:
+    """The CPU's model name (/proc/cpuinfo; "unknown CPU" elsewhere): the closed loops that amplify
+    rounding can end differently on another CPU (docs/mpc.md, "The supervisor")."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return "unknown CPU"
+
+
+def _fallback_fields(recs: list[dict], seeds: list[int]) -> dict:
+    """A supervised row's use of its fallback: the share of all control steps it sent the
+    fallback's action, and the references on which it did at all."""
+    steps = [r.get("fallback_steps") for r in recs]
+    if any(n is None for n in steps):  # not recorded
+        return {}
+    return {
+        "fallback_share": float(sum(steps) / sum(r["steps"] for r in recs)),
+        "fallback_seeds": [s for s, n in zip(seeds, steps, strict=True) if n],
+        "supervisor": SUPERVISOR.__dict__,
+    }
 
 
 def _joint_error(robot, result) -> np.ndarray:
@@ -272,7 +319,7 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--robots", nargs="+", default=["hydraulic", "pam", "panda"], choices=list(PRETRAINED_SPECS))
     p.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3, 4, 5])
-    p.add_argument("--controllers", nargs="+", default=list(CONTROLLERS), choices=CONTROLLERS)
+    p.add_argument("--controllers", nargs="+", default=list(CONTROLLERS), choices=CONTROLLERS + SUPERVISED)
     p.add_argument("--waypoints", type=int, default=3)
     p.add_argument("--cache", type=Path, default=ROOT / ".cache" / "tracking")
     p.add_argument("--out", type=Path, default=ROOT / "docs")
@@ -302,7 +349,8 @@ def main(argv=None) -> int:
         "waypoints": args.waypoints,
         "name": args.name,
         "lost_above": LOST_ABOVE,
-        "machine": f"{platform.machine()}, torch {torch.__version__}, python {platform.python_version()}",
+        "machine": f"{platform.machine()} ({cpu_model()}), torch {torch.__version__}, "
+        f"python {platform.python_version()}",
     }
     for robot in args.robots:
         models, info = robot_models(robot, args)
@@ -342,6 +390,7 @@ def main(argv=None) -> int:
                 "code": sorted({r.get("code", NOT_RECORDED) for r in recs + sum(perturbed.get(name, []), [])}),
             }
             | ({"rmse_realisations": realisations[name], "perturbation": PERTURBATION} if name in realisations else {})
+            | (_fallback_fields(recs, args.seeds) if name in SUPERVISED else {})
             for name, recs in per.items()
         }
         dt = make_robot(robot).dt
@@ -411,6 +460,16 @@ def markdown(doc: dict) -> str:
                 f"| {r['missed_period_share']:.0%} | {r['violations']} | {r['limit_hits']} "
                 f"| {', '.join(r.get('code', [NOT_RECORDED]))} |"
             )
+        lines += [""] if any("fallback_share" in r for r in rows.values()) else []
+        for row, r in rows.items():
+            if "fallback_share" in r:
+                seeds_used = r["fallback_seeds"]
+                lines.append(
+                    f"- `{row}`: the {row.split('_')[1]} MPC row under a `controllers.Supervisor` with computed "
+                    f"torque as fallback ({r['supervisor']}): the fallback's action was sent on "
+                    f"{r['fallback_share']:.1%} of the steps, on {len(seeds_used)} reference(s)"
+                    + (f" ({', '.join(map(str, seeds_used))})." if seeds_used else ".")
+                )
         m = doc["models"][robot]["acrkn"]
         settings = m.get("mpc")
         lines += [

@@ -282,3 +282,36 @@ def test_the_mpcs_qp_is_capped_at_qp_max_iterations():
     a = mpc.act(np.zeros(2 * N_J), _reference(5, 2.0))
     assert np.isfinite(a).all() and np.all(np.abs(a) <= 1.0)
     assert mpc.diagnostics["status"] is not None
+
+
+def test_mpc_override_predicts_the_belief_with_the_sent_action_and_warm_starts_afresh():
+    """After ``override`` (a supervisor sent its fallback's action) the belief's next predict
+    step uses that action, and the next plan starts from the inverse-head rollout, not from the
+    shifted unsent plan."""
+    from acrkn_mpc.belief import BeliefTracker
+
+    model = _model()
+    mpc = MPC(model, horizon=6)
+    g = np.random.default_rng(0)
+    obs = [g.normal(size=2 * N_J) * 0.1 for _ in range(3)]
+    sent = np.array([0.7, -0.4])
+    rollouts = []
+    inverse_rollout = mpc.tracker.inverse_rollout
+    mpc.tracker.inverse_rollout = lambda *a: rollouts.append(1) or inverse_rollout(*a)
+    first = mpc.act(obs[0], _reference(6, 0.3))
+    mpc.act(obs[1], _reference(6, 0.3))
+    assert len(rollouts) == 1  # the first step only; then the shifted plan
+    mpc.override(sent)
+    assert np.array_equal(mpc.tracker.last_action, sent) and mpc.receding.previous is None
+    mpc.act(obs[2], _reference(6, 0.3))
+    assert len(rollouts) == 2
+    replay = BeliefTracker(model, (mpc.low + mpc.high) / 2)  # the belief had ``sent`` been applied
+    for o, a in zip(obs, (first, sent, None), strict=True):
+        replay.update(o)
+        if a is not None:
+            replay.applied(a)
+    np.testing.assert_allclose(mpc.tracker.state(), replay.state(), rtol=0, atol=1e-12)
+    with pytest.raises(ValueError, match="finite action of shape"):
+        mpc.override(np.array([np.nan, 0.0]))
+    with pytest.raises(ValueError, match="finite action of shape"):
+        mpc.override(np.zeros(3))

@@ -1,0 +1,135 @@
+"""The tracking-error supervisor: when it hands over, when it hands back, what the primary is
+told, and a closed loop in which it keeps a controller that goes wrong from losing the robot."""
+
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from controllers import PD, Supervisor, SupervisorConfig
+from sim import make_reference, make_robot, run_closed_loop
+
+N = 2
+
+
+class Constant:
+    """A controller that always sends ``value``; records what it is told was sent instead."""
+
+    lookahead = 3
+
+    def __init__(self, value: float) -> None:
+        self.value, self.diagnostics = value, {"solve_time_s": 0.0}
+        self.reset()
+
+    def reset(self) -> None:
+        self.overridden, self.resets = [], getattr(self, "resets", 0) + 1
+
+    def act(self, obs, reference, valid=True):
+        return np.full(N, self.value)
+
+    def override(self, action):
+        self.overridden.append(np.array(action))
+
+
+def _window(q_ref: float = 0.0):
+    q = np.full((4, N), q_ref)
+    return SimpleNamespace(q=q, qd=np.zeros_like(q), qdd=np.zeros_like(q))
+
+
+def _obs(error: float) -> np.ndarray:
+    return np.array([error, 0.0, 0.0, 0.0])  # [q (2), qd (2)]; joint 0 off the reference
+
+
+def test_hands_over_above_enter_and_back_after_leave_steps_below_leave():
+    primary, fallback = Constant(1.0), Constant(-1.0)
+    sup = Supervisor(primary, fallback, SupervisorConfig(enter_error=0.03, leave_error=0.02, leave_steps=3))
+    assert sup.lookahead == 3
+    errors = [0.0, 0.029, 0.031, 0.05, 0.025, 0.01, 0.01, 0.021, 0.01, 0.01, 0.01, 0.0, 0.029]
+    sent = [sup.act(_obs(e), _window())[0] for e in errors]
+    # 0.031 > enter: fallback from there; 0.025 is above leave (calm count 0); the 0.021 restarts
+    # the count; three steps in a row below 0.02 (the third of them already the primary's)
+    assert sent == [1, 1, -1, -1, -1, -1, -1, -1, -1, -1, 1, 1, 1]
+    assert sup.switches == 1 and sup.fallback_steps == 8
+    assert len(primary.overridden) == 8 and all((a == -1.0).all() for a in primary.overridden)
+    assert sup.diagnostics["supervisor_mode"] == "primary" and sup.diagnostics["supervisor_switches"] == 1
+
+
+def test_the_error_is_the_largest_joint_error_against_row_0_of_the_reference():
+    sup = Supervisor(Constant(1.0), Constant(-1.0), SupervisorConfig(enter_error=0.03, leave_error=0.02))
+    obs = np.array([0.5, 0.53, 9.0, 9.0])  # velocities are not positions: ignored
+    assert sup.act(obs, _window(0.5))[0] == -1.0  # joint 1 is 0.03 + off
+    assert sup.in_fallback
+
+
+def test_a_missing_or_nan_observation_keeps_the_mode():
+    sup = Supervisor(Constant(1.0), Constant(-1.0), SupervisorConfig(leave_steps=1))
+    assert sup.act(_obs(0.0), _window(), valid=False)[0] == 1.0
+    sup.act(_obs(0.1), _window())
+    assert sup.in_fallback
+    assert sup.act(np.full(2 * N, np.nan), _window())[0] == -1.0
+    assert sup.act(_obs(0.0), _window(), valid=False)[0] == -1.0  # a dropped reading is no calm step
+    assert sup.act(_obs(0.0), _window())[0] == 1.0
+
+
+def test_reset_resets_both_controllers_and_the_mode():
+    primary, fallback = Constant(1.0), Constant(-1.0)
+    sup = Supervisor(primary, fallback)
+    sup.act(_obs(0.1), _window())
+    sup.reset()
+    assert not sup.in_fallback and sup.switches == 0 and sup.fallback_steps == 0
+    assert primary.resets == 3 and fallback.resets == 3  # construction, Supervisor.__init__, reset
+
+
+def test_bad_settings_and_a_primary_without_override_are_errors():
+    with pytest.raises(ValueError, match="leave_error <= enter_error"):
+        SupervisorConfig(enter_error=0.02, leave_error=0.03)
+    with pytest.raises(ValueError, match="0 < leave_error"):
+        SupervisorConfig(leave_error=0.0)
+    with pytest.raises(ValueError, match="leave_steps"):
+        SupervisorConfig(leave_steps=0)
+    with pytest.raises(TypeError, match="override"):
+        Supervisor(PD.for_robot(make_robot("panda")), Constant(0.0))  # a PD has no state to override
+
+
+class GoesWrong:
+    """PD that, from step ``start`` to ``stop``, pushes joint 0 toward its upper torque limit."""
+
+    def __init__(self, robot, start: int, stop: int) -> None:
+        self.pd, self.start, self.stop = PD.for_robot(robot), start, stop
+        self.lookahead, self.high = self.pd.lookahead, np.asarray(robot.action_high, dtype=np.float64)
+        self.reset()
+
+    @property
+    def diagnostics(self):
+        return self.pd.diagnostics
+
+    def reset(self) -> None:
+        self.pd.reset()
+        self.k, self.overrides = 0, 0
+
+    def act(self, obs, reference, valid=True):
+        a = self.pd.act(obs, reference, valid)
+        if self.start <= self.k < self.stop:
+            a = a.copy()
+            a[0] = self.high[0]
+        self.k += 1
+        return a
+
+    def override(self, action):
+        self.overrides += 1
+
+
+def test_closed_loop_the_fallback_catches_a_controller_that_goes_wrong():
+    robot = make_robot("panda")
+    ref = make_reference(robot, n_waypoints=1, seed=0)
+    steps = 600
+    alone = run_closed_loop(robot, GoesWrong(robot, 200, 320), ref, seed=0, n_steps=steps, record_states=False)
+    bad = GoesWrong(robot, 200, 320)
+    sup = Supervisor(bad, PD.for_robot(robot), SupervisorConfig(enter_error=0.2, leave_error=0.15, leave_steps=20))
+    run = run_closed_loop(robot, sup, ref, seed=0, n_steps=steps, record_states=False)
+    assert alone.metrics["max_error"] > 1.0  # unchecked, the push throws joint 0 far off
+    assert run.metrics["max_error"] < 0.5 * alone.metrics["max_error"]
+    assert sup.switches >= 1 and 0 < sup.fallback_steps < steps and bad.overrides == sup.fallback_steps
+    assert not sup.in_fallback  # the primary is back in charge once its push is over
