@@ -312,16 +312,30 @@ class MPC:
         self._record(sol, t0, jump)
         return action
 
-    def override(self, action: np.ndarray) -> None:
-        """Say that another action than the one :meth:`act` just returned was sent this step
-        (e.g. a :class:`~controllers.supervisor.Supervisor`'s fallback): the belief is predicted
-        with it, the next step's rate bound and cost start from it, and the next plan is warm-started
-        afresh (as on the first step) instead of from this step's unsent plan."""
+    def follow(self, obs: np.ndarray, reference: Any, valid: bool, action: np.ndarray) -> None:
+        """A control step on which another controller acts (a
+        :class:`~controllers.supervisor.Supervisor`'s fallback), in place of :meth:`act`: the
+        observation is filtered into the belief as usual, ``action`` (the one sent) drives its next
+        predict step and starts the next step's rate bound, nothing is planned, and the next
+        :meth:`act` warm-starts afresh (as on the first step) instead of from a stale plan."""
+        t0 = time.perf_counter()
         action = np.asarray(action, dtype=np.float64).reshape(-1)
         if action.shape != self.low.shape or not np.isfinite(action).all():
-            raise ValueError(f"override needs a finite action of shape {self.low.shape}, got {action}")
+            raise ValueError(f"follow needs a finite action of shape {self.low.shape}, got {action}")
+        self._obs, self._ref, self._valid = obs, reference, valid
+        self.tracker.update(obs, valid)
+        if self.chain is not None:  # it runs along the reference one step per control step
+            self.chain.advance(reference)
+        H = self.config.horizon
+        ref_obs = horizon_reference(reference, self.dynamics.obs_dim, H)
+        self._last_ref = ref_obs[1] if H > 1 else ref_obs[0]
         self.tracker.applied(action)
         self.receding.previous = None
+        self.diagnostics = {
+            "status": "followed",
+            "solve_time_s": time.perf_counter() - t0,
+            "missing_observations": self.tracker.missing_count,
+        }
 
     def _record(self, sol: MPCSolution | None, t0: float, jump: bool) -> None:
         self.diagnostics = solution_diagnostics(sol, t0) | {

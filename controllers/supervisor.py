@@ -6,9 +6,12 @@ it, the model's predictions, and with them the plans, get worse, and the loop ca
 (docs/mpc.md, "The supervisor"). The supervisor watches the joint position error
 ``max_j |q_j - q_ref_j|`` of every usable observation: above ``enter_error`` the fallback's
 action is sent; after ``leave_steps`` steps in a row below ``leave_error`` the primary takes
-over again. Both controllers run at every step, so that the primary's state estimate follows the
-actions really sent (``primary.override(action)``) and the fallback's (e.g. a PD's held
-observation) stays current. A missing observation keeps the current mode.
+over again. The mode is decided on the step's observation before anyone acts. The fallback acts at
+every step, so that its own state (a PD's held observation, an inverse model's belief) stays
+current; on the fallback's steps the primary only follows (``primary.follow(obs, reference,
+valid, action)``: its state estimate takes in the observation and the action really sent, and it
+plans nothing), so those steps cost the fallback's time and a filter update. A missing
+observation keeps the current mode.
 """
 
 from __future__ import annotations
@@ -50,10 +53,11 @@ class Supervisor:
     """A :class:`~controllers.protocol.Controller` that switches between two others.
 
     Args:
-        primary: the controller in charge normally; it must have ``override(action)``, called on
-            the steps the fallback's action is sent instead of its own (``acrkn_mpc.MPC`` has it:
-            its belief is then predicted with that action, and it plans from a fresh warm start
-            when it takes over again).
+        primary: the controller in charge normally; besides ``act`` it must have
+            ``follow(obs, reference, valid, action)``, called instead of ``act`` on the steps the
+            fallback's action is sent (``acrkn_mpc.MPC`` has it: its belief is filtered and
+            predicted with that action, and it plans from a fresh warm start when it takes over
+            again).
         fallback: any controller (e.g. ``ComputedTorque.for_robot(robot)``).
         config: the switching thresholds.
         position_slice: where the joint positions sit in the observation (a robot's
@@ -64,8 +68,10 @@ class Supervisor:
     def __init__(
         self, primary: Any, fallback: Any, config: SupervisorConfig | None = None, position_slice: slice | None = None
     ) -> None:
-        if not callable(getattr(primary, "override", None)):
-            raise TypeError(f"the primary controller ({type(primary).__name__}) needs an override(action) method")
+        if not callable(getattr(primary, "follow", None)):
+            raise TypeError(
+                f"the primary controller ({type(primary).__name__}) needs follow(obs, reference, valid, action)"
+            )
         self.primary, self.fallback = primary, fallback
         self.config = config or SupervisorConfig()
         self.position_slice = position_slice
@@ -83,18 +89,18 @@ class Supervisor:
 
     def act(self, obs: np.ndarray, reference: ReferenceWindow, valid: bool = True) -> np.ndarray:
         t0 = time.perf_counter()
-        action = np.asarray(self.primary.act(obs, reference, valid), dtype=np.float64)
-        primary_diag = dict(getattr(self.primary, "diagnostics", {}))
-        backup = np.asarray(self.fallback.act(obs, reference, valid), dtype=np.float64)
         q_ref = np.asarray(reference.q, dtype=np.float64)[0]
         q = np.asarray(obs, dtype=np.float64)[self.position_slice or slice(0, q_ref.size)]
         if valid and np.isfinite(q).all():
             self._update_mode(float(np.max(np.abs(q - q_ref))))
+        backup = np.asarray(self.fallback.act(obs, reference, valid), dtype=np.float64)
         if self.in_fallback:
             self.fallback_steps += 1
-            self.primary.override(backup)
+            self.primary.follow(obs, reference, valid, backup)
             action = backup
-        self.diagnostics = primary_diag | {
+        else:
+            action = np.asarray(self.primary.act(obs, reference, valid), dtype=np.float64)
+        self.diagnostics = dict(getattr(self.primary, "diagnostics", {})) | {
             "solve_time_s": time.perf_counter() - t0,
             "supervisor_mode": "fallback" if self.in_fallback else "primary",
             "supervisor_switches": self.switches,

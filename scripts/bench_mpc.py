@@ -90,7 +90,7 @@ class IpoptMX:
     expands the horizon into SX, which for this model takes 36-60 s to build at T = 10 and
     ~130 s at T = 20 (measured), so it is not used here."""
 
-    def __init__(self, model, horizon: int, bounds: Bounds, tol: float, max_iter: int) -> None:
+    def __init__(self, model, horizon: int, bounds: Bounds, tol: float, max_iter: int, print_level: int = 0) -> None:
         f = acrkn_step_function(model)
         self.f, self.T, self.bounds = f, horizon, bounds
         nx, nu, T = f.size1_in(0), f.size1_in(1), horizon
@@ -113,7 +113,7 @@ class IpoptMX:
         opts = {
             "ipopt.tol": tol,
             "ipopt.max_iter": max_iter,
-            "ipopt.print_level": 0,
+            "ipopt.print_level": print_level,  # 5: IPOPT's iteration log on stdout
             "ipopt.bound_relax_factor": 0.0,
             "ipopt.sb": "yes",
             "print_time": False,

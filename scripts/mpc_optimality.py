@@ -188,6 +188,7 @@ def main(argv=None) -> int:
     p.add_argument("--iterations", type=int, nargs="+", default=[2, 3, 10, 100])
     p.add_argument("--ipopt-max-iter", type=int, default=100)
     p.add_argument("--ipopt-tol", type=float, default=1e-8)
+    p.add_argument("--ipopt-print-level", type=int, default=0, help="5: IPOPT's iteration log (how it stalls)")
     p.add_argument("--no-ipopt", action="store_true")
     p.add_argument("--out", type=Path, default=ROOT / "docs" / "results" / "mpc_optimality")
     args = p.parse_args(argv)
@@ -201,7 +202,14 @@ def main(argv=None) -> int:
     ipopt = None
     if not args.no_ipopt:
         t0 = time.perf_counter()
-        ipopt = IpoptMX(load_pretrained(args.robot), mpc.solver.horizon, b, args.ipopt_tol, args.ipopt_max_iter)
+        ipopt = IpoptMX(
+            load_pretrained(args.robot),
+            mpc.solver.horizon,
+            b,
+            args.ipopt_tol,
+            args.ipopt_max_iter,
+            args.ipopt_print_level,
+        )
         print(f"IPOPT built in {time.perf_counter() - t0:.1f} s", flush=True)
     results = []
     for i, problem in enumerate(problems):

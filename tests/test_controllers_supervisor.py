@@ -15,7 +15,7 @@ N = 2
 
 
 class Constant:
-    """A controller that always sends ``value``; records what it is told was sent instead."""
+    """A controller that always sends ``value``; records the steps it only followed."""
 
     lookahead = 3
 
@@ -24,13 +24,14 @@ class Constant:
         self.reset()
 
     def reset(self) -> None:
-        self.overridden, self.resets = [], getattr(self, "resets", 0) + 1
+        self.followed, self.acted, self.resets = [], 0, getattr(self, "resets", 0) + 1
 
     def act(self, obs, reference, valid=True):
+        self.acted += 1
         return np.full(N, self.value)
 
-    def override(self, action):
-        self.overridden.append(np.array(action))
+    def follow(self, obs, reference, valid, action):
+        self.followed.append(np.array(action))
 
 
 def _window(q_ref: float = 0.0):
@@ -48,11 +49,14 @@ def test_hands_over_above_enter_and_back_after_leave_steps_below_leave():
     assert sup.lookahead == 3
     errors = [0.0, 0.029, 0.031, 0.05, 0.025, 0.01, 0.01, 0.021, 0.01, 0.01, 0.01, 0.0, 0.029]
     sent = [sup.act(_obs(e), _window())[0] for e in errors]
-    # 0.031 > enter: fallback from there; 0.025 is above leave (calm count 0); the 0.021 restarts
-    # the count; three steps in a row below 0.02 (the third of them already the primary's)
+    # the mode is decided on each step's observation before anyone acts: 0.031 > enter, so the
+    # fallback's action from that step on; 0.025 is above leave (calm count 0); the 0.021 restarts
+    # the count; after three steps in a row below 0.02 the primary acts on the third
     assert sent == [1, 1, -1, -1, -1, -1, -1, -1, -1, -1, 1, 1, 1]
     assert sup.switches == 1 and sup.fallback_steps == 8
-    assert len(primary.overridden) == 8 and all((a == -1.0).all() for a in primary.overridden)
+    # the primary plans only on its own steps and follows on the fallback's (with that action)
+    assert primary.acted == 5 and len(primary.followed) == 8 and all((a == -1.0).all() for a in primary.followed)
+    assert fallback.acted == len(errors)  # the fallback acts at every step: its state stays current
     assert sup.diagnostics["supervisor_mode"] == "primary" and sup.diagnostics["supervisor_switches"] == 1
 
 
@@ -89,8 +93,8 @@ def test_bad_settings_and_a_primary_without_override_are_errors():
         SupervisorConfig(leave_error=0.0)
     with pytest.raises(ValueError, match="leave_steps"):
         SupervisorConfig(leave_steps=0)
-    with pytest.raises(TypeError, match="override"):
-        Supervisor(PD.for_robot(make_robot("panda")), Constant(0.0))  # a PD has no state to override
+    with pytest.raises(TypeError, match="follow"):
+        Supervisor(PD.for_robot(make_robot("panda")), Constant(0.0))  # a PD cannot follow
 
 
 class GoesWrong:
@@ -107,7 +111,7 @@ class GoesWrong:
 
     def reset(self) -> None:
         self.pd.reset()
-        self.k, self.overrides = 0, 0
+        self.k, self.followed = 0, 0
 
     def act(self, obs, reference, valid=True):
         a = self.pd.act(obs, reference, valid)
@@ -117,8 +121,10 @@ class GoesWrong:
         self.k += 1
         return a
 
-    def override(self, action):
-        self.overrides += 1
+    def follow(self, obs, reference, valid, action):
+        self.pd.act(obs, reference, valid)  # keeps its held observation current
+        self.k += 1
+        self.followed += 1
 
 
 def test_closed_loop_the_fallback_catches_a_controller_that_goes_wrong():
@@ -131,5 +137,5 @@ def test_closed_loop_the_fallback_catches_a_controller_that_goes_wrong():
     run = run_closed_loop(robot, sup, ref, seed=0, n_steps=steps, record_states=False)
     assert alone.metrics["max_error"] > 1.0  # unchecked, the push throws joint 0 far off
     assert run.metrics["max_error"] < 0.5 * alone.metrics["max_error"]
-    assert sup.switches >= 1 and 0 < sup.fallback_steps < steps and bad.overrides == sup.fallback_steps
+    assert sup.switches >= 1 and 0 < sup.fallback_steps < steps and bad.followed == sup.fallback_steps
     assert not sup.in_fallback  # the primary is back in charge once its push is over

@@ -284,34 +284,49 @@ def test_the_mpcs_qp_is_capped_at_qp_max_iterations():
     assert mpc.diagnostics["status"] is not None
 
 
-def test_mpc_override_predicts_the_belief_with_the_sent_action_and_warm_starts_afresh():
-    """After ``override`` (a supervisor sent its fallback's action) the belief's next predict
-    step uses that action, and the next plan starts from the inverse-head rollout, not from the
-    shifted unsent plan."""
+def test_mpc_follow_filters_the_observation_predicts_with_the_sent_action_and_plans_nothing():
+    """On a step another controller acts (a supervisor's fallback) ``follow`` takes the
+    observation and the action sent into the belief without planning, and the next plan starts
+    from the inverse-head rollout, not from the shifted stale plan."""
     from acrkn_mpc.belief import BeliefTracker
 
     model = _model()
     mpc = MPC(model, horizon=6)
     g = np.random.default_rng(0)
-    obs = [g.normal(size=2 * N_J) * 0.1 for _ in range(3)]
+    obs = [g.normal(size=2 * N_J) * 0.1 for _ in range(4)]
     sent = np.array([0.7, -0.4])
-    rollouts = []
-    inverse_rollout = mpc.tracker.inverse_rollout
+    rollouts, solves = [], []
+    inverse_rollout, solve = mpc.tracker.inverse_rollout, mpc.solver.solve
     mpc.tracker.inverse_rollout = lambda *a: rollouts.append(1) or inverse_rollout(*a)
-    first = mpc.act(obs[0], _reference(6, 0.3))
-    mpc.act(obs[1], _reference(6, 0.3))
-    assert len(rollouts) == 1  # the first step only; then the shifted plan
-    mpc.override(sent)
+    mpc.solver.solve = lambda *a, **k: solves.append(1) or solve(*a, **k)
+    applied = [mpc.act(obs[0], _reference(6, 0.3)), mpc.act(obs[1], _reference(6, 0.3))]
+    assert len(rollouts) == 1 and len(solves) == 2  # the first step only; then the shifted plan
+    mpc.follow(obs[2], _reference(6, 0.3), True, sent)
+    assert len(solves) == 2 and mpc.diagnostics["status"] == "followed"
     assert np.array_equal(mpc.tracker.last_action, sent) and mpc.receding.previous is None
-    mpc.act(obs[2], _reference(6, 0.3))
-    assert len(rollouts) == 2
+    mpc.act(obs[3], _reference(6, 0.3))
+    assert len(rollouts) == 2 and len(solves) == 3
     replay = BeliefTracker(model, (mpc.low + mpc.high) / 2)  # the belief had ``sent`` been applied
-    for o, a in zip(obs, (first, sent, None), strict=True):
+    for o, a in zip(obs, (*applied, sent, None), strict=True):
         replay.update(o)
         if a is not None:
             replay.applied(a)
     np.testing.assert_allclose(mpc.tracker.state(), replay.state(), rtol=0, atol=1e-12)
-    with pytest.raises(ValueError, match="finite action of shape"):
-        mpc.override(np.array([np.nan, 0.0]))
-    with pytest.raises(ValueError, match="finite action of shape"):
-        mpc.override(np.zeros(3))
+    for bad in (np.array([np.nan, 0.0]), np.zeros(3)):
+        with pytest.raises(ValueError, match="finite action of shape"):
+            mpc.follow(obs[0], _reference(6, 0.3), True, bad)
+
+
+def test_mpc_follow_keeps_the_inverse_effort_chain_in_step_with_the_reference():
+    """With ``effort_reference="inverse"`` the chain runs one step per control step, followed
+    steps included: after act, follow, act it is where three acts leave it."""
+    config = MPCConfig(horizon=6, effort_reference="inverse", effort_weight=30.0)
+    followed, acted = MPC(_model(), config=config), MPC(_model(), config=config)
+    obs, ref = np.zeros(2 * N_J), _reference(6, 0.3)
+    followed.act(obs, ref)
+    followed.follow(obs, ref, True, np.zeros(N_J))
+    followed.act(obs, ref)
+    for _ in range(3):
+        acted.act(obs, ref)
+    assert followed.chain._step == acted.chain._step == 3
+    np.testing.assert_allclose(np.stack(followed.chain.outputs), np.stack(acted.chain.outputs), rtol=0, atol=1e-12)
