@@ -464,11 +464,11 @@ def markdown(doc: dict) -> str:
         for row, r in rows.items():
             if "fallback_share" in r:
                 seeds_used = r["fallback_seeds"]
+                where = f"on {len(seeds_used)} reference(s) ({', '.join(map(str, seeds_used))})."
                 lines.append(
                     f"- `{row}`: the {row.split('_')[1]} MPC row under a `controllers.Supervisor` with computed "
                     f"torque as fallback ({r['supervisor']}): the fallback's action was sent on "
-                    f"{r['fallback_share']:.1%} of the steps, on {len(seeds_used)} reference(s)"
-                    + (f" ({', '.join(map(str, seeds_used))})." if seeds_used else ".")
+                    f"{r['fallback_share']:.1%} of the steps, " + (where if seeds_used else "never.")
                 )
         m = doc["models"][robot]["acrkn"]
         settings = m.get("mpc")
