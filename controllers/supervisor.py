@@ -90,7 +90,8 @@ class Supervisor:
     def act(self, obs: np.ndarray, reference: ReferenceWindow, valid: bool = True) -> np.ndarray:
         t0 = time.perf_counter()
         q_ref = np.asarray(reference.q, dtype=np.float64)[0]
-        q = np.asarray(obs, dtype=np.float64)[self.position_slice or slice(0, q_ref.size)]
+        where = slice(0, q_ref.size) if self.position_slice is None else self.position_slice
+        q = np.asarray(obs, dtype=np.float64)[where]
         if valid and np.isfinite(q).all():
             self._update_mode(float(np.max(np.abs(q - q_ref))))
         backup = np.asarray(self.fallback.act(obs, reference, valid), dtype=np.float64)
