@@ -9,7 +9,10 @@ table can be regenerated without rerunning the others:
     python scripts/sim_prediction.py                  # docs/results/sim_prediction.*, inverse.*
     python scripts/tracking.py                        # docs/results/tracking.{md,json}
     python scripts/tracking.py --robots panda --seeds 21 ... 50 --controllers pd pd_rbd_ff \
-        pd_acrkn_ff mpc_ilqr mpc_qp --perturbed-runs 0 --name tracking_wide   # tracking_wide.*
+        pd_acrkn_ff mpc_ilqr mpc_qp mpc_ilqr_ct_fallback mpc_qp_ct_fallback --perturbed-runs 0 \
+        --name tracking_wide                                          # tracking_wide.*
+    python scripts/tracking.py --robots panda --seeds 51 ... 80 --controllers (the same) \
+        --perturbed-runs 0 --name tracking_supervised                 # tracking_supervised.*
     python scripts/bench_mpc.py                       # docs/results/mpc_timing.{md,json}
     python scripts/mpc_optimality.py                  # docs/results/mpc_optimality.{md,json}
     python scripts/make_results.py                    # docs/RESULTS.md
@@ -29,6 +32,7 @@ ORDER = [
     "inverse",
     "tracking",
     "tracking_wide",
+    "tracking_supervised",
     "inverse_head_study",
     "mpc_timing",
     "mpc_optimality",
