@@ -8,12 +8,18 @@ from pathlib import Path
 
 import torch
 
-from acrkn_mpc.demo import DEFAULT_HORIZON, DEMO_CONTROLLERS, DemoConfig, format_table, run_demo
+from acrkn_mpc.demo import DEFAULT_HORIZON, DEMO_CONTROLLERS, EXTRA_CONTROLLERS, DemoConfig, format_table, run_demo
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--robot", default=DemoConfig.robot, choices=sorted(DEFAULT_HORIZON), help="simulated robot")
-    p.add_argument("--controllers", nargs="+", default=list(DEMO_CONTROLLERS), choices=DEMO_CONTROLLERS)
+    p.add_argument(
+        "--controllers",
+        nargs="+",
+        default=list(DEMO_CONTROLLERS),
+        choices=DEMO_CONTROLLERS + EXTRA_CONTROLLERS,
+        help="mpc_ct_fallback (not run by default): the MPC with computed torque as a fallback (a Supervisor)",
+    )
     p.add_argument("--seed", type=int, default=1, help="seed of the Ruckig reference (and of the reset)")
     p.add_argument("--waypoints", type=int, default=3, help="waypoints of the reference")
     p.add_argument(

@@ -12,7 +12,7 @@ from typing import Any
 
 from acrkn_mpc.feedforward import InverseFeedForward
 from acrkn_mpc.mpc import MPC
-from controllers import PD, ComputedTorque
+from controllers import PD, ComputedTorque, Supervisor, SupervisorConfig
 from learned_models.base import SequenceModel
 from learned_models.errors import CheckpointError
 from learned_models.pretrained import load_pretrained
@@ -20,12 +20,20 @@ from sim import make_reference, make_robot, run_closed_loop
 from sim.plots import plot_comparison
 
 DEMO_CONTROLLERS = ("pd", "pd_rbd_ff", "pd_acrkn_ff", "mpc")
+# On request (--controllers): the MPC under a Supervisor that hands control to computed torque
+# while the joint error is above SUPERVISOR.enter_error (docs/mpc.md, "The supervisor"; the
+# Panda's reference 60 is one the plain iLQR MPC loses).
+EXTRA_CONTROLLERS = ("mpc_ct_fallback",)
 LABELS = {
     "pd": "PD",
     "pd_rbd_ff": "PD + rigid-body feed-forward",
     "pd_acrkn_ff": "PD + ac-RKN inverse feed-forward",
     "mpc": "ac-RKN MPC",
+    "mpc_ct_fallback": "ac-RKN MPC, computed-torque fallback",
 }
+# Picked on the Panda's references 22, 29 and 43 with the QP (two settings tried, a one-off);
+# judged on references 51-80 (docs/results/tracking_supervised.md). Joint units (rad).
+SUPERVISOR = SupervisorConfig(enter_error=0.03, leave_error=0.02, leave_steps=40)
 # The MPC horizon of the demo and of the tracking table (scripts/tracking.py):
 # 15 steps on every robot: 75 ms on the Panda, 0.15 s on pam / the hydraulic arm. The Panda's
 # (it was 20), on tuning references with its shipped settings (`python scripts/tune_mpc.py
@@ -73,16 +81,19 @@ def make_demo_controller(name: str, robot: Any, model: SequenceModel, horizon: i
         return InverseFeedForward.for_robot(robot, model)
     if name == "mpc":
         return MPC(model, horizon=horizon, solver=solver)
-    raise ValueError(f"unknown controller {name!r}; choose from {DEMO_CONTROLLERS}")
+    if name == "mpc_ct_fallback":
+        mpc = MPC(model, horizon=horizon, solver=solver)
+        return Supervisor(mpc, ComputedTorque.for_robot(robot), SUPERVISOR, position_slice=robot.position_slice)
+    raise ValueError(f"unknown controller {name!r}; choose from {DEMO_CONTROLLERS + EXTRA_CONTROLLERS}")
 
 
 def run_demo(config: DemoConfig, log=print) -> dict[str, Any]:
     """Run every controller of ``config`` on the same reference; write ``summary.json``,
     ``tracking.png`` (reference against actual joints, error over time) and, when a GL backend
     exists, ``mpc.gif`` into ``config.out``. Returns the summary (rows keyed by controller)."""
-    unknown = set(config.controllers) - set(DEMO_CONTROLLERS)
+    unknown = set(config.controllers) - set(DEMO_CONTROLLERS + EXTRA_CONTROLLERS)
     if unknown:
-        raise ValueError(f"unknown controller(s) {sorted(unknown)}; choose from {DEMO_CONTROLLERS}")
+        raise ValueError(f"unknown controller(s) {sorted(unknown)}; choose from {DEMO_CONTROLLERS + EXTRA_CONTROLLERS}")
     robot = make_robot(config.robot)
     model = SequenceModel.load(config.model) if config.model else load_pretrained(config.robot)
     if model.metadata.get("robot") not in (None, config.robot):
@@ -99,7 +110,7 @@ def run_demo(config: DemoConfig, log=print) -> dict[str, Any]:
     results, rows = {}, {}
     for name in config.controllers:
         controller = make_demo_controller(name, robot, model, horizon, config.solver)
-        label = LABELS[name] + (f" ({config.solver}, horizon {horizon})" if name == "mpc" else "")
+        label = LABELS[name] + (f" ({config.solver}, horizon {horizon})" if name.startswith("mpc") else "")
         t0 = time.perf_counter()
         res = run_closed_loop(robot, controller, ref, seed=config.seed, n_steps=config.n_steps, progress=label)
         m = res.metrics

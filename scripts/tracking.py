@@ -27,16 +27,8 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from acrkn_mpc import (  # noqa: E402
-    MPC,
-    ComputedTorque,
-    Supervisor,
-    SupervisorConfig,
-    make_reference,
-    make_robot,
-    run_closed_loop,
-)
-from acrkn_mpc.demo import DEFAULT_HORIZON, make_demo_controller  # noqa: E402
+from acrkn_mpc import MPC, make_reference, make_robot, run_closed_loop  # noqa: E402
+from acrkn_mpc.demo import DEFAULT_HORIZON, SUPERVISOR, make_demo_controller  # noqa: E402
 from acrkn_mpc.mpc import MPCConfig, without_inverse_effort  # noqa: E402
 from acrkn_mpc.pipeline import collect_and_train  # noqa: E402
 from acrkn_mpc.pretrained import PRETRAINED_SPECS, spec_for  # noqa: E402
@@ -54,12 +46,9 @@ CONTROLLERS = (
     "oracle",
 )
 # Not in the table (its JSON has the keys above): the MPC rows under a Supervisor that hands
-# control to computed torque while the joint error is above SUPERVISOR.enter_error (docs/mpc.md,
-# "The supervisor"); ask for them with --controllers.
+# control to computed torque while the joint error is above SUPERVISOR.enter_error (the demo's
+# mpc_ct_fallback; docs/mpc.md, "The supervisor"); ask for them with --controllers.
 SUPERVISED = ("mpc_ilqr_ct_fallback", "mpc_qp_ct_fallback")
-# Picked on the Panda's references 22, 29 and 43 with the QP (two settings tried, a one-off);
-# judged on references 51-80 (docs/results/tracking_supervised.md).
-SUPERVISOR = SupervisorConfig(enter_error=0.03, leave_error=0.02, leave_steps=40)
 HORIZON = DEFAULT_HORIZON
 # Closed loops that amplify rounding: on pam (and the hydraulic arm) a relative 1e-15 change of
 # the observations grows into a different trajectory (docs/mpc.md), so one run per reference
@@ -145,9 +134,8 @@ def make_controller(name: str, robot, models: dict, horizon: int):
         return make_demo_controller(name, robot, acrkn, horizon, "ilqr")
     if name in ("mpc_ilqr", "mpc_qp"):
         return make_demo_controller("mpc", robot, acrkn, horizon, name.removeprefix("mpc_"))
-    if name in SUPERVISED:
-        mpc = make_demo_controller("mpc", robot, acrkn, horizon, name.split("_")[1])
-        return Supervisor(mpc, ComputedTorque.for_robot(robot), SUPERVISOR, position_slice=robot.position_slice)
+    if name in SUPERVISED:  # the demo's mpc_ct_fallback with this row's solver
+        return make_demo_controller("mpc_ct_fallback", robot, acrkn, horizon, name.split("_")[1])
     if name == "mpc_ilqr_no_inverse_warm_start":
         return MPC(acrkn, horizon=horizon, solver="ilqr", warm_start="shift")
     if name == "mpc_ffnn":

@@ -61,3 +61,17 @@ def test_bench_command_reports_every_solver_and_horizon(tmp_path, capsys):
     assert all(0 < r["p50_ms"] <= r["p99_ms"] for r in rows)
     assert all(r["linearize_p50_ms"] > 0 for r in rows if r["solver"] == "ilqr")
     assert "| ilqr | 6 |" in capsys.readouterr().out
+
+
+def test_demo_runs_the_mpc_with_a_computed_torque_fallback_on_request(tmp_path):
+    """``--controllers mpc_ct_fallback`` (not a default row): the MPC under a Supervisor; while
+    the joint error stays under its enter_error it is the MPC, step for step."""
+    from acrkn_mpc.demo import EXTRA_CONTROLLERS, SUPERVISOR
+
+    assert "mpc_ct_fallback" in EXTRA_CONTROLLERS and "mpc_ct_fallback" not in DEMO_CONTROLLERS
+    both = ("mpc", "mpc_ct_fallback")
+    config = DemoConfig(robot="hydraulic", controllers=both, n_steps=40, out=tmp_path, video=False)
+    rows = run_demo(config, log=lambda _: None)["rows"]
+    assert rows["mpc_ct_fallback"]["label"] == "ac-RKN MPC, computed-torque fallback (ilqr, horizon 15)"
+    assert rows["mpc"]["max_error"] < SUPERVISOR.enter_error
+    assert rows["mpc_ct_fallback"]["rmse"] == rows["mpc"]["rmse"]
