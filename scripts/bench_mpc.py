@@ -466,9 +466,11 @@ def main(argv=None) -> None:
     p.add_argument("--no-mpc-pytorch", action="store_true")
     p.add_argument("--no-ipopt", action="store_true")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--out", type=Path, default=ROOT / "docs" / "results" / "mpc_timing")
+    default_out = ROOT / "docs" / "results" / "mpc_timing"
+    p.add_argument("--out", type=Path, default=default_out, help="JSON / Markdown path without suffix")
     args = p.parse_args(argv)
-    plot_path = ROOT / "docs" / "mpc_timing.png"
+    # the docs' plot only for the docs' table; another --out gets its plot beside it
+    plot_path = ROOT / "docs" / "mpc_timing.png" if args.out == default_out else args.out.with_suffix(".png")
     if args.plot_only:
         print(plot_timing(json.loads(args.out.with_suffix(".json").read_text())["rows"], plot_path))
         return
