@@ -294,16 +294,8 @@ class MPC:
         """The action ``(d_a,)`` for the observation ``(d_o,)`` and a reference window with
         ``q, qd`` of shape ``(horizon + 1, n_joints)``."""
         t0 = time.perf_counter()
-        self._obs, self._ref, self._valid = obs, reference, valid
-        self.tracker.update(obs, valid)
+        ref_obs, jump = self._take_in(obs, reference, valid)
         x0 = self.tracker.state()
-        H = self.config.horizon
-        ref_obs = horizon_reference(reference, self.dynamics.obs_dim, H)
-        jump = (
-            self._last_ref is not None
-            and float(np.max(np.abs(ref_obs[0] - self._last_ref))) > self.config.jump_threshold
-        )
-        self._last_ref = ref_obs[1] if H > 1 else ref_obs[0]
         guess = self._guess(ref_obs, jump)
         u_ref = None if self.chain is None else np.stack(self.chain.advance(reference))  # (H, d_a)
         cost = self.cost.build(ref_obs, u_prev=self.tracker.last_action, u_ref=u_ref)
@@ -311,6 +303,20 @@ class MPC:
         self.tracker.applied(action)
         self._record(sol, t0, jump)
         return action
+
+    def _take_in(self, obs: np.ndarray, reference: Any, valid: bool) -> tuple[np.ndarray, bool]:
+        """What every step does first (``act`` and ``follow``): filter the observation into the
+        belief, read the horizon's output reference and note whether it jumped since last step."""
+        self._obs, self._ref, self._valid = obs, reference, valid
+        self.tracker.update(obs, valid)
+        H = self.config.horizon
+        ref_obs = horizon_reference(reference, self.dynamics.obs_dim, H)
+        jump = (
+            self._last_ref is not None
+            and float(np.max(np.abs(ref_obs[0] - self._last_ref))) > self.config.jump_threshold
+        )
+        self._last_ref = ref_obs[1] if H > 1 else ref_obs[0]
+        return ref_obs, jump
 
     def follow(self, obs: np.ndarray, reference: Any, valid: bool, action: np.ndarray) -> None:
         """A control step on which another controller acts (a
@@ -322,13 +328,9 @@ class MPC:
         action = np.asarray(action, dtype=np.float64).reshape(-1)
         if action.shape != self.low.shape or not np.isfinite(action).all():
             raise ValueError(f"follow needs a finite action of shape {self.low.shape}, got {action}")
-        self._obs, self._ref, self._valid = obs, reference, valid
-        self.tracker.update(obs, valid)
+        self._take_in(obs, reference, valid)
         if self.chain is not None:  # it runs along the reference one step per control step
             self.chain.advance(reference)
-        H = self.config.horizon
-        ref_obs = horizon_reference(reference, self.dynamics.obs_dim, H)
-        self._last_ref = ref_obs[1] if H > 1 else ref_obs[0]
         self.tracker.applied(action)
         self.receding.previous = None
         self.diagnostics = {

@@ -62,9 +62,14 @@ def test_hands_over_above_enter_and_back_after_leave_steps_below_leave():
 
 def test_the_error_is_the_largest_joint_error_against_row_0_of_the_reference():
     sup = Supervisor(Constant(1.0), Constant(-1.0), SupervisorConfig(enter_error=0.03, leave_error=0.02))
-    obs = np.array([0.5, 0.53, 9.0, 9.0])  # velocities are not positions: ignored
-    assert sup.act(obs, _window(0.5))[0] == -1.0  # joint 1 is 0.03 + off
-    assert sup.in_fallback
+    near = np.array([0.5, 0.525, 9.0, -9.0])  # positions within 0.03; velocities are not positions
+    assert sup.act(near, _window(0.5))[0] == 1.0 and not sup.in_fallback
+    far = np.array([0.5, 0.535, 0.0, 0.0])  # joint 1 is 0.035 off row 0
+    assert sup.act(far, _window(0.5))[0] == -1.0 and sup.in_fallback
+    window = _window(0.5)
+    window.q[1:] = 0.535  # later rows are not the current reference
+    sup.reset()
+    assert sup.act(far, window)[0] == -1.0
 
 
 def test_a_missing_or_nan_observation_keeps_the_mode():
@@ -86,7 +91,7 @@ def test_reset_resets_both_controllers_and_the_mode():
     assert primary.resets == 3 and fallback.resets == 3  # construction, Supervisor.__init__, reset
 
 
-def test_bad_settings_and_a_primary_without_override_are_errors():
+def test_bad_settings_and_a_primary_that_cannot_follow_are_errors():
     with pytest.raises(ValueError, match="leave_error <= enter_error"):
         SupervisorConfig(enter_error=0.02, leave_error=0.03)
     with pytest.raises(ValueError, match="0 < leave_error"):
