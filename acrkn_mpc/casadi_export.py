@@ -12,6 +12,11 @@ the weights): with ``x = [z (2m) ; mem (d_o)]`` and ``u`` the physical action (d
 ("linear"), ``sum_k beta_k(z) B_k u_n`` with ``beta = softmax(W_b z + c_b)`` ("locally_linear"),
 or zero (no control model). The banded ``A_k`` are stored as sparse constants (structural zeros
 dropped), so the expression graph is O(K m w) and not O(K m^2).
+
+:func:`acrkn_smoothed_step_function` is the same step with every ReLU replaced by the softplus
+``log(1 + exp(s h)) / s`` of sharpness ``s`` (an input): a smooth problem that tends to the
+model's as ``s`` grows (at most ``log 2 / s`` from the ReLU per unit), for IPOPT by continuation
+in ``s``, since IPOPT's Newton steps cycle at the ReLU kinks (docs/mpc.md).
 """
 
 from __future__ import annotations
@@ -42,26 +47,32 @@ def _softmax(a: ca.SX) -> ca.SX:
     return e / ca.sum1(e)
 
 
-def mlp_expression(net: nn.Sequential, h: ca.SX) -> ca.SX:
-    """A Linear/ReLU ``nn.Sequential`` applied to the column ``h (d_in, 1)`` -> ``(d_out, 1)``."""
+def softplus(h: ca.SX, sharpness: ca.SX) -> ca.SX:
+    """``log(1 + exp(s h)) / s``, written ``max(h, 0) + log1p(exp(-s |h|)) / s`` (no overflow)."""
+    return ca.fmax(h, 0) + ca.log1p(ca.exp(-sharpness * ca.fabs(h))) / sharpness
+
+
+def mlp_expression(net: nn.Sequential, h: ca.SX, sharpness: ca.SX | None = None) -> ca.SX:
+    """A Linear/ReLU ``nn.Sequential`` applied to the column ``h (d_in, 1)`` -> ``(d_out, 1)``;
+    with ``sharpness`` each ReLU is the softplus of that sharpness."""
     for layer in net:
         if isinstance(layer, nn.Linear):
             h = ca.mtimes(_const(_np(layer.weight)), h)
             if layer.bias is not None:
                 h = h + ca.DM(_np(layer.bias))
         elif isinstance(layer, nn.ReLU):
-            h = ca.fmax(h, 0)
+            h = ca.fmax(h, 0) if sharpness is None else softplus(h, sharpness)
         else:
             raise TypeError(f"unsupported layer {type(layer).__name__} in a CasADi MLP export")
     return h
 
 
-def _control_expression(model: ACRKN, z: ca.SX, u_n: ca.SX) -> ca.SX | None:
+def _control_expression(model: ACRKN, z: ca.SX, u_n: ca.SX, sharpness: ca.SX | None) -> ca.SX | None:
     ctrl = model.control
     if ctrl is None:
         return None
     if ctrl.kind == "nonlinear":
-        return mlp_expression(ctrl.net, u_n)
+        return mlp_expression(ctrl.net, u_n, sharpness)
     if ctrl.kind == "linear":
         return ca.mtimes(ca.DM(_np(ctrl.net.weight)), u_n)
     basis = _np(ctrl.basis)  # (K, n, d_a)
@@ -70,7 +81,7 @@ def _control_expression(model: ACRKN, z: ca.SX, u_n: ca.SX) -> ca.SX | None:
     return ca.mtimes(Bu, beta)
 
 
-def _step_expression(model: ACRKN, x: ca.SX, u: ca.SX) -> ca.SX:
+def _step_expression(model: ACRKN, x: ca.SX, u: ca.SX, sharpness: ca.SX | None = None) -> ca.SX:
     m = model.config.lod
     n = 2 * m
     z, mem = x[:n], x[n:]
@@ -81,10 +92,10 @@ def _step_expression(model: ACRKN, x: ca.SX, u: ca.SX) -> ca.SX:
     A_k = _np(dense_basis(model))  # (K, n, n)
     Akz = ca.horzcat(*[ca.mtimes(_const(A_k[k]), z) for k in range(A_k.shape[0])])  # (n, K)
     z_next = ca.mtimes(Akz, alpha)
-    b = _control_expression(model, z, u_n)
+    b = _control_expression(model, z, u_n, sharpness)
     if b is not None:
         z_next = z_next + b
-    diff = mlp_expression(model.decoder, z_next)
+    diff = mlp_expression(model.decoder, z_next, sharpness)
     mem_next = mem + diff * ca.DM(_np(norm.obs_diff_std)) + ca.DM(_np(norm.obs_diff_mean))
     return ca.vertcat(z_next, mem_next)
 
@@ -111,6 +122,22 @@ def acrkn_step_function(model: ACRKN) -> ca.Function:
         nx = 2 * model.config.lod + model.obs_dim
         x, u = ca.SX.sym("x", nx), ca.SX.sym("u", model.act_dim)
         return ca.Function("f", [x, u], [_step_expression(model, x, u)], ["x", "u"], ["x_next"])
+
+
+def acrkn_smoothed_step_function(model: ACRKN) -> ca.Function:
+    """``casadi.Function('f_smooth', [x, u, sharpness (1,)], [x_next])``: the planning step with
+    every ReLU (decoder and control model) replaced by the softplus of the given sharpness.
+
+    Not the model the MPC plans with, but a smooth problem close to it: IPOPT can converge on it,
+    and its plan is then scored on the real model (``scripts/mpc_optimality.py``).
+    """
+    model = _frozen(model)
+    with torch.no_grad():
+        nx = 2 * model.config.lod + model.obs_dim
+        x, u, s = ca.SX.sym("x", nx), ca.SX.sym("u", model.act_dim), ca.SX.sym("sharpness")
+        return ca.Function(
+            "f_smooth", [x, u, s], [_step_expression(model, x, u, s)], ["x", "u", "sharpness"], ["x_next"]
+        )
 
 
 def acrkn_output_function(model: ACRKN, output_index: Sequence[int] | None = None) -> ca.Function:

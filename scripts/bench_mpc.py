@@ -35,7 +35,7 @@ import casadi as ca  # noqa: E402
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
-from acrkn_mpc.casadi_export import acrkn_step_function  # noqa: E402
+from acrkn_mpc.casadi_export import acrkn_smoothed_step_function, acrkn_step_function  # noqa: E402
 from acrkn_mpc.dynamics import ACRKNDynamics  # noqa: E402
 from acrkn_mpc.mpc import MPCConfig  # noqa: E402
 from acrkn_mpc.oracle import tracking_cost  # noqa: E402
@@ -88,18 +88,32 @@ class IpoptMX:
     shooting, exact Hessian, ``bound_relax_factor 0``; actuator bounds only, as here), built on
     MX so that CasADi differentiates one step and maps it over the horizon. ``CasadiNLP``
     expands the horizon into SX, which for this model takes 36-60 s to build at T = 10 and
-    ~130 s at T = 20 (measured), so it is not used here."""
+    ~130 s at T = 20 (measured), so it is not used here.
 
-    def __init__(self, model, horizon: int, bounds: Bounds, tol: float, max_iter: int, print_level: int = 0) -> None:
-        f = acrkn_step_function(model)
-        self.f, self.T, self.bounds = f, horizon, bounds
+    ``smoothed=True``: the model with softplus for ReLU (``acrkn_smoothed_step_function``), its
+    sharpness a parameter of each ``solve``, for continuation."""
+
+    def __init__(
+        self,
+        model,
+        horizon: int,
+        bounds: Bounds,
+        tol: float,
+        max_iter: int,
+        print_level: int = 0,
+        smoothed: bool = False,
+    ) -> None:
+        f = acrkn_smoothed_step_function(model) if smoothed else acrkn_step_function(model)
+        self.f, self.T, self.bounds, self.smoothed = f, horizon, bounds, smoothed
         nx, nu, T = f.size1_in(0), f.size1_in(1), horizon
         self.nx, self.nu, n_z = nx, nu, 2 * model.config.lod
         U, X = ca.MX.sym("U", nu, T), ca.MX.sym("X", nx, T)
         x0, uprev = ca.MX.sym("x0", nx), ca.MX.sym("uprev", nu)
         yref, yw, uref = ca.MX.sym("yref", nx - n_z, T), ca.MX.sym("yw", nx - n_z, T), ca.MX.sym("uref", nu, T)
         uw, duw = ca.MX.sym("uw", nu), ca.MX.sym("duw", nu)
-        defects = X - f.map(T)(ca.horzcat(x0, X[:, : T - 1]), U)
+        extra = [ca.MX.sym("sharpness")] if smoothed else []
+        args = [ca.horzcat(x0, X[:, : T - 1]), U] + [ca.repmat(a, 1, T) for a in extra]
+        defects = X - f.map(T)(*args)
         ey, eu = X[n_z:, :] - yref, U - uref
         dU = U - ca.horzcat(uprev, U[:, : T - 1])
         J = ca.sum1(ca.sum2(yw * ey**2)) + ca.sum1(ca.sum2(ca.repmat(uw, 1, T) * eu**2))
@@ -108,7 +122,7 @@ class IpoptMX:
             "x": ca.vertcat(ca.vec(U), ca.vec(X)),
             "f": J,
             "g": ca.vec(defects),
-            "p": ca.vertcat(x0, uprev, ca.vec(yref), ca.vec(yw), ca.vec(uref), uw, duw),
+            "p": ca.vertcat(x0, uprev, ca.vec(yref), ca.vec(yw), ca.vec(uref), uw, duw, *extra),
         }
         opts = {
             "ipopt.tol": tol,
@@ -116,20 +130,27 @@ class IpoptMX:
             "ipopt.print_level": print_level,  # 5: IPOPT's iteration log on stdout
             "ipopt.bound_relax_factor": 0.0,
             "ipopt.sb": "yes",
-            "print_time": False,
+            "print_time": bool(os.environ.get("IPOPT_PRINT_TIME")),
         }
         self.solver = ca.nlpsol("bench_nlp", "ipopt", nlp, opts)
 
-    def solve(self, x0: np.ndarray, cost: QuadraticCost, guess: np.ndarray) -> tuple[np.ndarray, dict]:
+    def solve(
+        self, x0: np.ndarray, cost: QuadraticCost, guess: np.ndarray, sharpness: float | None = None
+    ) -> tuple[np.ndarray, dict]:
+        """IPOPT from ``guess`` (its states: the rollout of ``guess``); ``sharpness`` is required
+        for (and only for) a smoothed solver."""
+        if (sharpness is None) == self.smoothed:
+            raise ValueError("a smoothed IpoptMX needs a sharpness, a plain one takes none")
         T, nu, nx = self.T, self.nu, self.nx
+        extra = [] if sharpness is None else [float(sharpness)]
         xs = [x0]
         for u in guess:
-            xs.append(np.array(self.f(xs[-1], u)).ravel())
+            xs.append(np.array(self.f(xs[-1], u, *extra)).ravel())
         w0 = np.concatenate([guess.ravel(), np.stack(xs[1:]).ravel()])
         p = np.concatenate(
             [x0, cost.u_prev]
             + [a.ravel() for a in (cost.y_ref, cost.y_weight, cost.u_ref)]
-            + [cost.u_weight, cost.du_weight]
+            + [cost.u_weight, cost.du_weight, extra]
         )
         lbx = np.concatenate([np.tile(self.bounds.action_low, T), np.full(T * nx, -np.inf)])
         ubx = np.concatenate([np.tile(self.bounds.action_high, T), np.full(T * nx, np.inf)])

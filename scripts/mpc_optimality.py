@@ -13,11 +13,17 @@ returned, then solves the same problem again from the same warm start with:
 - the QP-MPC (one SQP iteration, as ``solver="qp"`` runs it),
 - iLQR with more iterations (``--iterations``),
 - IPOPT on the CasADi export of the same model (``bench_mpc.IpoptMX``: multiple shooting, exact
-  Hessian, at most ``--ipopt-max-iter`` iterations).
+  Hessian, at most ``--ipopt-max-iter`` iterations),
+- IPOPT by continuation (``ipopt_smooth``): on the model with each ReLU replaced by a softplus of
+  sharpness ``s`` (``acrkn_smoothed_step_function``), for ``s`` in ``--smooth-sharpness`` one
+  after the other, each stage started from the last one's plan, until a stage does not converge.
+  IPOPT's Newton steps cycle at the ReLU kinks of the model itself; on the smooth problems it
+  converges. Each stage's plan is scored on the real model like every other plan, and the lowest
+  is ``ipopt_smooth``.
 
 Every plan is scored by one shared evaluation (``bench_mpc.shared_cost``: the nonlinear rollout of
-the plan, projected into the bounds). IPOPT's plan is an upper bound on the optimum; where it stops
-at its iteration limit, iLQR run longer can go below it.
+the plan, projected into the bounds). Every plan's cost is an upper bound on the optimum (a local
+one: the problem is not convex); the lowest found is the reference.
 
     OPENBLAS_NUM_THREADS=1 python scripts/mpc_optimality.py     # docs/results/mpc_optimality.{json,md}
 """
@@ -76,7 +82,31 @@ def record_problems(robot_name: str, seed: int, steps: list[int]) -> tuple[MPC, 
     return mpc, problems
 
 
-def solve_all(mpc: MPC, problem: dict, iterations: list[int], ipopt: IpoptMX | None) -> dict:
+def solve_by_continuation(ipopt: IpoptMX, x0, cost, guess: np.ndarray, sharpness: list[float], score):
+    """IPOPT on the smoothed model, stage by stage in ``sharpness``, each from the last one's plan,
+    stopping after the first stage that does not converge (the sharper problems are closer to the
+    kinks where IPOPT cycles). Returns the stages' plan with the lowest ``score`` (the cost on the
+    real model) and every stage's status, iterations and score."""
+    us, stages, plans = guess, [], []
+    for s in sharpness:
+        us, info = ipopt.solve(x0, cost, us, sharpness=s)
+        stages.append(dict(sharpness=s, **info, cost=score(us)))
+        plans.append(us)
+        if info["status"] != "Solve_Succeeded":
+            break
+    best = int(np.argmin([st["cost"] for st in stages]))
+    stages[best]["chosen"] = True
+    return plans[best], stages
+
+
+def solve_all(
+    mpc: MPC,
+    problem: dict,
+    iterations: list[int],
+    ipopt: IpoptMX | None,
+    smooth: IpoptMX | None = None,
+    sharpness: list[float] = (),
+) -> dict:
     """Shared costs (and solve times) of every solver's plan for one recorded problem."""
     dyn, bounds, H = mpc.solver.dynamics, mpc.solver.bounds, mpc.solver.horizon
     x0, cost, guess = problem["x0"], problem["cost"], problem["guess"]
@@ -107,27 +137,49 @@ def solve_all(mpc: MPC, problem: dict, iterations: list[int], ipopt: IpoptMX | N
         us, info = ipopt.solve(x0, cost, start)
         score("ipopt", us, time.perf_counter() - t0)
         out["ipopt_info"] = info
+    if smooth is not None:
+        start = guess if guess is not None else np.zeros((H, dyn.action_dim))
+        t0 = time.perf_counter()
+        us, stages = solve_by_continuation(
+            smooth, x0, cost, start, list(sharpness), lambda us: shared_cost(dyn, x0, cost, bounds, us)
+        )
+        score("ipopt_smooth", us, time.perf_counter() - t0)
+        out["ipopt_smooth_stages"] = stages
     return out
 
 
+REFERENCES = ("ipopt", "ipopt_smooth")  # the summary's ratios over each of these that ran
+
+
 def summarise(results: list[dict]) -> dict:
-    """Per solver: median and max over the problems of its cost over IPOPT's and over the lowest
-    cost any solver reached."""
+    """Per solver: median and max over the problems of its cost over IPOPT's (each IPOPT that ran)
+    and over the lowest cost any solver reached."""
     names = list(results[0]["cost"])
     summary = {}
     for name in names:
         best = [r["cost"][name] / min(r["cost"].values()) for r in results]
         row = {"over_best_median": float(np.median(best)), "over_best_max": float(np.max(best))}
-        if "ipopt" in results[0]["cost"]:
-            ip = [r["cost"][name] / r["cost"]["ipopt"] for r in results]
-            row.update(over_ipopt_median=float(np.median(ip)), over_ipopt_max=float(np.max(ip)))
+        for ref in REFERENCES:
+            if ref in results[0]["cost"]:
+                ratio = [r["cost"][name] / r["cost"][ref] for r in results]
+                row[f"over_{ref}_median"] = float(np.median(ratio))
+                row[f"over_{ref}_max"] = float(np.max(ratio))
         summary[name] = row
     return summary
 
 
+def _stages_text(stages: list[dict]) -> str:
+    return ", ".join(
+        f"s={st['sharpness']:g} {st['status']} {st['iterations']} it. {st['cost']:.6g}"
+        + (" (chosen)" if st.get("chosen") else "")
+        for st in stages
+    )
+
+
 def write_markdown(path: Path, results: list[dict], summary: dict, args, command: str) -> None:
     names = list(results[0]["cost"])
-    has_ipopt = "ipopt" in names
+    refs = [r for r in REFERENCES if r in names]
+    smooth = "ipopt_smooth" in names
     lines = [
         "## How close the real-time MPC gets to the optimum",
         "",
@@ -137,28 +189,47 @@ def write_markdown(path: Path, results: list[dict], summary: dict, args, command
         + ", ".join(str(r["step"]) for r in results)
         + ", each solved again from the warm start the MPC had: `qp_rti` = QP-MPC (one SQP iteration), "
         "`ilqr_N` = iLQR with N iterations, `ipopt` = IPOPT on the CasADi export of the same model "
-        f"(exact Hessian, tol {args.ipopt_tol:g}, at most {args.ipopt_max_iter} iterations). "
-        "`ilqr_rti` is the plan the MPC applied. Cost = one shared evaluation of each plan (nonlinear "
-        "rollout, `controllers.evaluate_cost`).",
+        f"(exact Hessian, tol {args.ipopt_tol:g}, at most {args.ipopt_max_iter} iterations)"
+        + (
+            ", `ipopt_smooth` = IPOPT by continuation on the model with its ReLUs replaced by softplus "
+            "of sharpness s = " + ", ".join(f"{v:g}" for v in args.smooth_sharpness) + " in turn (each stage "
+            f"from the last one's plan, the same tol, at most {args.ipopt_max_iter} iterations each, until a "
+            "stage does not converge), the stage plan with the lowest cost on the real model"
+            if smooth
+            else ""
+        )
+        + ". `ilqr_rti` is the plan the MPC applied. Cost = one shared evaluation of each plan "
+        "(nonlinear rollout of the real model, `controllers.evaluate_cost`).",
         "",
         "| step | " + " | ".join(names) + " |",
         "|---|" + "---|" * len(names),
     ]
     for r in results:
         lines.append(f"| {r['step']} | " + " | ".join(f"{r['cost'][n]:.6g}" for n in names) + " |")
-    lines += ["", "Cost over IPOPT's and over the lowest any solver reached (median / max over the problems):", ""]
-    lines += ["| solver | over IPOPT | over lowest |", "|---|---|---|"]
+    head = "".join(f" over {ref} |" for ref in refs)
+    lines += ["", "Cost over each IPOPT's and over the lowest any solver reached (median / max over the problems):", ""]
+    lines += ["| solver |" + head + " over lowest |", "|---|" + "---|" * (len(refs) + 1)]
     for n in names:
-        s = summary[n]
-        ip = f"{s['over_ipopt_median']:.4f} / {s['over_ipopt_max']:.4f}" if has_ipopt else ""
-        lines.append(f"| {n} | {ip} | {s['over_best_median']:.4f} / {s['over_best_max']:.4f} |")
-    if has_ipopt:
+        row = summary[n]
+        cells = "".join(f" {row[f'over_{ref}_median']:.4f} / {row[f'over_{ref}_max']:.4f} |" for ref in refs)
+        lines.append(f"| {n} |{cells} {row['over_best_median']:.4f} / {row['over_best_max']:.4f} |")
+    if "ipopt" in names:
         lines += [
             "",
             "IPOPT runs: "
             + "; ".join(
                 f"step {r['step']} {r['ipopt_info']['status']} in {r['ipopt_info']['iterations']} it. "
                 f"({r['solve_s']['ipopt']:.0f} s)"
+                for r in results
+            )
+            + ".",
+        ]
+    if smooth:
+        lines += [
+            "",
+            "IPOPT by continuation: "
+            + "; ".join(
+                f"step {r['step']}: {_stages_text(r['ipopt_smooth_stages'])} ({r['solve_s']['ipopt_smooth']:.0f} s)"
                 for r in results
             )
             + ".",
@@ -189,7 +260,15 @@ def main(argv=None) -> int:
     p.add_argument("--ipopt-max-iter", type=int, default=100)
     p.add_argument("--ipopt-tol", type=float, default=1e-8)
     p.add_argument("--ipopt-print-level", type=int, default=0, help="5: IPOPT's iteration log (how it stalls)")
-    p.add_argument("--no-ipopt", action="store_true")
+    p.add_argument("--no-ipopt", action="store_true", help="no IPOPT on the model itself")
+    p.add_argument(
+        "--smooth-sharpness",
+        type=float,
+        nargs="+",
+        default=[1e2, 1e3, 1e4],
+        help="the softplus sharpness of each continuation stage (ipopt_smooth)",
+    )
+    p.add_argument("--no-smooth", action="store_true", help="no IPOPT by continuation")
     p.add_argument("--out", type=Path, default=ROOT / "docs" / "results" / "mpc_optimality")
     args = p.parse_args(argv)
     torch.set_num_threads(1)
@@ -199,26 +278,34 @@ def main(argv=None) -> int:
     b = mpc.solver.bounds
     if b.rate_max is not None or b.soft_index.size:
         raise ValueError("IpoptMX models actuator bounds only; this MPC also has rate or output bounds")
-    ipopt = None
-    if not args.no_ipopt:
+    if any(v <= 0 for v in args.smooth_sharpness):
+        raise ValueError(f"--smooth-sharpness: positive values, got {args.smooth_sharpness}")
+    built = {}
+    for name, smoothed, off in (("ipopt", False, args.no_ipopt), ("ipopt_smooth", True, args.no_smooth)):
+        if off:
+            continue
         t0 = time.perf_counter()
-        ipopt = IpoptMX(
+        built[name] = IpoptMX(
             load_pretrained(args.robot),
             mpc.solver.horizon,
             b,
             args.ipopt_tol,
             args.ipopt_max_iter,
             args.ipopt_print_level,
+            smoothed=smoothed,
         )
-        print(f"IPOPT built in {time.perf_counter() - t0:.1f} s", flush=True)
+        print(f"{name} built in {time.perf_counter() - t0:.1f} s", flush=True)
     results = []
     for i, problem in enumerate(problems):
-        r = solve_all(mpc, problem, args.iterations, ipopt)
+        r = solve_all(
+            mpc, problem, args.iterations, built.get("ipopt"), built.get("ipopt_smooth"), args.smooth_sharpness
+        )
         results.append(r)
         print(
             f"  [{i + 1}/{len(problems)}] step {r['step']}: "
             + ", ".join(f"{k} {v:.6g}" for k, v in r["cost"].items())
-            + (f" ({r['ipopt_info']['status']}, {r['solve_s']['ipopt']:.0f} s)" if ipopt else ""),
+            + (f" (ipopt {r['ipopt_info']['status']}, {r['solve_s']['ipopt']:.0f} s)" if "ipopt_info" in r else "")
+            + (f" (ipopt_smooth {_stages_text(r['ipopt_smooth_stages'])})" if "ipopt_smooth_stages" in r else ""),
             flush=True,
         )
     summary = summarise(results)

@@ -10,11 +10,14 @@ active bounds), so each case asserts IPOPT's convergence before comparing.
 
 from __future__ import annotations
 
+import copy
+
+import casadi as ca
 import numpy as np
 import pytest
 import torch
 
-from acrkn_mpc.casadi_export import acrkn_output_function, acrkn_step_function
+from acrkn_mpc.casadi_export import acrkn_output_function, acrkn_smoothed_step_function, acrkn_step_function
 from acrkn_mpc.dynamics import ACRKNDynamics
 from controllers import (
     ILQR,
@@ -78,6 +81,62 @@ def test_export_is_independent_of_the_models_dtype_and_rejects_other_models():
     np.testing.assert_array_equal(np.array(f32(x, u)), np.array(f64(x, u)))
     with pytest.raises(TypeError, match="ACRKN"):
         acrkn_step_function(torch.nn.Linear(2, 2))
+
+
+def _softplus_copy(model, sharpness: float):
+    """The model with every ReLU replaced by torch's own ``Softplus(beta=sharpness)``."""
+    copy_ = copy.deepcopy(model)
+    nets = [copy_.decoder]
+    if copy_.control is not None and copy_.control.kind == "nonlinear":
+        nets.append(copy_.control.net)
+    replaced = 0
+    for net in nets:
+        for i, layer in enumerate(net):
+            if isinstance(layer, torch.nn.ReLU):
+                net[i] = torch.nn.Softplus(beta=sharpness, threshold=60.0)  # exp(-60): linear beyond
+                replaced += 1
+    return copy_, replaced
+
+
+@pytest.mark.parametrize("name", ["acrkn", "acrkn_locally_linear"])
+def test_smoothed_step_is_the_model_with_torch_softplus_for_relu(name):
+    model = _model(name, sizes=ModelSizes(lod=8, num_basis=4, encoder_hidden=(24,), decoder_hidden=(24,)))
+    g = np.random.default_rng(7)
+    B = 16
+    x = g.normal(size=(B, 2 * 8 + 2 * N_J)) * 2.0
+    u = g.uniform(-3, 3, size=(B, N_J))
+    f_smooth = acrkn_smoothed_step_function(model)
+    for s in (0.5, 3.0):
+        smooth_model, replaced = _softplus_copy(model, s)
+        assert replaced >= (2 if name == "acrkn" else 1)  # the decoder's, and the control MLP's
+        m = smooth_model.double()
+        with torch.no_grad():  # the torch step (ACRKNDynamics' formulas) on the softplus copy
+            z, mem = torch.from_numpy(x[:, :16]), torch.from_numpy(x[:, 16:])
+            z_next = m.transition_mean(z, m.normalizer.norm("act", torch.from_numpy(u)))
+            ref = torch.cat([z_next, mem + m.normalizer.denorm("obs_diff", m.decoder(z_next))], -1).numpy()
+        got = np.array(f_smooth.map(B)(x.T, u.T, s)).T
+        np.testing.assert_allclose(got, ref, rtol=0, atol=1e-10)
+
+
+def test_smoothed_step_tends_to_the_model_step_as_the_sharpness_grows():
+    model = _model("acrkn")
+    f, f_smooth = acrkn_step_function(model), acrkn_smoothed_step_function(model)
+    g = np.random.default_rng(8)
+    x, u = g.normal(size=(32, 2 * SIZES.lod + 2 * N_J)), g.uniform(-2, 2, size=(32, N_J))
+    exact = np.array(f.map(32)(x.T, u.T))
+    gaps = [np.abs(np.array(f_smooth.map(32)(x.T, u.T, s)) - exact).max() for s in (1.0, 1e2, 1e4, 1e6)]
+    assert gaps[0] > 1e-2  # a soft softplus is a different model
+    assert gaps[-1] < 1e-5
+    assert all(b < a / 10 for a, b in zip(gaps, gaps[1:], strict=False))  # ~1/s
+    # the action enters through ReLU MLPs only (control model, then decoder), so the model's step
+    # is piecewise linear in u: no curvature for IPOPT's Hessian. The smoothed step has it.
+    u_sym, w = ca.SX.sym("u", N_J), g.normal(size=2 * SIZES.lod + 2 * N_J)
+    hess = [
+        ca.Function("H", [u_sym], [ca.hessian(ca.dot(w, fn(x[0], u_sym, *extra)), u_sym)[0]])
+        for fn, extra in ((f, ()), (f_smooth, (10.0,)))
+    ]
+    assert np.abs(np.array(hess[0](u[0]))).max() == 0.0
+    assert np.abs(np.array(hess[1](u[0]))).max() > 1e-3
 
 
 # name, seed, actuator bound (symmetric); each has actuator bounds active at IPOPT's optimum

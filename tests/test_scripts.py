@@ -284,22 +284,34 @@ def test_profile_mpc_step_profiles_the_horizon_asked_for(monkeypatch):
 def test_mpc_optimality_resolves_the_recorded_problems(tmp_path):
     out = tmp_path / "opt"
     args = ["--robot", "hydraulic", "--sample-steps", "5", "20", "35", "--iterations", "3", "--ipopt-max-iter", "3"]
+    args += ["--smooth-sharpness", "10", "100"]
     _run([SCRIPTS / "mpc_optimality.py", *args, "--out", out], tmp_path)
     doc = json.loads(out.with_suffix(".json").read_text())
     assert [p["step"] for p in doc["problems"]] == [5, 20, 35]
     for p in doc["problems"]:
         # the applied plan comes back from the recorded problem, so the re-solves start where the MPC did
         assert p["rti_reproduced"] < 1e-9
-        assert set(p["cost"]) == {"ilqr_rti", "qp_rti", "ilqr_3", "ipopt"}
+        assert set(p["cost"]) == {"ilqr_rti", "qp_rti", "ilqr_3", "ipopt", "ipopt_smooth"}
         assert all(np.isfinite(v) and v >= 0 for v in p["cost"].values())
         # iLQR only accepts decreases, and its first iteration is the RTI plan
         assert p["cost"]["ilqr_3"] <= p["cost"]["ilqr_rti"] * (1 + 1e-9)
+        # continuation: the stages in order, stopped after the first that did not converge; the
+        # lowest stage cost is the column's
+        stages = p["ipopt_smooth_stages"]
+        assert [st["sharpness"] for st in stages] == [10.0, 100.0][: len(stages)]
+        assert all(st["status"] == "Solve_Succeeded" for st in stages[:-1])
+        assert len(stages) == 2 or stages[0]["status"] != "Solve_Succeeded"
+        assert p["cost"]["ipopt_smooth"] == min(st["cost"] for st in stages)
+        assert sum(bool(st.get("chosen")) for st in stages) == 1
     # the summary is the ratios of the recorded costs
     ratio = [p["cost"]["ilqr_rti"] / p["cost"]["ipopt"] for p in doc["problems"]]
     lowest = [p["cost"]["ilqr_rti"] / min(p["cost"].values()) for p in doc["problems"]]
     assert doc["summary"]["ilqr_rti"]["over_ipopt_max"] == pytest.approx(max(ratio))
     assert doc["summary"]["ilqr_rti"]["over_best_median"] == pytest.approx(np.median(lowest))
-    assert "| ilqr_rti |" in out.with_suffix(".md").read_text()
+    smooth = [p["cost"]["qp_rti"] / p["cost"]["ipopt_smooth"] for p in doc["problems"]]
+    assert doc["summary"]["qp_rti"]["over_ipopt_smooth_median"] == pytest.approx(np.median(smooth))
+    md = out.with_suffix(".md").read_text()
+    assert "| ilqr_rti |" in md and "over ipopt_smooth" in md and "IPOPT by continuation: step 5: s=10 " in md
 
 
 @pytest.mark.mujoco
