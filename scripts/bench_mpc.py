@@ -29,6 +29,7 @@ import json  # noqa: E402
 import platform  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
+from functools import partial  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import casadi as ca  # noqa: E402
@@ -164,6 +165,32 @@ class IpoptMX:
         }
 
 
+def solve_by_continuation(ipopt: IpoptMX, x0, cost, guess: np.ndarray, sharpness: list[float], score):
+    """IPOPT on the smoothed model, stage by stage in ``sharpness``, each from the last one's plan,
+    stopping after the first stage that does not converge (the sharper problems are closer to the
+    kinks where IPOPT cycles). Returns the stages' plan with the lowest ``score`` (the cost on the
+    real model) and every stage's status, iterations and score."""
+    us, stages, plans = guess, [], []
+    for s in sharpness:
+        us, info = ipopt.solve(x0, cost, us, sharpness=s)
+        stages.append(dict(sharpness=s, **info, cost=score(us)))
+        plans.append(us)
+        if info["status"] != "Solve_Succeeded":
+            break
+    best = int(np.argmin([st["cost"] for st in stages]))
+    stages[best]["chosen"] = True
+    return plans[best], stages
+
+
+def stages_text(stages: list[dict]) -> str:
+    """One line of a continuation's stages: sharpness, status, iterations, cost on the real model."""
+    return ", ".join(
+        f"s={st['sharpness']:g} {st['status']} {st['iterations']} it. {st['cost']:.6g}"
+        + (" (chosen)" if st.get("chosen") else "")
+        for st in stages
+    )
+
+
 def mpc_pytorch_solver(dyn: ACRKNDynamics, horizon: int, bounds: Bounds, iterations: int):
     """locuslab's mpc.pytorch on the same problem, or None when ``import mpc`` fails.
 
@@ -268,14 +295,16 @@ def bench_horizon(model, dyn, H: int, args, rows: list, details: list) -> None:
             x = dyn.step_numpy(x[None], u_prev[None])[0]
         timing[name] = times
     # the sampled problems: every solver from the same x0, cost, bounds and initial guess
-    costs: dict[str, list[float]] = {"ilqr": [], "qp": [], "mpc_pytorch": [], "ipopt": []}
-    ext_times: dict[str, list[float]] = {"mpc_pytorch": [], "ipopt": [], "ilqr_same": []}
+    costs: dict[str, list[float]] = {"ilqr": [], "qp": [], "mpc_pytorch": [], "ipopt": [], "ipopt_smooth": []}
+    ext_times: dict[str, list[float]] = {"mpc_pytorch": [], "ipopt": [], "ipopt_smooth": [], "ilqr_same": []}
     qp = OSQPMPC(dyn, H, bounds, QPConfig(sqp_iterations=args.sqp_iterations, max_iter=args.qp_max_iterations))
     pt = mpc_pytorch_solver(dyn, H, bounds, args.ilqr_iterations) if not args.no_mpc_pytorch else None
     t_build = time.perf_counter()
     use_ipopt = not args.no_ipopt and H in args.ipopt_horizons
     ipopt = IpoptMX(model, H, bounds, args.ipopt_tol, args.ipopt_max_iter) if use_ipopt else None
     t_build = time.perf_counter() - t_build
+    use_smooth = use_ipopt and not args.no_ipopt_smooth
+    smooth = IpoptMX(model, H, bounds, args.ipopt_tol, args.ipopt_max_iter, smoothed=True) if use_smooth else None
     for i, (x0, cost, guess, us_ilqr, dt_ilqr) in enumerate(samples):
         costs["ilqr"].append(shared_cost(dyn, x0, cost, bounds, us_ilqr))
         ext_times["ilqr_same"].append(dt_ilqr)
@@ -297,10 +326,19 @@ def bench_horizon(model, dyn, H: int, args, rows: list, details: list) -> None:
             ext_times["ipopt"].append(time.perf_counter() - t0)
             costs["ipopt"].append(shared_cost(dyn, x0, cost, bounds, us))
             entry.update(ipopt=costs["ipopt"][-1], ipopt_info=info, ipopt_build_s=t_build)
+            if smooth is not None:
+                t0 = time.perf_counter()
+                us, stages = solve_by_continuation(
+                    smooth, x0, cost, guess, args.smooth_sharpness, partial(shared_cost, dyn, x0, cost, bounds)
+                )
+                ext_times["ipopt_smooth"].append(time.perf_counter() - t0)
+                costs["ipopt_smooth"].append(shared_cost(dyn, x0, cost, bounds, us))
+                entry.update(ipopt_smooth=costs["ipopt_smooth"][-1], ipopt_smooth_stages=stages)
         details.append(entry)
         print(
             f"  H={H} sample {i}: " + ", ".join(f"{k}={v:.6g}" for k, v in entry.items() if isinstance(v, float)),
             entry.get("ipopt_info", ""),
+            entry.get("ipopt_smooth_stages", ""),
             flush=True,
         )
     sources = {
@@ -308,6 +346,7 @@ def bench_horizon(model, dyn, H: int, args, rows: list, details: list) -> None:
         "qp": timing["qp"],
         "mpc_pytorch": ext_times["mpc_pytorch"],
         "ipopt": ext_times["ipopt"],
+        "ipopt_smooth": ext_times["ipopt_smooth"],
     }
     for name, times in sources.items():
         if not times:  # a reference solver that did not run (not installed, or not at this horizon)
@@ -335,19 +374,13 @@ def ratios(rows: list, details: list) -> list[dict]:
         for name in ("ilqr", "qp"):
             if "mpc_pytorch" in by:
                 item[f"mpc_pytorch_time_over_{name}"] = by["mpc_pytorch"]["p50_ms"] / by[name]["p50_ms"]
-            with_ipopt = [e for e in d if "ipopt" in e]
-            if with_ipopt:
-                item[f"{name}_cost_over_ipopt"] = float(np.median([e[name] / e["ipopt"] for e in with_ipopt]))
+        for ref in ("ipopt", "ipopt_smooth"):  # cost ratios over each IPOPT that ran
+            for name in ("ilqr", "qp", "mpc_pytorch", "ilqr_converged"):
+                both = [e for e in d if ref in e and name in e]
+                if both:
+                    item[f"{name}_cost_over_{ref}"] = float(np.median([e[name] / e[ref] for e in both]))
         if "mpc_pytorch" in by:
-            with_ipopt = [e for e in d if "ipopt" in e and "mpc_pytorch" in e]
-            if with_ipopt:
-                item["mpc_pytorch_cost_over_ipopt"] = float(
-                    np.median([e["mpc_pytorch"] / e["ipopt"] for e in with_ipopt])
-                )
             item["mpc_pytorch_cost_over_ilqr"] = float(np.median([e["mpc_pytorch"] / e["ilqr"] for e in d]))
-        conv = [e for e in d if "ilqr_converged" in e and "ipopt" in e]
-        if conv:
-            item["ilqr_converged_cost_over_ipopt"] = float(np.median([e["ilqr_converged"] / e["ipopt"] for e in conv]))
         if "ipopt" in by:
             item["ipopt_time_over_ilqr"] = by["ipopt"]["p50_ms"] / by["ilqr"]["p50_ms"]
         out.append(item)
@@ -396,7 +429,15 @@ def write_markdown(path: Path, rows, rat, details, args, machine_str, command) -
         f"are timed on {args.samples} (IPOPT: {args.ipopt_samples}, horizons {args.ipopt_horizons} only, "
         f"tol {args.ipopt_tol:g}, at most {args.ipopt_max_iter} iterations) problems sampled from the iLQR run "
         "(same x0, cost, bounds, horizon, initial guess); IPOPT's build time is excluded. "
-        "`cost` = one shared evaluation (`controllers.evaluate_cost` on the nonlinear rollout of each "
+        + (
+            "`ipopt_smooth` = IPOPT by continuation on the model with its ReLUs replaced by softplus of "
+            "sharpness s = " + ", ".join(f"{v:g}" for v in args.smooth_sharpness) + " in turn (each stage from "
+            "the last one's plan, the same tol and iteration cap, until a stage does not converge), the stage "
+            "plan with the lowest cost on the real model; its time is the whole continuation's. "
+            if not (args.no_ipopt or args.no_ipopt_smooth)
+            else ""
+        )
+        + "`cost` = one shared evaluation (`controllers.evaluate_cost` on the nonlinear rollout of each "
         "solver's plan) on the last sampled problem (the one IPOPT solves; every solver, same problem).",
         "",
         "| horizon | solver | p50 (ms) | p99 (ms) | cost |",
@@ -430,6 +471,14 @@ def write_markdown(path: Path, rows, rat, details, args, machine_str, command) -
                 f"(build {e['ipopt_build_s']:.1f} s)"
                 for e in ip
             ),
+        ]
+    cont = [e for e in details if "ipopt_smooth_stages" in e]
+    if cont:
+        lines += [
+            "",
+            "IPOPT by continuation (`ipopt_smooth`): "
+            + "; ".join(f"H={e['horizon']} sample {e['sample']}: {stages_text(e['ipopt_smooth_stages'])}" for e in cont)
+            + ".",
         ]
     lines += [
         "",
@@ -485,7 +534,15 @@ def main(argv=None) -> None:
     p.add_argument("--ipopt-max-iter", type=int, default=150)
     p.add_argument("--converged-iterations", type=int, default=100, help="iLQR iterations of the converged run")
     p.add_argument("--no-mpc-pytorch", action="store_true")
-    p.add_argument("--no-ipopt", action="store_true")
+    p.add_argument("--no-ipopt", action="store_true", help="no IPOPT (neither plain nor by continuation)")
+    p.add_argument("--no-ipopt-smooth", action="store_true", help="no IPOPT by continuation (ipopt_smooth)")
+    p.add_argument(
+        "--smooth-sharpness",
+        type=float,
+        nargs="+",
+        default=[1e2, 1e3, 1e4],
+        help="ipopt_smooth: the softplus sharpness of each continuation stage",
+    )
     p.add_argument("--seed", type=int, default=0)
     default_out = ROOT / "docs" / "results" / "mpc_timing"
     p.add_argument("--out", type=Path, default=default_out, help="JSON / Markdown path without suffix")
@@ -508,7 +565,8 @@ def main(argv=None) -> None:
         argv if argv is not None else sys.argv[1:]
     )
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.with_suffix(".json").write_text(json.dumps({"machine": machine_str, "rows": rows}, indent=2) + "\n")
+    payload = {"machine": machine_str, "rows": rows, "ratios": rat, "details": details}  # the issue's keys first
+    args.out.with_suffix(".json").write_text(json.dumps(payload, indent=2) + "\n")
     write_markdown(args.out.with_suffix(".md"), rows, rat, details, args, machine_str, command.strip())
     plot_timing(rows, plot_path)
     for item in rat:

@@ -48,7 +48,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from bench_mpc import IpoptMX, machine, shared_cost, versions  # noqa: E402
+from bench_mpc import IpoptMX, machine, shared_cost, solve_by_continuation, stages_text, versions  # noqa: E402
 
 from acrkn_mpc import MPC, load_pretrained, make_reference, make_robot, run_closed_loop  # noqa: E402
 from acrkn_mpc.demo import DEFAULT_HORIZON  # noqa: E402
@@ -80,23 +80,6 @@ def record_problems(robot_name: str, seed: int, steps: list[int]) -> tuple[MPC, 
     if missing:
         raise ValueError(f"the closed loop ended before control steps {sorted(missing)}")
     return mpc, problems
-
-
-def solve_by_continuation(ipopt: IpoptMX, x0, cost, guess: np.ndarray, sharpness: list[float], score):
-    """IPOPT on the smoothed model, stage by stage in ``sharpness``, each from the last one's plan,
-    stopping after the first stage that does not converge (the sharper problems are closer to the
-    kinks where IPOPT cycles). Returns the stages' plan with the lowest ``score`` (the cost on the
-    real model) and every stage's status, iterations and score."""
-    us, stages, plans = guess, [], []
-    for s in sharpness:
-        us, info = ipopt.solve(x0, cost, us, sharpness=s)
-        stages.append(dict(sharpness=s, **info, cost=score(us)))
-        plans.append(us)
-        if info["status"] != "Solve_Succeeded":
-            break
-    best = int(np.argmin([st["cost"] for st in stages]))
-    stages[best]["chosen"] = True
-    return plans[best], stages
 
 
 def solve_all(
@@ -168,14 +151,6 @@ def summarise(results: list[dict]) -> dict:
     return summary
 
 
-def _stages_text(stages: list[dict]) -> str:
-    return ", ".join(
-        f"s={st['sharpness']:g} {st['status']} {st['iterations']} it. {st['cost']:.6g}"
-        + (" (chosen)" if st.get("chosen") else "")
-        for st in stages
-    )
-
-
 def write_markdown(path: Path, results: list[dict], summary: dict, args, command: str) -> None:
     names = list(results[0]["cost"])
     refs = [r for r in REFERENCES if r in names]
@@ -229,7 +204,7 @@ def write_markdown(path: Path, results: list[dict], summary: dict, args, command
             "",
             "IPOPT by continuation: "
             + "; ".join(
-                f"step {r['step']}: {_stages_text(r['ipopt_smooth_stages'])} ({r['solve_s']['ipopt_smooth']:.0f} s)"
+                f"step {r['step']}: {stages_text(r['ipopt_smooth_stages'])} ({r['solve_s']['ipopt_smooth']:.0f} s)"
                 for r in results
             )
             + ".",
@@ -305,7 +280,7 @@ def main(argv=None) -> int:
             f"  [{i + 1}/{len(problems)}] step {r['step']}: "
             + ", ".join(f"{k} {v:.6g}" for k, v in r["cost"].items())
             + (f" (ipopt {r['ipopt_info']['status']}, {r['solve_s']['ipopt']:.0f} s)" if "ipopt_info" in r else "")
-            + (f" (ipopt_smooth {_stages_text(r['ipopt_smooth_stages'])})" if "ipopt_smooth_stages" in r else ""),
+            + (f" (ipopt_smooth {stages_text(r['ipopt_smooth_stages'])})" if "ipopt_smooth_stages" in r else ""),
             flush=True,
         )
     summary = summarise(results)

@@ -355,3 +355,23 @@ def test_prediction_along_reference_rates_a_segment(tmp_path):
         cwd=tmp_path,
     )
     assert bad.returncode != 0 and "is empty" in bad.stderr, bad.stderr
+
+
+def test_bench_mpc_script_compares_every_solver_on_the_same_problem(tmp_path):
+    out = tmp_path / "bench"
+    args = ["--horizons", "3", "--steps", "3", "--warmup", "1", "--samples", "2", "--ipopt-horizons", "3"]
+    args += ["--ipopt-max-iter", "5", "--smooth-sharpness", "10", "100", "--converged-iterations", "4"]
+    _run([SCRIPTS / "bench_mpc.py", *args, "--no-mpc-pytorch", "--out", out], tmp_path)
+    doc = json.loads(out.with_suffix(".json").read_text())
+    assert {r["solver"] for r in doc["rows"]} == {"ilqr", "qp", "ipopt", "ipopt_smooth"}
+    assert all(r["horizon"] == 3 and r["p99_ms"] >= r["p50_ms"] > 0 for r in doc["rows"])
+    details = doc["details"]
+    last = details[-1]  # the IPOPT runs solve the last sampled problem, and the rows' costs are its
+    by = {r["solver"]: r for r in doc["rows"]}
+    assert by["ipopt_smooth"]["cost"] == last["ipopt_smooth"] == min(st["cost"] for st in last["ipopt_smooth_stages"])
+    assert by["ilqr"]["cost"] == last["ilqr"]
+    # iLQR run longer from the same guess only accepts decreases
+    assert all(e["ilqr_converged"] <= e["ilqr"] * (1 + 1e-9) for e in details)
+    ratio = {k: v for item in doc["ratios"] for k, v in item.items()}
+    assert ratio["ilqr_cost_over_ipopt_smooth"] == pytest.approx(last["ilqr"] / last["ipopt_smooth"])
+    assert "IPOPT by continuation (`ipopt_smooth`): H=3 sample 1: s=10 " in out.with_suffix(".md").read_text()
