@@ -26,6 +26,9 @@ import torch
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # machine_info, also when imported
+
+from machine_info import cpu_model  # noqa: E402
 
 from acrkn_mpc import MPC, make_reference, make_robot, run_closed_loop  # noqa: E402
 from acrkn_mpc.demo import DEFAULT_HORIZON, SUPERVISOR, make_demo_controller  # noqa: E402
@@ -249,18 +252,6 @@ def run_one(robot_name: str, name: str, seed: int, models: dict, args, perturbed
         flush=True,
     )
     return rec
-
-
-def cpu_model() -> str:
-    """The CPU's model name (/proc/cpuinfo; "unknown CPU" elsewhere): the closed loops that amplify
-    rounding can end differently on another CPU (docs/mpc.md, "The supervisor")."""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return "unknown CPU"
 
 
 def _fallback_fields(recs: list[dict], seeds: list[int]) -> dict:
