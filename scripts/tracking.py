@@ -254,6 +254,26 @@ def run_one(robot_name: str, name: str, seed: int, models: dict, args, perturbed
     return rec
 
 
+DIVERGED = 10.0  # a k-step RMSE above this (rad, rad/s) is a few windows' diverged predictions
+
+
+def k_step_text(test_rmse: dict | None, horizon: int | None = None) -> str:
+    """``k=1 0.065, k=10 0.356, k=50 1.4e+15 (...)``: the card's k-step RMSE, saying where a mean
+    over the test windows is dominated by a few diverged open-loop predictions."""
+    if not test_rmse:
+        return "(not on the card)"
+    text = ", ".join(f"k={k} {v:.3g}" for k, v in test_rmse.items())
+    diverged = [k for k, v in test_rmse.items() if not v <= DIVERGED]
+    if diverged:
+        text += (
+            f" (k={', '.join(diverged)}: a mean over the test windows, dominated by the few whose open-loop "
+            "prediction diverges that far ahead"
+            + (f"; the MPC plans {horizon} steps ahead" if horizon else "")
+            + "; docs/learned_models.md)"
+        )
+    return text
+
+
 def _fallback_fields(recs: list[dict], seeds: list[int]) -> dict:
     """A supervised row's use of its fallback: the share of all control steps it sent the
     fallback's action, and the references on which it did at all."""
@@ -314,7 +334,17 @@ def main(argv=None) -> int:
         default=None,
         help=f"extra runs of the MPC rows with perturbed observations (default per robot: {PERTURBED_RUNS})",
     )
+    p.add_argument(
+        "--markdown-only",
+        action="store_true",
+        help="only rewrite docs/results/NAME.md from its JSON (no runs; after a change of the page's text)",
+    )
     args = p.parse_args(argv)
+    if args.markdown_only:
+        source = args.out / "results" / f"{args.name}.json"
+        (args.out / "results" / f"{args.name}.md").write_text(markdown(json.loads(source.read_text())))
+        print(f"wrote {source.with_suffix('.md')} from {source.name}")
+        return 0
     torch.set_num_threads(1)
     if args.smoke:
         args.cache = args.cache.parent / (args.cache.name + "_smoke")
@@ -454,7 +484,8 @@ def markdown(doc: dict) -> str:
         lines += [
             "",
             f"ac-RKN model: `{m['checkpoint']}` (its model card beside it); test k-step RMSE over all "
-            f"observation entries (positions in rad and velocities in rad/s) {m['test_rmse']}."
+            "observation entries (positions in rad and velocities in rad/s) "
+            f"{k_step_text(m['test_rmse'], doc['horizon'].get(robot))}."
             + (
                 f" Its MPC settings {settings} (carried by the model) apply to every MPC row here, the "
                 "FFNN's and the oracle's included"

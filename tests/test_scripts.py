@@ -93,6 +93,12 @@ def test_tracking_script_smoke(tmp_path):
     # lost = the references whose max error is above LOST_ABOVE, from the per-reference figures
     for r in rows.values():
         assert r["lost_seeds"] == [1] * (r["max_error_per_seed"][0] > doc["lost_above"])
+    # the page is a function of its JSON: --markdown-only writes it again, byte for byte
+    page = tmp_path / "results" / "tracking_smoke.md"
+    written = page.read_text()
+    page.unlink()
+    _run([SCRIPTS / "tracking.py", "--name", "tracking_smoke", "--markdown-only", "--out", tmp_path], tmp_path)
+    assert page.read_text() == written
     # a second fragment from the same cache under another name, for more references: the table stays
     _run(
         [SCRIPTS / "tracking.py", "--smoke", "--robots", "hydraulic", "--seeds", "1", "2", "--out", tmp_path]
@@ -210,6 +216,19 @@ def test_tune_mpc_script_runs_each_variant(tmp_path):
     # PD lags the first 20 steps of a reference by more than 4 mrad; the list names the seeds
     pd = next(line for line in lines if line.startswith("PD "))
     assert "above 0.004 on 2 of 2 [11, 12]" in pd, pd
+
+
+def test_tracking_page_says_where_a_k_step_mean_is_a_few_diverged_windows():
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("tracking_script", SCRIPTS / "tracking.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    assert mod.k_step_text({"1": 0.004048, "10": 0.02259}) == "k=1 0.00405, k=10 0.0226"
+    text = mod.k_step_text({"1": 0.065, "50": 1.43e15}, horizon=15)
+    assert text.startswith("k=1 0.065, k=50 1.43e+15 (k=50: a mean over the test windows") and "15 steps" in text
+    assert "(k=50:" in mod.k_step_text({"50": float("nan")})  # NaN is no figure either
+    assert mod.k_step_text(None) == "(not on the card)"
 
 
 def test_tracking_cache_key_follows_weights_and_mpc_settings():
