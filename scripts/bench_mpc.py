@@ -55,7 +55,7 @@ from learned_models.registry import ModelSizes, build_model  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # machine_info, also when imported
-from machine_info import cpu_model  # noqa: E402
+from machine_info import cpu_text  # noqa: E402
 
 HIGH = np.array([87.0] * 4 + [12.0] * 3)  # Nm, panda-like torque limits
 SIZES = ModelSizes(lod=30, encoder_hidden=(120,), decoder_hidden=(240,), control_hidden=(30, 30, 30))
@@ -396,7 +396,7 @@ def machine() -> str:
     except OSError:
         load = float("nan")
     return (
-        f"{platform.processor() or platform.machine()} ({cpu_model()}), {os.cpu_count()} CPU cores (shared), "
+        f"{platform.processor() or platform.machine()} ({cpu_text()}), {os.cpu_count()} CPU cores (shared), "
         f"load avg {load:.1f}, "
         f"{platform.system()} {platform.release()}, Python {platform.python_version()}"
     )

@@ -28,7 +28,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # machine_info, also when imported
 
-from machine_info import cpu_model  # noqa: E402
+from machine_info import cpu_text  # noqa: E402
 
 from acrkn_mpc import MPC, make_reference, make_robot, run_closed_loop  # noqa: E402
 from acrkn_mpc.demo import DEFAULT_HORIZON, SUPERVISOR, make_demo_controller  # noqa: E402
@@ -358,7 +358,7 @@ def main(argv=None) -> int:
         "waypoints": args.waypoints,
         "name": args.name,
         "lost_above": LOST_ABOVE,
-        "machine": f"{platform.machine()} ({cpu_model()}), torch {torch.__version__}, "
+        "machine": f"{platform.machine()} ({cpu_text()}), torch {torch.__version__}, "
         f"python {platform.python_version()}",
     }
     for robot in args.robots:

@@ -394,3 +394,5 @@ def test_bench_mpc_script_compares_every_solver_on_the_same_problem(tmp_path):
     ratio = {k: v for item in doc["ratios"] for k, v in item.items()}
     assert ratio["ilqr_cost_over_ipopt_smooth"] == pytest.approx(last["ilqr"] / last["ipopt_smooth"])
     assert "IPOPT by continuation (`ipopt_smooth`): H=3 sample 1: s=10 " in out.with_suffix(".md").read_text()
+    # the machine line names the CPU and the BLAS kernels picked for it (timings and rounding depend on both)
+    assert " kernels, torch " in doc["machine"] and "CPU cores" in doc["machine"]
