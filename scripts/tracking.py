@@ -266,10 +266,10 @@ def k_step_text(test_rmse: dict | None, horizon: int | None = None) -> str:
     diverged = [k for k, v in test_rmse.items() if not v <= DIVERGED]
     if diverged:
         text += (
-            f" (k={', '.join(diverged)}: a mean over the test windows, dominated by the few whose open-loop "
-            "prediction diverges that far ahead"
+            f" (k={', '.join(diverged)}: a mean over the test windows this large comes from open-loop "
+            "predictions that diverge on some of them; the Panda card's: 5 of 300 windows, docs/learned_models.md"
             + (f"; the MPC plans {horizon} steps ahead" if horizon else "")
-            + "; docs/learned_models.md)"
+            + ")"
         )
     return text
 
@@ -340,9 +340,9 @@ def main(argv=None) -> int:
         help="only rewrite docs/results/NAME.md from its JSON (no runs; after a change of the page's text)",
     )
     args = p.parse_args(argv)
-    if args.markdown_only:
-        source = args.out / "results" / f"{args.name}.json"
-        (args.out / "results" / f"{args.name}.md").write_text(markdown(json.loads(source.read_text())))
+    if args.markdown_only:  # the page's name as a run would give it
+        source = args.out / "results" / (f"{args.name}_smoke.json" if args.smoke else f"{args.name}.json")
+        source.with_suffix(".md").write_text(markdown(json.loads(source.read_text())))
         print(f"wrote {source.with_suffix('.md')} from {source.name}")
         return 0
     torch.set_num_threads(1)

@@ -97,7 +97,7 @@ def test_tracking_script_smoke(tmp_path):
     page = tmp_path / "results" / "tracking_smoke.md"
     written = page.read_text()
     page.unlink()
-    _run([SCRIPTS / "tracking.py", "--name", "tracking_smoke", "--markdown-only", "--out", tmp_path], tmp_path)
+    _run([SCRIPTS / "tracking.py", "--smoke", "--markdown-only", "--out", tmp_path], tmp_path)
     assert page.read_text() == written
     # a second fragment from the same cache under another name, for more references: the table stays
     _run(
@@ -226,7 +226,8 @@ def test_tracking_page_says_where_a_k_step_mean_is_a_few_diverged_windows():
     spec.loader.exec_module(mod)
     assert mod.k_step_text({"1": 0.004048, "10": 0.02259}) == "k=1 0.00405, k=10 0.0226"
     text = mod.k_step_text({"1": 0.065, "50": 1.43e15}, horizon=15)
-    assert text.startswith("k=1 0.065, k=50 1.43e+15 (k=50: a mean over the test windows") and "15 steps" in text
+    assert text.startswith("k=1 0.065, k=50 1.43e+15 (k=50: a mean over the test windows this large")
+    assert text.endswith("; the MPC plans 15 steps ahead)")
     assert "(k=50:" in mod.k_step_text({"50": float("nan")})  # NaN is no figure either
     assert mod.k_step_text(None) == "(not on the card)"
 
@@ -396,3 +397,37 @@ def test_bench_mpc_script_compares_every_solver_on_the_same_problem(tmp_path):
     assert "IPOPT by continuation (`ipopt_smooth`): H=3 sample 1: s=10 " in out.with_suffix(".md").read_text()
     # the machine line names the CPU and the BLAS kernels picked for it (timings and rounding depend on both)
     assert " kernels, torch " in doc["machine"] and "CPU cores" in doc["machine"]
+    bundled = list((Path(np.__file__).parent.parent / "numpy.libs").glob("lib*openblas*.so*"))
+    if bundled:  # a wheel's numpy: its OpenBLAS says which kernels it picked
+        assert "(unknown BLAS core" not in doc["machine"] and ", OpenBLAS " in doc["machine"]
+
+
+def test_continuation_stops_after_the_first_stage_that_fails_and_keeps_the_lowest_cost():
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("bench_script", SCRIPTS / "bench_mpc.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+
+    class Scripted:  # IpoptMX's solve: a plan and a status per sharpness
+        def __init__(self, outcomes):
+            self.outcomes, self.calls = outcomes, []
+
+        def solve(self, x0, cost, guess, sharpness):
+            self.calls.append((sharpness, float(guess[0, 0])))
+            value, status = self.outcomes[sharpness]
+            return np.full((2, 1), value), {"status": status, "iterations": 7, "objective": value}
+
+    ok, cap = "Solve_Succeeded", "Maximum_Iterations_Exceeded"
+    fake = Scripted({1.0: (5.0, ok), 2.0: (3.0, ok), 3.0: (4.0, cap), 4.0: (1.0, ok)})
+    us, stages = mod.solve_by_continuation(fake, None, None, np.zeros((2, 1)), [1.0, 2.0, 3.0, 4.0], lambda u: u.sum())
+    # each stage starts from the last one's plan; the failed third is the last; the second is the lowest
+    assert fake.calls == [(1.0, 0.0), (2.0, 5.0), (3.0, 3.0)]
+    assert [st["sharpness"] for st in stages] == [1.0, 2.0, 3.0]
+    assert [bool(st.get("chosen")) for st in stages] == [False, True, False] and us[0, 0] == 3.0
+    assert [st["cost"] for st in stages] == [10.0, 6.0, 8.0]
+    # a failed stage's plan is kept where it is the lowest (the benchmark problem's case)
+    us, stages = mod.solve_by_continuation(
+        Scripted({1.0: (2.0, cap)}), None, None, np.zeros((2, 1)), [1.0, 2.0], np.sum
+    )
+    assert len(stages) == 1 and stages[0]["chosen"] and us[0, 0] == 2.0
