@@ -194,6 +194,26 @@ def stages_text(stages: list[dict]) -> str:
     )
 
 
+def _sharpness(text: str) -> float:
+    value = float(text)
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"a softplus sharpness must be positive, got {text}")
+    return value
+
+
+def add_continuation_arguments(p: argparse.ArgumentParser) -> None:
+    """``--smooth-sharpness`` and ``--no-ipopt-smooth``, the same in every script that runs
+    :func:`solve_by_continuation`."""
+    p.add_argument(
+        "--smooth-sharpness",
+        type=_sharpness,
+        nargs="+",
+        default=[1e2, 1e3, 1e4],
+        help="ipopt_smooth: the softplus sharpness of each continuation stage, in order",
+    )
+    p.add_argument("--no-ipopt-smooth", action="store_true", help="no IPOPT by continuation (ipopt_smooth)")
+
+
 def mpc_pytorch_solver(dyn: ACRKNDynamics, horizon: int, bounds: Bounds, iterations: int):
     """locuslab's mpc.pytorch on the same problem, or None when ``import mpc`` fails.
 
@@ -539,14 +559,7 @@ def main(argv=None) -> None:
     p.add_argument("--converged-iterations", type=int, default=100, help="iLQR iterations of the converged run")
     p.add_argument("--no-mpc-pytorch", action="store_true")
     p.add_argument("--no-ipopt", action="store_true", help="no IPOPT (neither plain nor by continuation)")
-    p.add_argument("--no-ipopt-smooth", action="store_true", help="no IPOPT by continuation (ipopt_smooth)")
-    p.add_argument(
-        "--smooth-sharpness",
-        type=float,
-        nargs="+",
-        default=[1e2, 1e3, 1e4],
-        help="ipopt_smooth: the softplus sharpness of each continuation stage",
-    )
+    add_continuation_arguments(p)
     p.add_argument("--seed", type=int, default=0)
     default_out = ROOT / "docs" / "results" / "mpc_timing"
     p.add_argument("--out", type=Path, default=default_out, help="JSON / Markdown path without suffix")

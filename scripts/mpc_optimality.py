@@ -48,7 +48,15 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from bench_mpc import IpoptMX, machine, shared_cost, solve_by_continuation, stages_text, versions  # noqa: E402
+from bench_mpc import (  # noqa: E402
+    IpoptMX,
+    add_continuation_arguments,
+    machine,
+    shared_cost,
+    solve_by_continuation,
+    stages_text,
+    versions,
+)
 
 from acrkn_mpc import MPC, load_pretrained, make_reference, make_robot, run_closed_loop  # noqa: E402
 from acrkn_mpc.demo import DEFAULT_HORIZON  # noqa: E402
@@ -236,14 +244,7 @@ def main(argv=None) -> int:
     p.add_argument("--ipopt-tol", type=float, default=1e-8)
     p.add_argument("--ipopt-print-level", type=int, default=0, help="5: IPOPT's iteration log (how it stalls)")
     p.add_argument("--no-ipopt", action="store_true", help="no IPOPT on the model itself")
-    p.add_argument(
-        "--smooth-sharpness",
-        type=float,
-        nargs="+",
-        default=[1e2, 1e3, 1e4],
-        help="the softplus sharpness of each continuation stage (ipopt_smooth)",
-    )
-    p.add_argument("--no-smooth", action="store_true", help="no IPOPT by continuation")
+    add_continuation_arguments(p)
     p.add_argument("--out", type=Path, default=ROOT / "docs" / "results" / "mpc_optimality")
     args = p.parse_args(argv)
     torch.set_num_threads(1)
@@ -253,10 +254,8 @@ def main(argv=None) -> int:
     b = mpc.solver.bounds
     if b.rate_max is not None or b.soft_index.size:
         raise ValueError("IpoptMX models actuator bounds only; this MPC also has rate or output bounds")
-    if any(v <= 0 for v in args.smooth_sharpness):
-        raise ValueError(f"--smooth-sharpness: positive values, got {args.smooth_sharpness}")
     built = {}
-    for name, smoothed, off in (("ipopt", False, args.no_ipopt), ("ipopt_smooth", True, args.no_smooth)):
+    for name, smoothed, off in (("ipopt", False, args.no_ipopt), ("ipopt_smooth", True, args.no_ipopt_smooth)):
         if off:
             continue
         t0 = time.perf_counter()
