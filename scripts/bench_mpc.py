@@ -95,7 +95,10 @@ class IpoptMX:
     ~130 s at T = 20 (measured), so it is not used here.
 
     ``smoothed=True``: the model with softplus for ReLU (``acrkn_smoothed_step_function``), its
-    sharpness a parameter of each ``solve``, for continuation."""
+    sharpness a parameter of each ``solve``, for continuation. ``IPOPT_PRINT_TIME=1`` in the
+    environment prints CasADi's time per function: on the shipped panda model at T = 15 an IPOPT
+    iteration costs about 1.2 s, the constraint Jacobian 0.7 s and the Hessian 0.5 s of it
+    (a one-off on the AMD EPYC VM)."""
 
     def __init__(
         self,

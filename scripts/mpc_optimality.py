@@ -17,9 +17,9 @@ returned, then solves the same problem again from the same warm start with:
 - IPOPT by continuation (``ipopt_smooth``): on the model with each ReLU replaced by a softplus of
   sharpness ``s`` (``acrkn_smoothed_step_function``), for ``s`` in ``--smooth-sharpness`` one
   after the other, each stage started from the last one's plan, until a stage does not converge.
-  IPOPT's Newton steps cycle at the ReLU kinks of the model itself; on the smooth problems it
-  converges. Each stage's plan is scored on the real model like every other plan, and the lowest
-  is ``ipopt_smooth``.
+  On the model itself IPOPT's Newton steps cycle, most likely at the ReLU kinks; on the smooth
+  problems it converged on 11 of the 12 stages of the shipped table. Each stage's plan is scored
+  on the real model like every other plan, and the lowest is ``ipopt_smooth``.
 
 Every plan is scored by one shared evaluation (``bench_mpc.shared_cost``: the nonlinear rollout of
 the plan, projected into the bounds). Every plan's cost is an upper bound on the optimum (a local
