@@ -558,7 +558,7 @@ def main(argv=None) -> None:
     p.add_argument("--sqp-iterations", type=int, default=MPCConfig().sqp_iterations)
     p.add_argument("--qp-max-iterations", type=int, default=MPCConfig().qp_max_iterations, help="OSQP's cap per QP")
     p.add_argument("--ipopt-tol", type=float, default=1e-8)
-    p.add_argument("--ipopt-max-iter", type=int, default=150)
+    p.add_argument("--ipopt-max-iter", type=int, default=250, help="the shipped table's")
     p.add_argument("--converged-iterations", type=int, default=100, help="iLQR iterations of the converged run")
     p.add_argument("--no-mpc-pytorch", action="store_true")
     p.add_argument("--no-ipopt", action="store_true", help="no IPOPT (neither plain nor by continuation)")

@@ -240,7 +240,7 @@ def main(argv=None) -> int:
     p.add_argument("--seed", type=int, default=1, help="the reference (the demo's: 1)")
     p.add_argument("--sample-steps", type=int, nargs="+", default=[100, 250, 400, 550])
     p.add_argument("--iterations", type=int, nargs="+", default=[2, 3, 10, 100])
-    p.add_argument("--ipopt-max-iter", type=int, default=100)
+    p.add_argument("--ipopt-max-iter", type=int, default=150, help="the shipped table's")
     p.add_argument("--ipopt-tol", type=float, default=1e-8)
     p.add_argument("--ipopt-print-level", type=int, default=0, help="5: IPOPT's iteration log (how it stalls)")
     p.add_argument("--no-ipopt", action="store_true", help="no IPOPT on the model itself")

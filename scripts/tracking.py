@@ -254,7 +254,7 @@ def run_one(robot_name: str, name: str, seed: int, models: dict, args, perturbed
     return rec
 
 
-DIVERGED = 10.0  # a k-step RMSE above this (rad, rad/s) is a few windows' diverged predictions
+DIVERGED = 10.0  # a k-step RMSE above this (rad, rad/s) is read as diverged predictions on some windows
 
 
 def k_step_text(test_rmse: dict | None, horizon: int | None = None) -> str:
@@ -266,8 +266,8 @@ def k_step_text(test_rmse: dict | None, horizon: int | None = None) -> str:
     diverged = [k for k, v in test_rmse.items() if not v <= DIVERGED]
     if diverged:
         text += (
-            f" (k={', '.join(diverged)}: a mean over the test windows this large comes from open-loop "
-            "predictions that diverge on some of them; the Panda card's: 5 of 300 windows, docs/learned_models.md"
+            f" (k={', '.join(diverged)}: a mean over the test windows this large means open-loop predictions "
+            "that diverge on some of them; see the model card and docs/learned_models.md"
             + (f"; the MPC plans {horizon} steps ahead" if horizon else "")
             + ")"
         )
