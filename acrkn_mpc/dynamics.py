@@ -62,8 +62,9 @@ class ACRKNDynamics(TorchDynamics):
 
         super().__init__(step_fn, output_fn, n_z + self.obs_dim, self.model.act_dim, len(self.output_index))
         self.accumulator_dim = self.obs_dim  # mem' = mem + g(z, u): A's mem columns are [0; I]
+        self.output_state_index = n_z + np.asarray(self.output_index, dtype=np.intp)  # y = mem[output_index]
         C = np.zeros((len(self.output_index), self.state_dim))
-        C[np.arange(len(self.output_index)), n_z + np.asarray(self.output_index, dtype=int)] = 1.0
+        C[np.arange(len(self.output_index)), self.output_state_index] = 1.0
         self._C = C
         self._numpy_step = NumpyACRKNStep(self.model)
 

@@ -8,7 +8,10 @@ out faster than step by step); :func:`linearize`, :func:`step_numpy` and :func:`
 when present. An optional ``accumulator_dim`` (a, default 0) says
 that the last ``a`` states are accumulators, ``x'[-a:] = x[-a:] + g(x[:-a], u)``, so that the
 last ``a`` columns of every ``A`` are ``[0 ; I]``; :func:`accumulator_dim` reads it and the
-iLQR backward pass skips the products with those columns.
+iLQR backward pass and the QP's condensing skip the products with those columns. An optional
+``output_state_index`` (ny state indices) says that the output map selects states,
+``y = x[output_state_index]``; :func:`output_selection` reads it and the condensing gathers
+rows instead of multiplying by ``C``.
 """
 
 from __future__ import annotations
@@ -49,6 +52,19 @@ def accumulator_dim(dyn: Dynamics) -> int:
     if not 0 <= a < dyn.state_dim:
         raise ProblemError(f"accumulator_dim must be in [0, state_dim={dyn.state_dim}), got {a}")
     return a
+
+
+def output_selection(dyn: Dynamics) -> np.ndarray | None:
+    """The state indices ``dyn`` declares its outputs to be (None if it declares none)."""
+    index = getattr(dyn, "output_state_index", None)
+    if index is None:
+        return None
+    index = np.asarray(index, dtype=np.intp)
+    if index.shape != (dyn.output_dim,) or index.min(initial=0) < 0 or index.max(initial=0) >= dyn.state_dim:
+        raise ProblemError(
+            f"output_state_index must be {dyn.output_dim} indices in [0, {dyn.state_dim}), got {index.tolist()}"
+        )
+    return index
 
 
 def step_numpy(dyn: Dynamics, x: np.ndarray, u: np.ndarray) -> np.ndarray:

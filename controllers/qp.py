@@ -17,7 +17,7 @@ from typing import Literal
 import numpy as np
 import osqp
 
-from controllers.dynamics import Dynamics, linearize, rollout
+from controllers.dynamics import Dynamics, accumulator_dim, linearize, output_selection, rollout
 from controllers.objective import check_problem, evaluate_cost, initial_guess, output_violation, project_actions
 from controllers.problem import Bounds, MPCSolution, QuadraticCost, SolveStatus
 from controllers.qp_layout import CondensedLayout, SparseLayout
@@ -81,9 +81,12 @@ class OSQPMPC:
         self.dynamics, self.horizon, self.bounds = dynamics, horizon, bounds
         self.config = config or QPConfig()
         bounds.check_output_dim(dynamics.output_dim)
-        Layout = CondensedLayout if self.config.form == "condensed" else SparseLayout
         dims = (horizon, dynamics.state_dim, dynamics.action_dim, dynamics.output_dim)
-        self.layout = Layout(*dims, bounds)
+        if self.config.form == "condensed":
+            structure = (accumulator_dim(dynamics), output_selection(dynamics))
+            self.layout: CondensedLayout | SparseLayout = CondensedLayout(*dims, bounds, *structure)
+        else:
+            self.layout = SparseLayout(*dims, bounds)
         self._solver: osqp.OSQP | None = None
         self._weights: tuple | None = None
         self.reset()
@@ -93,7 +96,6 @@ class OSQPMPC:
         self._previous: MPCSolution | None = None
         self._primal: np.ndarray | None = None
         self._dual: np.ndarray | None = None
-        self._rho: float | None = None
 
     def step(self, x0: np.ndarray, cost: QuadraticCost) -> MPCSolution:
         """One receding-horizon call: linearise around the shifted previous plan and solve."""
@@ -247,9 +249,10 @@ class OSQPMPC:
             remaining = self.config.time_budget_s - (time.perf_counter() - t0)
             self._solver.update_settings(time_limit=max(remaining, 1e-6))
         if self.config.warm_start and self._primal is not None:
+            # (OSQP keeps the rho it adapted to; setting it again with update_rho costs a second
+            # KKT factorisation, 0.4 ms on the Panda at horizon 20, for 3-7 % fewer iterations
+            # on the pendulum test and none on the Panda demo: docs/controllers.md)
             self._solver.warm_start(x=self._primal, y=self._dual)
-            if self._rho is not None:  # keep the step size OSQP adapted to last time
-                self._solver._solver.update_rho(self._rho)
         timing["qp_build_s"] += time.perf_counter() - t
         t = time.perf_counter()
         res = self._solver.solve(raise_error=False)
@@ -259,7 +262,6 @@ class OSQPMPC:
         if x is None or not np.isfinite(x).all() or status in _UNUSABLE:
             return None, int(res.info.iter), res.info.status
         self._primal, self._dual = x.copy(), np.asarray(res.y).copy()
-        self._rho = float(res.info.rho_estimate)
         return L.actions(x).copy(), int(res.info.iter), _TIME_LIMIT if status == _TL else res.info.status
 
     def _setup(self, P, q, A, lo, hi) -> None:

@@ -19,6 +19,7 @@ import scipy.sparse as sp
 from controllers.problem import Bounds, LinearizedDynamics, QuadraticCost
 
 INF = np.inf
+_HESSIAN_CHUNK = 4  # time steps per product in CondensedLayout._hessian (measured)
 
 
 class _Coo:
@@ -268,9 +269,23 @@ class SparseLayout(_Layout):
 class CondensedLayout(_Layout):
     """Condensed (single-shooting) form; dense ``P`` in u, dense ``G`` rows for soft bounds."""
 
-    def __init__(self, T: int, nx: int, nu: int, ny: int, bounds: Bounds) -> None:
+    def __init__(
+        self,
+        T: int,
+        nx: int,
+        nu: int,
+        ny: int,
+        bounds: Bounds,
+        accumulators: int = 0,
+        output_index: np.ndarray | None = None,
+    ) -> None:
         super().__init__(T, nx, nu, ny, bounds)
         ns, nU = self.ns, T * nu
+        # structure that condensing exploits (both declared by the dynamics, see
+        # controllers.dynamics): the last ``accumulators`` columns of every A are [0 ; I], and
+        # the outputs are the states ``output_index`` (C a selection, y = x[output_index])
+        self.n_mixed = nx - accumulators
+        self.output_index = None if output_index is None else np.asarray(output_index, dtype=np.intp)
         self.s0, self.n = nU, nU + self.nslack
         self.primal_groups = [(0, T, nu), *self._slack_groups(self.s0)]
         iu, ju = np.triu_indices(nU)
@@ -300,20 +315,29 @@ class CondensedLayout(_Layout):
         self._valsA = np.concatenate(A.vals)
 
     def condense(self, lin: LinearizedDynamics, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """``G`` (T, ny, T nu) and ``y0`` (T, ny) with ``y = G u + y0`` (outputs y_1..y_T)."""
-        T, nx, nu = self.T, self.nx, self.nu
-        M = np.zeros((nx, T * nu))
+        """``G`` (T, ny, T nu) and ``y0`` (T, ny) with ``y = G u + y0`` (outputs y_1..y_T).
+
+        ``M_k = dx_k / du`` (nx, T nu) by the recursion ``M_k = A_k M_{k-1} + [0 .. B_k .. 0]``,
+        only over its nonzero columns, and with the accumulator columns of ``A_k`` as the
+        addition they are; ``G_k = C_k M_k``, a row gather when the outputs are states."""
+        T, nx, nu, n, sel = self.T, self.nx, self.nu, self.n_mixed, self.output_index
+        M, G = np.zeros((nx, T * nu)), np.empty((T, self.ny, T * nu))  # M's columns past step k: 0
         e = x0.copy()
-        Ms = np.empty((T, nx, T * nu))
         es = np.empty((T, nx))
         for k in range(T):
+            c = k * nu
             if k:
-                M[:, : k * nu] = lin.A[k] @ M[:, : k * nu]
-            M[:, k * nu : (k + 1) * nu] = lin.B[k]
+                if n < nx:
+                    head = lin.A[k, :, :n] @ M[:n, :c]
+                    head[n:] += M[n:, :c]
+                    M[:, :c] = head
+                else:
+                    M[:, :c] = lin.A[k] @ M[:, :c]
+            M[:, c : c + nu] = lin.B[k]
             e = lin.A[k] @ e + lin.c[k]
-            Ms[k], es[k] = M, e
-        G = np.matmul(lin.C, Ms)  # (T, ny, T nu)
-        y0 = np.einsum("tyx,tx->ty", lin.C, es) + lin.d
+            es[k] = e
+            G[k] = M[sel] if sel is not None else lin.C[k] @ M
+        y0 = (es[:, sel] if sel is not None else np.einsum("tyx,tx->ty", lin.C, es)) + lin.d
         return G, y0
 
     def values(self, lin: LinearizedDynamics, cost: QuadraticCost, x0: np.ndarray):
@@ -322,7 +346,7 @@ class CondensedLayout(_Layout):
         G, y0 = self.condense(lin, x0)
         G2 = G.reshape(T * ny, -1)
         w = cost.y_weight.ravel()
-        Puu = 2 * G2.T @ (w[:, None] * G2) + effort_hessian(cost)
+        Puu = self._hessian(G, cost)
         p_s, q_s = self._slack_cost()
         Pvals = np.concatenate([Puu[self._iu, self._ju], p_s])
         qu = 2 * G2.T @ (w * (y0 - cost.y_ref).ravel()) + effort_gradient(cost)
@@ -337,6 +361,24 @@ class CondensedLayout(_Layout):
             lo.append(s_lo)
             hi.append(s_hi)
         return Pvals[self._permP], self._valsA[self._permA], q, np.concatenate(lo), np.concatenate(hi)
+
+    def _hessian(self, G: np.ndarray, cost: QuadraticCost) -> np.ndarray:
+        """``P_uu = 2 G' W G + effort / rate`` (T nu, T nu), correct in its upper triangle only
+        (the lower one holds the effort / rate part alone).
+
+        ``G`` is lower block triangular (``y_k`` depends on ``u_0..u_k``), so with the horizon
+        cut into chunks of ``_HESSIAN_CHUNK`` steps, the columns of chunk ``b`` above the
+        diagonal are ``2 G[rows >= b, cols <= b]' W G[rows >= b, cols b]``: one product per
+        chunk over the nonzero blocks only (Panda, T = 20: 0.13 ms against 0.27 ms for the
+        full product; one-step chunks are slower, 0.25 ms, the products being too thin)."""
+        T, nu, ny, c = self.T, self.nu, self.ny, _HESSIAN_CHUNK
+        G2 = G.reshape(T * ny, T * nu)
+        WG = (2 * cost.y_weight[:, :, None] * G).reshape(T * ny, T * nu)
+        H = effort_hessian(cost).copy()
+        for t0 in range(0, T, c):
+            t1 = min(T, t0 + c)
+            H[: t1 * nu, t0 * nu : t1 * nu] += G2[t0 * ny :, : t1 * nu].T @ WG[t0 * ny :, t0 * nu : t1 * nu]
+        return H
 
     def primal_guess(self, us, xs, ys) -> np.ndarray:
         """Primal point (n,) of a trajectory: us (T, nu), xs (T+1, nx), ys (T, ny)."""

@@ -77,6 +77,73 @@ def test_accumulator_structure_is_what_the_adapter_declares_and_the_solver_uses_
     assert structured.iterations == plain.iterations
 
 
+@pytest.mark.parametrize("T", [1, 6, 9])  # the Hessian's 4-step chunks: none full, one and a part, two and a part
+def test_condensed_qp_uses_the_declared_structure_and_gives_the_plain_condensing(T):
+    """The adapter declares its outputs states (``y = mem[output_index]``) and its memory
+    accumulators; the condensed QP's gather and structured recursion then give the affine
+    model's responses, its chunked Hessian the upper triangle of ``2 G'WG + E``, and its QP data
+    those of the layout that is told nothing."""
+    from controllers import OSQPMPC, Bounds, TrackingCost
+    from controllers.qp_layout import CondensedLayout, effort_hessian
+
+    dyn = ACRKNDynamics(_model("acrkn"), output_index=[0, 1, 3])
+    np.testing.assert_array_equal(dyn.output_state_index, 2 * SIZES.lod + np.array([0, 1, 3]))
+    g = np.random.default_rng(4)
+    xs = g.normal(size=(T + 1, dyn.state_dim)) * 0.5
+    us = g.uniform(-1, 1, size=(T, dyn.action_dim))
+    lin = dyn.linearize(xs, us)
+    bounds = Bounds(
+        np.full(N_J, -0.5),
+        np.full(N_J, 0.5),
+        rate_max=np.full(N_J, 0.3),
+        output_low=[-1, -1, -1],
+        output_high=[1, 1, 1],
+    )
+    cost = TrackingCost(np.array([100.0, 30.0, 1.0]), np.full(N_J, 1e-2), np.full(N_J, 1e-1)).build(
+        g.normal(size=(T, 3)) * 0.3, u_prev=np.zeros(N_J)
+    )
+    layout = OSQPMPC(dyn, T, bounds).layout
+    assert isinstance(layout, CondensedLayout)
+    assert layout.n_mixed == 2 * SIZES.lod and layout.output_index is not None
+    plain = CondensedLayout(T, dyn.state_dim, N_J, 3, bounds)  # nothing declared
+    G, y0 = layout.condense(lin, xs[0])
+
+    def outputs(u: np.ndarray) -> np.ndarray:  # the affine model's y_1..y_T, step by step
+        x, ys = xs[0], []
+        for k in range(T):
+            x = lin.A[k] @ x + lin.B[k] @ u[k] + lin.c[k]
+            ys.append(lin.C[k] @ x + lin.d[k])
+        return np.array(ys)
+
+    y_free = outputs(np.zeros((T, N_J)))
+    np.testing.assert_allclose(y0, y_free, rtol=1e-12, atol=1e-12)
+    for i in range(T * N_J):  # column i of G: the response to a unit action i
+        unit = np.zeros(T * N_J)
+        unit[i] = 1.0
+        np.testing.assert_allclose(G[:, :, i], outputs(unit.reshape(T, N_J)) - y_free, rtol=1e-10, atol=1e-12)
+    for k in range(T):  # lower block triangular: y_k does not see u_{k+1..}
+        assert not G[k, :, (k + 1) * N_J :].any()
+    G2 = G.reshape(T * 3, -1)
+    full = 2 * G2.T @ (cost.y_weight.reshape(-1, 1) * G2) + effort_hessian(cost)
+    iu, ju = np.triu_indices(T * N_J)
+    np.testing.assert_allclose(layout._hessian(G, cost)[iu, ju], full[iu, ju], rtol=1e-12, atol=1e-12)
+    for got, want in zip(layout.values(lin, cost, xs[0]), plain.values(lin, cost, xs[0]), strict=True):
+        np.testing.assert_allclose(got, want, rtol=1e-11, atol=1e-12)
+
+
+def test_output_selection_rejects_indices_outside_the_state():
+    from controllers import ProblemError
+    from controllers.dynamics import output_selection
+
+    dyn = ACRKNDynamics(_model("acrkn"))
+    dyn.output_state_index = np.array([0, 1, 2, dyn.state_dim])
+    with pytest.raises(ProblemError, match="output_state_index"):
+        output_selection(dyn)
+    dyn.output_state_index = np.array([0, 1])
+    with pytest.raises(ProblemError, match="output_state_index"):
+        output_selection(dyn)
+
+
 def test_adapter_step_is_the_models_predict():
     model = _model("acrkn")
     dyn = ACRKNDynamics(model)
