@@ -27,9 +27,10 @@ def mlp_forward_and_jacobian_t(layers, x: np.ndarray) -> tuple[np.ndarray, np.nd
 
     The Jacobian is the product ``W_1 D_1 W_2 D_2 ... W_L`` (``D_i`` the ReLU masks). It is
     accumulated from the narrower end: from the input (``(T, d_in, width)`` carried, the control
-    MLP: 7 actions in) or from the output (``(T, width, d_out)`` carried, the decoder: 14
-    observations out of 60 latent states, where the input side carried 4x more numbers and took
-    half the linearisation's time). Either way each layer is one matrix product over the horizon.
+    MLP: 7 actions in) or from the output (the decoder: 14 observations out of 60 latent states,
+    where the input side carried 4x more numbers and took half the linearisation's time; carried
+    untransposed, ``(T, d_out, width)``, so that each layer's product needs no copy, and returned
+    as a transposed view). Either way each layer is one matrix product over the horizon.
     """
     T = x.shape[0]
     h, masks = x, []
@@ -40,17 +41,18 @@ def mlp_forward_and_jacobian_t(layers, x: np.ndarray) -> tuple[np.ndarray, np.nd
             h = h * mask
         masks.append(mask if relu else None)
     d_in, d_out = layers[0][0].shape[0], layers[-1][0].shape[1]
-    if d_out < d_in:  # from the output: R_i = W_i D_i R_{i+1}, R (T, width_i, d_out)
-        R = None
+    if d_out < d_in:  # from the output: J_i = J_{i+1} D_i W_i', J (T, d_out, width_i)
+        J = None
         for (W, _, _), mask in zip(layers[::-1], masks[::-1], strict=True):
-            if R is None:
-                R = np.broadcast_to(W, (T, *W.shape))
-                R = R * mask[:, None, :] if mask is not None else R
+            if J is None:
+                Wt = np.ascontiguousarray(W.T)  # (broadcasting the transposed view: 3x slower below)
+                J = np.broadcast_to(Wt, (T, *Wt.shape))
+                J = J * mask[:, :, None] if mask is not None else J
                 continue
             if mask is not None:
-                R = R * mask[:, :, None]  # D_i acts on the rows of R_{i+1}
-            R = (W @ R.transpose(1, 0, 2).reshape(W.shape[1], -1)).reshape(W.shape[0], T, d_out).transpose(1, 0, 2)
-        return h, R
+                J = J * mask[:, None, :]  # D_i acts on the columns of J_{i+1}
+            J = (J.reshape(-1, W.shape[1]) @ W.T).reshape(T, d_out, W.shape[0])  # one product, no copies
+        return h, J.transpose(0, 2, 1)
     JT = None
     for (W, _, _), mask in zip(layers, masks, strict=True):
         if JT is None:

@@ -113,22 +113,24 @@ def box_qp(
             return BoxQPResult(np.zeros(n), np.ones(n, dtype=bool), H, False, list(range(n)))
         x = -cho_solve(factor, g)
     else:
-        x = np.array(unconstrained, dtype=np.float64)  # a copy: the result must not alias it
+        x = np.asarray(unconstrained, dtype=np.float64)
     x_box = np.minimum(np.maximum(x, lower), upper)
     if not np.count_nonzero(x_box != x):  # (count_nonzero: a third of the cost of .all())
+        x = x.copy() if x is unconstrained else x  # the result must not alias the caller's array
         return BoxQPResult(x, np.ones(n, dtype=bool), H, True, list(range(n)))
     x, lo, hi = x_box, _as_list(lower, n), _as_list(upper, n)
     Hx = H @ x
     grad = g + Hx
     value = x @ (g + 0.5 * Hx)
-    factor, factor_idx = None, None  # the last Newton system's factor and its free set
+    factor, factor_idx, H_factored = None, None, None  # the last Newton system: factor, free set, matrix
     idx = _free_index(x, grad, lo, hi)
     for _ in range(max_iter):
         grad_free = grad.take(idx)
         if not idx or grad_free @ grad_free < grad_tol * grad_tol:
             break
         # Newton step on the free set with the clamped components held.
-        factor, factor_idx = cholesky(H.take(idx, 0).take(idx, 1)), idx
+        H_idx = H.take(idx, 0).take(idx, 1)
+        factor, factor_idx, H_factored = cholesky(H_idx), idx, H_idx
         if factor is None:  # cannot happen for a PD H; stop at the current feasible point
             break
         step_free = cho_solve(factor, grad_free)
@@ -153,5 +155,6 @@ def box_qp(
             break
     free = np.zeros(n, dtype=bool)
     free[idx] = True
-    H_free = H.take(idx, 0).take(idx, 1)
-    return BoxQPResult(x, free, H_free, True, idx, factor if factor_idx == idx else None)
+    if factor_idx == idx:  # the last Newton system was on the final free set
+        return BoxQPResult(x, free, H_factored, True, idx, factor)
+    return BoxQPResult(x, free, H.take(idx, 0).take(idx, 1), True, idx, None)
