@@ -9,7 +9,7 @@ with ``A(z) = sum_k alpha_k(z) A_k`` and ``alpha = softmax(W z + c)``. Hence
 
 All of it is batched over the horizon in numpy on the weights of a
 :class:`~acrkn_mpc.acrkn_numpy.NumpyACRKNStep` (no autograd, no loop over time), float64. The MLP
-Jacobians are carried transposed, ``(T, d_in, d_out)``, so that each layer is one matrix product
+Jacobians are returned transposed, ``(T, d_in, d_out)``, and each layer is one matrix product
 over the whole horizon. Autograd through :class:`controllers.TorchDynamics` gives the same
 numbers (tested) but, on CPU, an order of magnitude slower.
 """

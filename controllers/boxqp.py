@@ -116,7 +116,7 @@ def box_qp(
         x = np.asarray(unconstrained, dtype=np.float64)
     x_box = np.minimum(np.maximum(x, lower), upper)
     if not np.count_nonzero(x_box != x):  # (count_nonzero: a third of the cost of .all())
-        x = x.copy() if x is unconstrained else x  # the result must not alias the caller's array
+        x = x.copy() if np.may_share_memory(x, unconstrained) else x  # the result must not alias the caller's
         return BoxQPResult(x, np.ones(n, dtype=bool), H, True, list(range(n)))
     x, lo, hi = x_box, _as_list(lower, n), _as_list(upper, n)
     Hx = H @ x

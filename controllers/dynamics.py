@@ -59,7 +59,10 @@ def output_selection(dyn: Dynamics) -> np.ndarray | None:
     index = getattr(dyn, "output_state_index", None)
     if index is None:
         return None
-    index = np.asarray(index, dtype=np.intp)
+    index = np.asarray(index)
+    if not np.issubdtype(index.dtype, np.integer):  # (a float or bool array would be cast quietly)
+        raise ProblemError(f"output_state_index must be integers, got dtype {index.dtype}")
+    index = index.astype(np.intp)
     if index.shape != (dyn.output_dim,) or index.min(initial=0) < 0 or index.max(initial=0) >= dyn.state_dim:
         raise ProblemError(
             f"output_state_index must be {dyn.output_dim} indices in [0, {dyn.state_dim}), got {index.tolist()}"

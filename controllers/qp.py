@@ -96,6 +96,7 @@ class OSQPMPC:
         self._previous: MPCSolution | None = None
         self._primal: np.ndarray | None = None
         self._dual: np.ndarray | None = None
+        self._rho: float | None = None
 
     def step(self, x0: np.ndarray, cost: QuadraticCost) -> MPCSolution:
         """One receding-horizon call: linearise around the shifted previous plan and solve."""
@@ -249,10 +250,11 @@ class OSQPMPC:
             remaining = self.config.time_budget_s - (time.perf_counter() - t0)
             self._solver.update_settings(time_limit=max(remaining, 1e-6))
         if self.config.warm_start and self._primal is not None:
-            # (OSQP keeps the rho it adapted to; setting it again with update_rho costs a second
-            # KKT factorisation, 0.4 ms on the Panda at horizon 20, for 3-7 % fewer iterations
-            # on the pendulum test and none on the Panda demo: docs/controllers.md)
             self._solver.warm_start(x=self._primal, y=self._dual)
+            if self._rho is not None:  # start from the step size OSQP estimated last time
+                # (a second KKT factorisation, 0.38 ms on the benchmark at horizon 20; without it
+                # the Panda's QP lost references 60 and 75 outright: docs/controllers.md)
+                self._solver._solver.update_rho(self._rho)
         timing["qp_build_s"] += time.perf_counter() - t
         t = time.perf_counter()
         res = self._solver.solve(raise_error=False)
@@ -262,6 +264,7 @@ class OSQPMPC:
         if x is None or not np.isfinite(x).all() or status in _UNUSABLE:
             return None, int(res.info.iter), res.info.status
         self._primal, self._dual = x.copy(), np.asarray(res.y).copy()
+        self._rho = float(res.info.rho_estimate)
         return L.actions(x).copy(), int(res.info.iter), _TIME_LIMIT if status == _TL else res.info.status
 
     def _setup(self, P, q, A, lo, hi) -> None:

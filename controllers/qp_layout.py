@@ -16,10 +16,11 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
+from controllers.errors import ProblemError
 from controllers.problem import Bounds, LinearizedDynamics, QuadraticCost
 
 INF = np.inf
-_HESSIAN_CHUNK = 4  # time steps per product in CondensedLayout._hessian (measured)
+_HESSIAN_CHUNK = 4  # time steps per product in CondensedLayout._hessian_upper (measured)
 
 
 class _Coo:
@@ -284,8 +285,13 @@ class CondensedLayout(_Layout):
         # structure that condensing exploits (both declared by the dynamics, see
         # controllers.dynamics): the last ``accumulators`` columns of every A are [0 ; I], and
         # the outputs are the states ``output_index`` (C a selection, y = x[output_index])
+        if not 0 <= accumulators < nx:
+            raise ValueError(f"accumulators must be in [0, nx={nx}), got {accumulators}")
         self.n_mixed = nx - accumulators
         self.output_index = None if output_index is None else np.asarray(output_index, dtype=np.intp)
+        if self.output_index is not None:  # the promise, checked against every linearisation's C
+            self._selection = np.zeros((ny, nx))
+            self._selection[np.arange(ny), self.output_index] = 1.0
         self.s0, self.n = nU, nU + self.nslack
         self.primal_groups = [(0, T, nu), *self._slack_groups(self.s0)]
         iu, ju = np.triu_indices(nU)
@@ -321,6 +327,10 @@ class CondensedLayout(_Layout):
         only over its nonzero columns, and with the accumulator columns of ``A_k`` as the
         addition they are; ``G_k = C_k M_k``, a row gather when the outputs are states."""
         T, nx, nu, n, sel = self.T, self.nx, self.nu, self.n_mixed, self.output_index
+        if sel is not None and not np.array_equal(lin.C, np.broadcast_to(self._selection, lin.C.shape)):
+            raise ProblemError(
+                "the dynamics declare output_state_index, but the linearisation's C is not that selection"
+            )
         M, G = np.zeros((nx, T * nu)), np.empty((T, self.ny, T * nu))  # M's columns past step k: 0
         e = x0.copy()
         es = np.empty((T, nx))
@@ -346,7 +356,7 @@ class CondensedLayout(_Layout):
         G, y0 = self.condense(lin, x0)
         G2 = G.reshape(T * ny, -1)
         w = cost.y_weight.ravel()
-        Puu = self._hessian(G, cost)
+        Puu = self._hessian_upper(G, cost)
         p_s, q_s = self._slack_cost()
         Pvals = np.concatenate([Puu[self._iu, self._ju], p_s])
         qu = 2 * G2.T @ (w * (y0 - cost.y_ref).ravel()) + effort_gradient(cost)
@@ -362,9 +372,10 @@ class CondensedLayout(_Layout):
             hi.append(s_hi)
         return Pvals[self._permP], self._valsA[self._permA], q, np.concatenate(lo), np.concatenate(hi)
 
-    def _hessian(self, G: np.ndarray, cost: QuadraticCost) -> np.ndarray:
-        """``P_uu = 2 G' W G + effort / rate`` (T nu, T nu), correct in its upper triangle only
-        (the lower one holds the effort / rate part alone).
+    def _hessian_upper(self, G: np.ndarray, cost: QuadraticCost) -> np.ndarray:
+        """``P_uu = 2 G' W G + effort / rate`` (T nu, T nu), correct in its upper triangle only,
+        which is all OSQP reads (below the diagonal blocks the matrix holds the effort / rate part
+        alone).
 
         ``G`` is lower block triangular (``y_k`` depends on ``u_0..u_k``), so with the horizon
         cut into chunks of ``_HESSIAN_CHUNK`` steps, the columns of chunk ``b`` above the

@@ -54,8 +54,8 @@ def _closed_loop_osqp_iterations(form: str, warm: bool, steps: int = 15) -> int:
 
 @pytest.mark.parametrize("form", ["condensed", "sparse"])
 def test_warm_start_lowers_osqp_iterations(form):
-    # RTI steps on the model itself: shifted primal + dual (OSQP keeps its rho) vs OSQP from zero.
-    # Observed: condensed 2775 vs 4000, sparse 725 vs 1375 iterations over 14 steps.
+    # RTI steps on the model itself: shifted primal + dual + last rho vs OSQP from zero.
+    # Observed: condensed 2700 vs 4000, sparse 675 vs 1375 iterations over 14 steps.
     cold = _closed_loop_osqp_iterations(form, warm=False)
     warm = _closed_loop_osqp_iterations(form, warm=True)
     assert warm < 0.8 * cold, (warm, cold)

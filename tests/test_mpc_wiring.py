@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
 from types import SimpleNamespace
 
 import numpy as np
@@ -126,7 +127,7 @@ def test_condensed_qp_uses_the_declared_structure_and_gives_the_plain_condensing
     G2 = G.reshape(T * 3, -1)
     full = 2 * G2.T @ (cost.y_weight.reshape(-1, 1) * G2) + effort_hessian(cost)
     iu, ju = np.triu_indices(T * N_J)
-    np.testing.assert_allclose(layout._hessian(G, cost)[iu, ju], full[iu, ju], rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(layout._hessian_upper(G, cost)[iu, ju], full[iu, ju], rtol=1e-12, atol=1e-12)
     for got, want in zip(layout.values(lin, cost, xs[0]), plain.values(lin, cost, xs[0]), strict=True):
         np.testing.assert_allclose(got, want, rtol=1e-11, atol=1e-12)
 
@@ -139,9 +140,24 @@ def test_output_selection_rejects_indices_outside_the_state():
     dyn.output_state_index = np.array([0, 1, 2, dyn.state_dim])
     with pytest.raises(ProblemError, match="output_state_index"):
         output_selection(dyn)
-    dyn.output_state_index = np.array([0, 1])
+    for bad in (np.array([0, 1]), np.array([-1, 0, 1, 2]), np.array([0.0, 1.0, 2.0, 3.0]), np.ones(4, dtype=bool)):
+        dyn.output_state_index = bad
+        with pytest.raises(ProblemError, match="output_state_index"):
+            output_selection(dyn)
+
+
+def test_condensed_qp_refuses_a_linearisation_whose_C_is_not_the_declared_selection():
+    from controllers import OSQPMPC, Bounds, ProblemError
+
+    dyn = ACRKNDynamics(_model("acrkn"))
+    g = np.random.default_rng(5)
+    xs, us = g.normal(size=(5, dyn.state_dim)) * 0.5, g.uniform(-1, 1, size=(4, dyn.action_dim))
+    lin = dyn.linearize(xs, us)
+    layout = OSQPMPC(dyn, 4, Bounds(np.full(N_J, -1.0), np.full(N_J, 1.0))).layout
+    layout.condense(lin, xs[0])  # the adapter's own C: accepted
+    scaled = replace(lin, C=2.0 * lin.C)  # e.g. a subclass that rescales its outputs but keeps the index
     with pytest.raises(ProblemError, match="output_state_index"):
-        output_selection(dyn)
+        layout.condense(scaled, xs[0])
 
 
 def test_adapter_step_is_the_models_predict():
