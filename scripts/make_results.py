@@ -15,6 +15,8 @@ table can be regenerated without rerunning the others:
         --perturbed-runs 0 --name tracking_supervised                 # tracking_supervised.*
     python scripts/bench_mpc.py                       # docs/results/mpc_timing.{md,json}
     python scripts/mpc_optimality.py                  # docs/results/mpc_optimality.{md,json}
+    python scripts/mpc_optimality.py --no-ipopt --sample-steps 75 150 ... 1500 \
+        --out docs/results/mpc_optimality_grid                        # mpc_optimality_grid.*
     python scripts/make_results.py                    # docs/RESULTS.md
 """
 
@@ -36,6 +38,7 @@ ORDER = [
     "inverse_head_study",
     "mpc_timing",
     "mpc_optimality",
+    "mpc_optimality_grid",
 ]
 
 HEADER = """# Results

@@ -140,6 +140,43 @@ def solve_all(
 
 
 REFERENCES = ("ipopt", "ipopt_smooth")  # the summary's ratios over each of these that ran
+DEFAULT_NAME = "mpc_optimality"
+PLOTTED = ("ilqr_rti", "qp_rti", "ilqr_2", "ilqr_3", "ilqr_10")  # (those that ran)
+
+
+def plot_path(out: Path) -> Path:
+    """Where the plot of an output goes: ``docs/<name>.png`` beside RESULTS.md for the shipped
+    fragments (their markdown links it by name), else beside the output."""
+    default_dir = ROOT / "docs" / "results"
+    return (ROOT / "docs" if out.parent.resolve() == default_dir.resolve() else out.parent) / (
+        out.with_suffix("").name + ".png"
+    )
+
+
+def plot_gap(results: list[dict], path: Path) -> Path:
+    """Each plan's cost over the lowest found, per recorded control step (top), and that lowest
+    cost (bottom: where the closed loop tracks badly the problems are large)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    steps = [r["step"] for r in results]
+    lowest = [min(r["cost"].values()) for r in results]
+    fig, (ax, ax2) = plt.subplots(2, 1, figsize=(7, 5), sharex=True, height_ratios=(2, 1))
+    for i, name in enumerate(n for n in PLOTTED if n in results[0]["cost"]):
+        ratio = [100 * (r["cost"][name] / low - 1) for r, low in zip(results, lowest, strict=True)]
+        ax.plot(steps, ratio, "o-", ms=3, color=f"C{i}", label=name)
+    ax.axhline(1.0, color="k", lw=0.8, ls=":", label="1 %")
+    ax.set_ylabel("cost over the lowest found (%)")
+    ax.legend(fontsize=7, ncol=3)
+    ax2.semilogy(steps, lowest, "k.-")
+    ax2.set_ylabel("lowest cost")
+    ax2.set_xlabel("control step of the recorded problem")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
 
 
 def summarise(results: list[dict]) -> dict:
@@ -163,8 +200,13 @@ def write_markdown(path: Path, results: list[dict], summary: dict, args, command
     names = list(results[0]["cost"])
     refs = [r for r in REFERENCES if r in names]
     smooth = "ipopt_smooth" in names
+    stem = path.with_suffix("").name
+    heading = "## How close the real-time MPC gets to the optimum"
+    plot = plot_path(path)
     lines = [
-        "## How close the real-time MPC gets to the optimum",
+        heading if stem == DEFAULT_NAME else f"{heading}, {len(results)} problems (`{stem}`)",
+        "",
+        f"![each plan's cost over the lowest found, per recorded control step]({plot.name})",
         "",
         f"The problems the shipped `{args.robot}` model's iLQR MPC solves in the closed loop of "
         f"`acrkn-mpc demo` (reference seed {args.seed}, horizon {DEFAULT_HORIZON[args.robot]}, one iLQR "
@@ -245,7 +287,7 @@ def main(argv=None) -> int:
     p.add_argument("--ipopt-print-level", type=int, default=0, help="5: IPOPT's iteration log (how it stalls)")
     p.add_argument("--no-ipopt", action="store_true", help="no IPOPT on the model itself")
     add_continuation_arguments(p)
-    p.add_argument("--out", type=Path, default=ROOT / "docs" / "results" / "mpc_optimality")
+    p.add_argument("--out", type=Path, default=ROOT / "docs" / "results" / DEFAULT_NAME)
     args = p.parse_args(argv)
     torch.set_num_threads(1)
     steps = sorted(set(args.sample_steps))
@@ -297,6 +339,7 @@ def main(argv=None) -> int:
     }
     args.out.with_suffix(".json").write_text(json.dumps(payload, indent=2, allow_nan=False) + "\n")
     write_markdown(args.out.with_suffix(".md"), results, summary, args, command.strip())
+    print(f"wrote {plot_gap(results, plot_path(args.out))}")
     for name, row in summary.items():
         print(f"{name:10s} " + ", ".join(f"{k} {v:.4f}" for k, v in row.items()))
     print(f"wrote {args.out.with_suffix('.md')}")

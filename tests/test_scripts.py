@@ -332,6 +332,9 @@ def test_mpc_optimality_resolves_the_recorded_problems(tmp_path):
     assert doc["summary"]["qp_rti"]["over_ipopt_smooth_median"] == pytest.approx(np.median(smooth))
     md = out.with_suffix(".md").read_text()
     assert "| ilqr_rti |" in md and "over ipopt_smooth" in md and "IPOPT by continuation: step 5: s=10 " in md
+    # an output other than the shipped fragment says which one it is, and its plot lies beside it
+    assert md.startswith("## How close the real-time MPC gets to the optimum, 3 problems (`opt`)")
+    assert "](opt.png)" in md and (tmp_path / "opt.png").stat().st_size > 1000
 
 
 @pytest.mark.mujoco
