@@ -41,6 +41,7 @@ class BeliefTracker:
         self._belief: NumpyBelief = self.filter.initial()
         self.last_action = self.initial_action.copy()
         self._started = False
+        self.observed = False  # True once a usable observation was filtered in
         self.missing_count = 0
 
     @property
@@ -51,11 +52,12 @@ class BeliefTracker:
     def update(self, obs: np.ndarray, valid: bool = True) -> None:
         """Filter the newest observation ``(d_o,)`` (the posterior is then :attr:`belief` /
         :meth:`state`; nothing is converted to torch here, on the control loop's path)."""
-        obs = np.asarray(obs, dtype=np.float64).reshape(-1)
+        obs = checked_observation(obs, self.model)
         usable = bool(valid) and bool(np.isfinite(obs).all())
         if self._started:
             self._belief = self.filter.predict(self._belief, self.last_action)
         self.missing_count += not usable
+        self.observed |= usable
         self._belief = self.filter.filter(self._belief, obs, usable)
         self._started = True
 
@@ -90,6 +92,17 @@ class BeliefTracker:
         return out
 
 
+def checked_observation(obs: np.ndarray, model) -> np.ndarray:
+    """``obs`` as a float64 ``(d_o,)`` vector, or a ``ValueError`` that says what the model
+    expects (an observation of another robot is the usual cause)."""
+    obs = np.asarray(obs, dtype=np.float64)
+    if obs.size != model.obs_dim:
+        robot = getattr(model, "metadata", {}).get("robot")
+        trained = f" (trained on {robot!r})" if robot else ""
+        raise ValueError(f"the model{trained} takes observations of {model.obs_dim} entries, got shape {obs.shape}")
+    return obs.reshape(-1)
+
+
 def reference_obs(q: np.ndarray, qd: np.ndarray, obs_dim: int) -> np.ndarray:
     """Observations ``(L, d_o)`` that a reference ``q, qd (L, n)`` asks for: ``[q, qd]`` when the
     model observes positions and velocities (``d_o = 2n``), ``q`` when only positions."""
@@ -118,12 +131,14 @@ class ObservationTracker:
     def reset(self) -> None:
         self.x: np.ndarray | None = None
         self.last_action = self.initial_action.copy()
+        self.observed = False  # True once a usable observation came in
         self.missing_count = 0
 
     def update(self, obs: np.ndarray, valid: bool = True) -> np.ndarray:
-        obs = np.asarray(obs, dtype=np.float64)
+        obs = checked_observation(obs, self.dynamics.model)
         usable = bool(valid) and bool(np.isfinite(obs).all())
         self.missing_count += not usable
+        self.observed |= usable
         if usable:
             self.x = obs.copy()
         elif self.x is not None:

@@ -20,6 +20,17 @@ COMMANDS = {
 }
 
 
+def positive_int(text: str) -> int:
+    """An argparse ``type`` for counts (steps, episodes, horizons): an integer >= 1."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {value}")
+    return value
+
+
 def _load(name: str):
     try:
         return importlib.import_module(f"acrkn_mpc.cli_{name}")

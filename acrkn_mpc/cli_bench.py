@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from acrkn_mpc.cli import positive_int
 from acrkn_mpc.mpc import MPC
 from learned_models.base import SequenceModel
 from learned_models.pretrained import load_pretrained
@@ -42,9 +43,9 @@ class _Recorder:
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--robot", default="panda", choices=("panda", "pam", "hydraulic"))
     p.add_argument("--model", type=Path, default=None, help="a checkpoint instead of the shipped model")
-    p.add_argument("--horizons", type=int, nargs="+", default=[10, 20, 50])
+    p.add_argument("--horizons", type=positive_int, nargs="+", default=[10, 20, 50])
     p.add_argument("--solvers", nargs="+", default=["ilqr", "qp"], choices=("ilqr", "qp"))
-    p.add_argument("--steps", type=int, default=100, help="timed control steps per horizon and solver")
+    p.add_argument("--steps", type=positive_int, default=100, help="timed control steps per horizon and solver")
     p.add_argument("--warmup", type=int, default=5, help="untimed first steps")
     p.add_argument("--seed", type=int, default=1, help="reference seed")
     p.add_argument("--json", type=Path, default=None, help="also write the rows as JSON")

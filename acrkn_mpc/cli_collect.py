@@ -5,15 +5,18 @@ from __future__ import annotations
 import argparse
 import json
 
+from acrkn_mpc.cli import positive_int
+from sim.registry import ROBOTS
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Flags of ``acrkn-mpc collect``."""
-    parser.add_argument("--robot", default="panda", help="panda | pam | hydraulic")
-    parser.add_argument("--episodes", type=int, default=10, help="number of episodes")
-    parser.add_argument("--steps", type=int, default=1000, help="control steps per episode")
+    parser.add_argument("--robot", default="panda", choices=sorted(ROBOTS), help="simulated robot")
+    parser.add_argument("--episodes", type=positive_int, default=10, help="number of episodes")
+    parser.add_argument("--steps", type=positive_int, default=1000, help="control steps per episode")
     parser.add_argument("--seed", type=int, default=0, help="master seed")
     parser.add_argument("--out", default="data", help="output directory (or a .npz file)")
-    parser.add_argument("--workers", type=int, default=1, help="parallel processes")
+    parser.add_argument("--workers", type=positive_int, default=1, help="parallel processes")
     parser.add_argument(
         "--override",
         action="append",
@@ -35,8 +38,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     # data aggregation: a trained model's own MPC in the loop (acrkn_mpc.mpc_collect)
     parser.add_argument("--mpc-model", help="collect with this checkpoint's MPC in the loop instead of PD")
-    parser.add_argument("--references", type=int, help="with --mpc-model: number of seeded references")
-    parser.add_argument("--run-steps", type=int, help="with --mpc-model: control steps per reference")
+    parser.add_argument("--references", type=positive_int, help="with --mpc-model: number of seeded references")
+    parser.add_argument("--run-steps", type=positive_int, help="with --mpc-model: control steps per reference")
     parser.add_argument(
         "--mpc", action="append", default=[], metavar="FIELD=VALUE", help="with --mpc-model: an MPCConfig field"
     )

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import torch
 
+from acrkn_mpc.cli import positive_int
 from acrkn_mpc.demo import DEFAULT_HORIZON, DEMO_CONTROLLERS, EXTRA_CONTROLLERS, DemoConfig, format_table, run_demo
 
 
@@ -21,10 +22,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="mpc_ct_fallback (not run by default): the MPC with computed torque as a fallback (a Supervisor)",
     )
     p.add_argument("--seed", type=int, default=1, help="seed of the Ruckig reference (and of the reset)")
-    p.add_argument("--waypoints", type=int, default=3, help="waypoints of the reference")
+    p.add_argument("--waypoints", type=positive_int, default=3, help="waypoints of the reference")
     p.add_argument(
         "--horizon",
-        type=int,
+        type=positive_int,
         default=None,
         help="MPC horizon in control steps (default: 15, acrkn_mpc.demo.DEFAULT_HORIZON)",
     )
@@ -32,13 +33,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--model", type=Path, default=None, help="a checkpoint to use instead of the shipped model")
     p.add_argument("--out", type=Path, default=Path("runs/demo"), help="output folder (plot, summary, video)")
     p.add_argument("--no-video", action="store_true", help="skip the GIF even when a GL backend exists")
-    p.add_argument("--steps", type=int, default=None, help="stop after this many control steps")
+    p.add_argument("--steps", type=positive_int, default=None, help="stop after this many control steps")
 
 
 def run(args: argparse.Namespace) -> int:
     torch.set_num_threads(1)
-    if args.horizon is not None and args.horizon < 1:
-        raise SystemExit("acrkn-mpc demo: error: --horizon must be >= 1")
     config = DemoConfig(
         robot=args.robot,
         controllers=tuple(args.controllers),
@@ -56,5 +55,12 @@ def run(args: argparse.Namespace) -> int:
     print(format_table(summary))
     print()
     print(f"wrote {summary['plot']} and {Path(summary['plot']).with_name('summary.json')}")
-    print(f"wrote {summary['video']}" if summary["video"] else "no video (no GL backend; try MUJOCO_GL=egl)")
+    if summary["video"]:
+        print(f"wrote {summary['video']}")
+    elif args.no_video:
+        print("no video (--no-video)")
+    elif "mpc" not in args.controllers:
+        print("no video (the GIF shows the mpc run, which --controllers left out)")
+    else:
+        print("no video (no GL backend; try MUJOCO_GL=egl)")
     return 0

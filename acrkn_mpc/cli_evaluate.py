@@ -27,6 +27,12 @@ def run(args: argparse.Namespace) -> int:
     model = SequenceModel.load(args.checkpoint)
     action_input = model.metadata.get("action_input") or args.action_input
     episodes = load_dataset(args.data, action_input, args.pam_file)
+    trained_on, recorded_on = model.metadata.get("robot"), episodes.metadata.get("robot")
+    if trained_on and recorded_on and trained_on != recorded_on:
+        raise SystemExit(
+            f"acrkn-mpc evaluate: error: the model was trained on {trained_on!r}, the data {args.data} "
+            f"were recorded on {recorded_on!r}"
+        )
     part = getattr(split_episodes(episodes, seed=args.split_seed), args.split)
     obs, act = make_windows(part, args.window)
     score = k_step_rmse(model, obs, act, ks=tuple(args.ks))

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import torch
 
+from acrkn_mpc.cli import positive_int
 from learned_models.data import PAM_ACTION_INPUTS, load_dataset, make_windows, split_episodes
 from learned_models.evaluate import k_step_rmse
 from learned_models.registry import MODEL_NAMES, ModelSizes, build_model
@@ -20,22 +21,22 @@ def add_data_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--data", default="pam", help="'pam' (real pneumatic arm) or an episode file (.npz)")
     p.add_argument("--pam-file", default=None, help="PAM recordings (default: $ACRKN_PAM_DATA or ../shared/data/pam)")
     p.add_argument("--action-input", default="pressure", choices=PAM_ACTION_INPUTS, help="PAM only")
-    p.add_argument("--window", type=int, default=40, help="window length (steps)")
+    p.add_argument("--window", type=positive_int, default=40, help="window length (steps)")
     p.add_argument("--split-seed", type=int, default=0, help="seed of the by-episode 70/10/20 split")
     p.add_argument("--ks", type=int, nargs="+", default=[1, 3, 5, 10], help="k-step horizons to score")
-    p.add_argument("--threads", type=int, default=1, help="torch threads (1 is fastest for these models)")
+    p.add_argument("--threads", type=positive_int, default=1, help="torch threads (1 is fastest for these models)")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--model", default="acrkn", choices=MODEL_NAMES)
     add_data_arguments(p)
-    p.add_argument("--lod", type=int, default=30)
-    p.add_argument("--num-basis", type=int, default=15)
+    p.add_argument("--lod", type=positive_int, default=30)
+    p.add_argument("--num-basis", type=positive_int, default=15)
     p.add_argument("--encoder", type=int, nargs="+", default=[120], help="encoder hidden layers")
     p.add_argument("--decoder", type=int, nargs="+", default=[120], help="decoder hidden layers")
     p.add_argument("--control-hidden", type=int, nargs="+", default=[120, 120, 120])
-    p.add_argument("--epochs", type=int, default=40)
-    p.add_argument("--batch-size", type=int, default=64)
+    p.add_argument("--epochs", type=positive_int, default=40)
+    p.add_argument("--batch-size", type=positive_int, default=64)
     p.add_argument("--lr", type=float, default=3.1e-3)
     p.add_argument("--imputation", type=float, default=0.75)
     p.add_argument("--max-minutes", type=float, default=5.0)

@@ -85,6 +85,10 @@ class InverseFeedForward:
         if smoothing_window > 1 and belief != "reference":
             raise ValueError("smoothing_window > 1 needs belief='reference' (a term of the reference alone)")
         self.leak, self.belief = float(leak), belief
+        if not isinstance(model, ACRKN):
+            raise TypeError(
+                f"InverseFeedForward needs a trained ACRKN with an inverse head, got {type(model).__name__}"
+            )
         if not model.config.inverse:
             raise ValueError("InverseFeedForward needs a model with an inverse head (config.inverse=True)")
         ahead = int(smoothing_window) // 2
@@ -107,6 +111,13 @@ class InverseFeedForward:
         robot has an actuator map (as ``ComputedTorque.for_robot``), and the settings the model
         carries (metadata ``"feedforward"``, e.g. ``{"belief": "reference"}``), updated by
         ``overrides`` (``belief=``, ``leak=``, ``smoothing_window=``)."""
+        if not isinstance(model, ACRKN):
+            raise TypeError(
+                f"InverseFeedForward needs a trained ACRKN with an inverse head, got {type(model).__name__}"
+            )
+        trained_on, name = model.metadata.get("robot"), getattr(robot, "name", None)
+        if trained_on and name and trained_on != name:
+            raise ValueError(f"the model was trained on {trained_on!r}, not on {name!r}")
         settings = dict(getattr(model, "metadata", {}).get("feedforward") or {}) | overrides
         unknown = set(settings) - {"belief", "leak", "smoothing_window"}
         if unknown:

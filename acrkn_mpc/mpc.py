@@ -6,6 +6,8 @@ QP (RTI), warm-started from the shifted previous plan, or, on the first step and
 reference jump, from a rollout of the inverse head along the reference; send the first action.
 A failed or over-budget solve falls back to the shifted previous plan or the fallback action,
 with a status in :attr:`MPC.diagnostics`; the action is always finite and inside the limits.
+Until the first usable observation there is nothing to plan from: the MPC holds the action its
+belief assumes (mid-range at the start), status ``"no_observation"``.
 
 The model's step is the control period it was trained at (``model.metadata["dt"]``).
 """
@@ -105,10 +107,10 @@ class MPCConfig:
             raise ValueError(f"warm_start must be one of {WARM_STARTS}, got {self.warm_start!r}")
         if self.effort_reference not in EFFORT_REFERENCES:
             raise ValueError(f"effort_reference must be one of {EFFORT_REFERENCES}, got {self.effort_reference!r}")
-        if self.qp_max_iterations < 1:
-            raise ValueError(f"qp_max_iterations must be >= 1, got {self.qp_max_iterations}")
-        if self.horizon < 1:
-            raise ValueError(f"horizon must be >= 1, got {self.horizon}")
+        for field in ("horizon", "max_iterations", "sqp_iterations", "qp_max_iterations"):
+            value = getattr(self, field)
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+                raise ValueError(f"{field} must be an integer >= 1, got {value!r}")
         if self.rate_limit is not None and not self.rate_limit > 0:
             raise ValueError(f"rate_limit must be > 0 (share of the half action range) or None, got {self.rate_limit}")
 
@@ -218,8 +220,14 @@ class MPC:
         action_high: Any = None,
         fallback: Any = None,
     ) -> None:
+        if not isinstance(model, (ACRKN, FFNN)):
+            raise TypeError(
+                f"MPC plans on a trained ACRKN or FFNN model (e.g. acrkn_mpc.load_pretrained('panda')), "
+                f"got {type(model).__name__}"
+            )
         base = config or model_mpc_config(model)
-        overrides = {k: v for k, v in (("horizon", horizon), ("solver", solver), ("warm_start", warm_start)) if v}
+        given = (("horizon", horizon), ("solver", solver), ("warm_start", warm_start))
+        overrides = {k: v for k, v in given if v is not None}
         self.config = MPCConfig(**{**base.__dict__, **overrides})
         for field in ("warm_start", "effort_reference"):
             if getattr(self.config, field) == "inverse" and not getattr(model.config, "inverse", False):
@@ -228,11 +236,9 @@ class MPC:
         if isinstance(model, FFNN):
             self.dynamics = FFNNDynamics(model)
             self.tracker = ObservationTracker(self.dynamics, (self.low + self.high) / 2)
-        elif isinstance(model, ACRKN):
+        else:
             self.dynamics = ACRKNDynamics(model)
             self.tracker = BeliefTracker(model, (self.low + self.high) / 2)
-        else:
-            raise TypeError(f"MPC plans on an ACRKN or FFNN model, got {type(model).__name__}")
         self.fallback = fallback
         self.lookahead = self.config.horizon
         H = self.config.horizon  # the chain's last row asks for the window's last row
@@ -295,6 +301,8 @@ class MPC:
         ``q, qd`` of shape ``(horizon + 1, n_joints)``."""
         t0 = time.perf_counter()
         ref_obs, jump = self._take_in(obs, reference, valid)
+        if not self.tracker.observed:  # no usable observation yet: no state to plan from
+            return self._hold(reference, t0)
         x0 = self.tracker.state()
         guess = self._guess(ref_obs, jump)
         u_ref = None if self.chain is None else np.stack(self.chain.advance(reference))  # (H, d_a)
@@ -302,6 +310,22 @@ class MPC:
         action, sol = self.receding.step(lambda: self.solver.solve(x0, cost, warm_start=guess))
         self.tracker.applied(action)
         self._record(sol, t0, jump)
+        return action
+
+    def _hold(self, reference: Any, t0: float) -> np.ndarray:
+        """Before the first usable observation the belief is the model's prior, and a plan from it
+        can be anything (full-limit torques on the panda): send the action the belief assumes
+        (mid-range at the start) and plan from the first real observation on (status
+        ``"no_observation"``)."""
+        if self.chain is not None:  # it runs along the reference one step per control step
+            self.chain.advance(reference)
+        action = self.tracker.last_action.copy()
+        self.tracker.applied(action)
+        self.diagnostics = solution_diagnostics(None, t0) | {
+            "status": "no_observation",
+            "reference_jump": False,
+            "missing_observations": self.tracker.missing_count,
+        }
         return action
 
     def _take_in(self, obs: np.ndarray, reference: Any, valid: bool) -> tuple[np.ndarray, bool]:

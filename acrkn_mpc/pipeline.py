@@ -473,4 +473,5 @@ def model_for_example(robot: str, checkpoint: str | Path | None, out_dir: str | 
         from learned_models.pretrained import load_pretrained
 
         return load_pretrained(robot)
+    print("smoke run: a tiny model collected and trained in seconds, so the figures below mean nothing", flush=True)
     return collect_and_train(RobotModelSpec(robot=robot).smoke(), Path(out_dir) / "smoke").model

@@ -28,6 +28,19 @@ def _vector(value: Any, name: str) -> np.ndarray:
     return arr
 
 
+ROBOT_FIELDS = ("pd_kp", "pd_kd", "position_slice", "velocity_slice", "torque_to_action", "action_low", "action_high")
+
+
+def require_robot(robot: Any, fields: tuple[str, ...], who: str) -> None:
+    """A ``TypeError`` naming what is missing when ``robot`` is not a robot (e.g. its name)."""
+    missing = [f for f in fields if not hasattr(robot, f)]
+    if missing:
+        raise TypeError(
+            f"{who} needs a robot object (e.g. sim.make_robot('panda')), got {type(robot).__name__} "
+            f"{robot!r:.40} without {', '.join(missing)}"
+        )
+
+
 class PD:
     """Joint-space PD on the current reference sample (row 0 of the window).
 
@@ -69,6 +82,7 @@ class PD:
     @classmethod
     def for_robot(cls, robot: Any) -> PD:
         """Build from a robot's stated gains, slices, actuator map and limits (duck-typed)."""
+        require_robot(robot, ROBOT_FIELDS, f"{cls.__name__}.for_robot")
         return cls(
             robot.pd_kp,
             robot.pd_kd,
@@ -192,6 +206,7 @@ class ComputedTorque(FeedForwardPD):
     @classmethod
     def for_robot(cls, robot: Any) -> ComputedTorque:
         """PD.for_robot + ``robot.nominal.inverse_dynamics`` (+ ``robot.action_to_torque``)."""
+        require_robot(robot, (*ROBOT_FIELDS, "nominal"), f"{cls.__name__}.for_robot")
         return cls(
             PD.for_robot(robot),
             robot.nominal.inverse_dynamics,

@@ -2,7 +2,8 @@
 
     python examples/02_mpc_tracking.py --robot panda --model runs/example01/panda/panda_acrkn_inverse_seed0.pt
     python examples/02_mpc_tracking.py --smoke
-Without --model it uses the shipped pretrained model of the robot (`load_pretrained`).
+Without --model it uses the shipped pretrained model of the robot (`load_pretrained`); --smoke
+trains a tiny throwaway model instead (it only checks that the example runs).
 """
 
 import argparse

@@ -3,7 +3,7 @@ through the gaps; PD holds the last observation.
 
     python examples/04_sensor_dropout.py --robot hydraulic        # the shipped pretrained model
     python examples/04_sensor_dropout.py --robot hydraulic --model my_model.pt  # e.g. from example 1
-    python examples/04_sensor_dropout.py --smoke
+    python examples/04_sensor_dropout.py --smoke                  # a tiny throwaway model: checks it runs
 """
 
 import argparse
@@ -35,3 +35,4 @@ for rate in (0.0, 0.1, 0.3, 0.5):
     r = run_closed_loop(robot, mpc, ref, seed=7, drop_rate=rate, n_steps=40 if args.smoke else None)
     assert r.metrics["finite"], r.metrics
     print(f"{rate:9.0%} {pd.metrics['rmse']:8.4f} {r.metrics['rmse']:9.4f}  {mpc.diagnostics.get('status')}")
+print("(max_iterations is the usual status: the MPC runs one iteration a step by design, MPCConfig.max_iterations)")

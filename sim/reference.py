@@ -131,6 +131,8 @@ def make_reference(
         margin: waypoints stay this fraction of each joint's range inside the limits.
         hold_s: rest at each waypoint (s).
     """
+    if isinstance(n_waypoints, bool) or not isinstance(n_waypoints, (int, np.integer)) or n_waypoints < 1:
+        raise SimError(f"n_waypoints must be an integer >= 1 (points after the start), got {n_waypoints!r}")
     rng = np.random.default_rng(seed)
     return reference_from_waypoints(
         robot, random_waypoints(robot, n_waypoints, rng, margin), speed=speed, hold_s=hold_s

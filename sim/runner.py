@@ -102,6 +102,12 @@ def run_closed_loop(
     """
     if abs(reference.dt - robot.dt) > 1e-12:
         raise ValueError(f"reference dt {reference.dt} s must equal robot dt {robot.dt} s")
+    if n_steps is not None and (isinstance(n_steps, bool) or not isinstance(n_steps, (int, np.integer)) or n_steps < 1):
+        raise ValueError(f"n_steps must be an integer >= 1 or None (the whole reference), got {n_steps!r}")
+    if not 0.0 <= drop_rate <= 1.0:
+        raise ValueError(f"drop_rate is a probability in [0, 1], got {drop_rate}")
+    if not obs_noise_std >= 0.0:
+        raise ValueError(f"obs_noise_std must be >= 0, got {obs_noise_std}")
     rng = np.random.default_rng(seed)
     obs = robot.reset(seed, q0=reference.q[0])
     controller.reset()

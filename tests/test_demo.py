@@ -36,6 +36,7 @@ def test_demo_command_line_flags(tmp_path, capsys):
     assert main([*argv, "--seed", "3", "--steps", "20", "--out", str(tmp_path), "--no-video"]) == 0
     out = capsys.readouterr().out
     assert "ac-RKN MPC (qp, horizon 5)" in out and "| PD |" in out
+    assert "no video (--no-video)" in out  # not "no GL backend": the flag asked for none
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert (summary["robot"], summary["seed"], summary["solver"], list(summary["rows"])) == (
         "pam",
@@ -51,6 +52,15 @@ def test_demo_refuses_a_model_of_another_robot(tmp_path, capsys):
     model = pretrained_path("hydraulic")
     assert main(["demo", "--robot", "pam", "--model", str(model), "--steps", "5", "--out", str(tmp_path)]) == 1
     assert "trained on 'hydraulic'" in capsys.readouterr().err
+
+
+def test_evaluate_refuses_data_of_another_robot(tmp_path, capsys):
+    from learned_models.pretrained import pretrained_path
+
+    data = tmp_path / "pam.npz"
+    assert main(["collect", "--robot", "pam", "--episodes", "2", "--steps", "30", "--out", str(data)]) == 0
+    with pytest.raises(SystemExit, match="the model was trained on 'hydraulic', the data .* recorded on 'pam'"):
+        main(["evaluate", str(pretrained_path("hydraulic")), "--data", str(data), "--window", "10", "--ks", "1"])
 
 
 def test_bench_command_reports_every_solver_and_horizon(tmp_path, capsys):

@@ -8,6 +8,7 @@ here is written by ``python scripts/make_pretrained.py``; this module only finds
 
 from __future__ import annotations
 
+import difflib
 import json
 from pathlib import Path
 from typing import Any
@@ -49,9 +50,15 @@ def load_pretrained(name: str, kind: str = "acrkn", directory: str | Path | None
     path = pretrained_path(name, kind, directory)
     rebuild = REBUILD.format(robot=name)
     if not path.is_file():
-        shipped = ", ".join(available(directory)) or "none"
+        shipped = available(directory)
+        names = sorted({s.rsplit("_", 1)[0] for s in shipped})
+        if name in names or not names:  # a known robot's file of this kind is missing (or all are): rebuild
+            hint = f"build it with `{rebuild}`"
+        else:  # most likely a typo
+            close = difflib.get_close_matches(name.lower(), names, n=1)
+            hint = f"did you mean {close[0]!r}?" if close else f"the names are {', '.join(names)}"
         raise CheckpointError(
-            f"no pretrained model {name!r} ({kind}) at {path} (shipped: {shipped}); build it with `{rebuild}`"
+            f"no pretrained model {name!r} ({kind}) at {path} (shipped: {', '.join(shipped) or 'none'}); {hint}"
         )
     try:
         return SequenceModel.load(path)

@@ -1,0 +1,156 @@
+"""What a user gets for a plausible mistake or an edge case: a clear error that names the problem,
+or a safe action; never a bare numpy traceback or a silently changed setting."""
+
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+import torch
+
+from acrkn_mpc import MPC, PD, ComputedTorque, InverseFeedForward, MPCConfig
+from acrkn_mpc.cli import main as cli_main
+from learned_models.errors import CheckpointError
+from learned_models.pretrained import load_pretrained
+from learned_models.registry import ModelSizes, build_model
+
+SIZES = ModelSizes(lod=8, num_basis=4, encoder_hidden=(24,), decoder_hidden=(24,), control_hidden=(24, 24))
+N_J = 2
+
+
+def _model(name: str = "acrkn_inverse"):
+    torch.manual_seed(0)
+    model = build_model(name, 2 * N_J, N_J, SIZES)
+    g = np.random.default_rng(0)
+    model.normalizer.fit(
+        np.cumsum(g.normal(size=(8, 20, 2 * N_J)) * 0.05, 1).astype(np.float32),
+        g.uniform(-1, 1, size=(8, 20, N_J)).astype(np.float32),
+    )
+    # action limits whose middle is not 0, so that "mid-range" and "zero" differ
+    model.metadata.update(dt=0.01, action_low=[0.0] * N_J, action_high=[2.0] * N_J, robot="toy")
+    return model.eval()
+
+
+def _reference(H: int, value: float = 1.5):
+    q = np.full((H + 1, N_J), value)
+    return SimpleNamespace(q=q, qd=np.zeros_like(q), qdd=np.zeros_like(q))
+
+
+@pytest.mark.parametrize("solver", ["ilqr", "qp"])
+@pytest.mark.parametrize("kind", ["acrkn_inverse", "ffnn"])
+def test_mpc_holds_mid_range_until_the_first_usable_observation_then_plans(solver, kind):
+    """Before any usable observation the belief is the prior: a plan from it is arbitrary (on the
+    shipped panda model it was every torque at its limit), so the MPC holds the mid-range action
+    with status "no_observation" and plans from the first real observation on."""
+    warm = "inverse" if kind == "acrkn_inverse" else "shift"
+    mpc = MPC(_model(kind), horizon=6, solver=solver, warm_start=warm)
+    nan = np.full(2 * N_J, np.nan)
+    inf_entry = np.zeros(2 * N_J)
+    inf_entry[1] = np.inf
+    for obs, valid in ((nan, False), (nan, True), (inf_entry, True), (np.zeros(2 * N_J), False)):
+        a = mpc.act(obs, _reference(6), valid=valid)
+        np.testing.assert_array_equal(a, np.ones(N_J))  # the middle of [0, 2]
+        assert mpc.diagnostics["status"] == "no_observation"
+    assert mpc.diagnostics["missing_observations"] == 4
+    a = mpc.act(np.zeros(2 * N_J), _reference(6), valid=True)
+    assert mpc.diagnostics["status"] not in ("no_observation", None)
+    assert np.abs(a - 1.0).max() > 1e-3, "the reference asks for a move: the plan should differ from holding"
+    # a NaN after the first real observation is a drop that the model predicts through (a plan)
+    mpc.act(nan, _reference(6), valid=True)
+    assert mpc.diagnostics["status"] != "no_observation"
+    mpc.reset()  # and after a reset the MPC waits for an observation again
+    mpc.act(nan, _reference(6), valid=False)
+    assert mpc.diagnostics["status"] == "no_observation"
+
+
+def test_mpc_horizon_and_solver_overrides_are_checked_not_dropped():
+    model = _model()
+    for bad in (0, -3, 2.5, "15", True):
+        with pytest.raises(ValueError, match="horizon must be an integer >= 1"):
+            MPC(model, horizon=bad)
+    with pytest.raises(ValueError, match="solver must be"):
+        MPC(model, solver="")
+    for field in ("max_iterations", "sqp_iterations", "qp_max_iterations"):
+        with pytest.raises(ValueError, match=f"{field} must be an integer >= 1"):
+            MPCConfig(**{field: 0})
+    assert MPC(model, horizon=np.int64(4)).config.horizon == 4
+
+
+@pytest.mark.parametrize("thing", [None, "panda", torch.nn.Linear(3, 3), lambda x: x])
+def test_mpc_on_something_that_is_not_a_model_says_what_it_needs(thing):
+    with pytest.raises(TypeError, match="MPC plans on a trained ACRKN or FFNN model"):
+        MPC(thing)
+
+
+def test_an_observation_of_the_wrong_size_names_what_the_model_takes():
+    mpc = MPC(_model(), horizon=4)
+    with pytest.raises(ValueError, match=r"trained on 'toy'\) takes observations of 4 entries, got shape \(7,\)"):
+        mpc.act(np.zeros(7), _reference(4))
+    mpc = MPC(_model("ffnn"), horizon=4, warm_start="shift")
+    with pytest.raises(ValueError, match="takes observations of 4 entries"):
+        mpc.act(np.zeros(3), _reference(4))
+
+
+@pytest.mark.parametrize("build", [PD.for_robot, ComputedTorque.for_robot])
+def test_baselines_for_robot_need_a_robot_object(build):
+    with pytest.raises(TypeError, match=r"for_robot needs a robot object \(e.g. sim.make_robot\('panda'\)\), got str"):
+        build("panda")
+
+
+@pytest.mark.mujoco
+def test_inverse_feedforward_checks_its_model_and_robot():
+    from sim import make_robot
+
+    robot = make_robot("panda")
+    with pytest.raises(TypeError, match="needs a trained ACRKN"):
+        InverseFeedForward.for_robot(robot, "x")
+    with pytest.raises(ValueError, match="trained on 'hydraulic', not on 'panda'"):
+        InverseFeedForward.for_robot(robot, load_pretrained("hydraulic"))
+
+
+@pytest.mark.mujoco
+def test_closed_loop_and_reference_arguments_are_checked():
+    from sim import make_reference, make_robot, run_closed_loop
+    from sim.errors import SimError
+
+    robot = make_robot("hydraulic")
+    ref = make_reference(robot, n_waypoints=1, seed=0)
+    for bad in (0, -5, 2.5):
+        with pytest.raises(ValueError, match="n_steps must be an integer >= 1"):
+            run_closed_loop(robot, PD.for_robot(robot), ref, n_steps=bad)
+    with pytest.raises(ValueError, match="drop_rate is a probability"):
+        run_closed_loop(robot, PD.for_robot(robot), ref, drop_rate=5)
+    with pytest.raises(ValueError, match="obs_noise_std"):
+        run_closed_loop(robot, PD.for_robot(robot), ref, obs_noise_std=-1.0)
+    with pytest.raises(SimError, match="n_waypoints must be an integer >= 1"):
+        make_reference(robot, n_waypoints=0)
+
+
+def test_load_pretrained_suggests_the_name_for_a_typo_and_a_rebuild_for_a_missing_kind(tmp_path):
+    with pytest.raises(CheckpointError, match="did you mean 'panda'"):
+        load_pretrained("Panda")
+    with pytest.raises(CheckpointError, match="the names are"):
+        load_pretrained("quadrotor")
+    with pytest.raises(CheckpointError, match="build it with `python scripts/make_pretrained.py --robots panda`"):
+        load_pretrained("panda", kind="lstm")
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["demo", "--steps", "0"], "--steps: expected an integer >= 1, got 0"),
+        (["demo", "--steps", "-3"], "--steps: expected an integer >= 1, got -3"),
+        (["demo", "--waypoints", "0"], "--waypoints: expected an integer >= 1"),
+        (["demo", "--horizon", "0"], "--horizon: expected an integer >= 1"),
+        (["collect", "--episodes", "0"], "--episodes: expected an integer >= 1"),
+        (["collect", "--robot", "quadrotor"], "invalid choice: 'quadrotor'"),
+        (["bench", "--horizons", "10", "0"], "--horizons: expected an integer >= 1"),
+        (["train", "--epochs", "0"], "--epochs: expected an integer >= 1"),
+    ],
+)
+def test_cli_rejects_counts_below_one_with_a_usage_error(argv, message, capsys):
+    with pytest.raises(SystemExit) as exc:
+        cli_main(argv)
+    assert exc.value.code == 2
+    assert message in capsys.readouterr().err
