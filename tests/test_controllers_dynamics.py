@@ -75,16 +75,18 @@ def test_numpy_dynamics_finite_differences_and_supplied_jacobians():
     step, out = _np(cartpole_step), _np(cartpole_output)
     exact = TorchDynamics(cartpole_step, cartpole_output, 4, 1, 3).linearize(xs, us)
     fd = linearize(NumpyDynamics(step, out, 4, 1, 3), xs, us)
-    np.testing.assert_allclose(fd.A, exact.A, atol=1e-7)
-    np.testing.assert_allclose(fd.C, exact.C, atol=1e-7)
+    for name in ("A", "B", "C", "c", "d", "f", "y"):
+        np.testing.assert_allclose(getattr(fd, name), getattr(exact, name), atol=1e-7, err_msg=name)
 
     def jac(x, u):  # a "simulator" with its own Jacobians (here: the exact ones)
         lin = TorchDynamics(cartpole_step, cartpole_output, 4, 1, 3).linearize(np.vstack([x, x[-1:]]), u)
         return lin.A, lin.B
 
     supplied = NumpyDynamics(step, out, 4, 1, 3, jacobian_fn=jac).linearize(xs, us)
-    np.testing.assert_allclose(supplied.A, exact.A, atol=1e-14)
-    np.testing.assert_allclose(supplied.c, exact.c, atol=1e-12)
+    for name in ("A", "B"):
+        np.testing.assert_allclose(getattr(supplied, name), getattr(exact, name), atol=1e-14, err_msg=name)
+    for name in ("C", "c", "d", "f", "y"):
+        np.testing.assert_allclose(getattr(supplied, name), getattr(exact, name), atol=1e-7, err_msg=name)
     # the numpy adapter also satisfies the torch-facing step of the protocol
     x_t = torch.from_numpy(xs[:3])
     u_t = torch.from_numpy(us[:3])

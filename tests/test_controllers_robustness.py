@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import itertools
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
 import torch
@@ -19,6 +22,8 @@ from controllers import (
     TrackingCost,
     shift_plan,
 )
+from controllers.dynamics import rollout
+from controllers.objective import evaluate_cost
 
 DT, T = 0.05, 20
 
@@ -71,13 +76,26 @@ def test_ilqr_time_budget_returns_valid_plan():
     assert (np.abs(np.diff(sol.actions[:, 0], prepend=0.0)) <= 1.0 + 1e-12).all()
 
 
-def test_ilqr_anytime_budget_keeps_best_plan_so_far():
-    cost = WEIGHTS.build(_reference(0), u_prev=[0.0])
-    free = ILQR(pendulum(), T, BOUNDS, ILQRConfig(max_iterations=2)).solve(np.array([0.3, 0.0]), cost)
-    timed = ILQR(pendulum(), T, BOUNDS, ILQRConfig(time_budget_s=free.solve_time_s / 2))
-    sol = timed.solve(np.array([0.3, 0.0]), cost)
-    assert sol.status in (SolveStatus.TIME_BUDGET, SolveStatus.CONVERGED)
-    assert np.isfinite(sol.cost) and (np.abs(sol.actions) <= 4.0).all()
+def test_ilqr_anytime_budget_keeps_best_plan_so_far(monkeypatch):
+    """On a fake clock (one tick per reading) the budget stops the solve between iterations:
+    the plan is the one its completed iterations reached (the same as a solve capped at that many
+    iterations), better than the start, and its cost is its own rollout's."""
+    import controllers.ilqr as ilqr_module
+
+    x0, cost = np.array([0.3, 0.0]), WEIGHTS.build(_reference(0), u_prev=[0.0])
+    ticks = itertools.count()
+    monkeypatch.setattr(ilqr_module, "time", SimpleNamespace(perf_counter=lambda: float(next(ticks))))
+    sol = ILQR(pendulum(), T, BOUNDS, ILQRConfig(max_iterations=50, time_budget_s=12.0)).solve(x0, cost)
+    monkeypatch.undo()
+    assert sol.status is SolveStatus.TIME_BUDGET and 2 <= sol.iterations < 50, (sol.status, sol.iterations)
+    capped = ILQR(pendulum(), T, BOUNDS, ILQRConfig(max_iterations=sol.iterations)).solve(x0, cost)
+    assert capped.status is SolveStatus.MAX_ITERATIONS
+    np.testing.assert_array_equal(sol.actions, capped.actions)
+    first = ILQR(pendulum(), T, BOUNDS, ILQRConfig(max_iterations=1)).solve(x0, cost)
+    assert sol.cost < first.cost
+    _, ys = rollout(pendulum(), x0, sol.actions[None])
+    assert sol.cost == pytest.approx(float(evaluate_cost(cost, BOUNDS, ys, sol.actions[None])[0]), rel=1e-12)
+    assert (np.abs(sol.actions) <= 4.0).all()
 
 
 @pytest.mark.parametrize("form", ["condensed", "sparse"])

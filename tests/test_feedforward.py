@@ -91,14 +91,18 @@ def test_reference_driven_feedforward_ignores_the_observations():
     b = InverseFeedForward(model, PD.for_robot(robot), belief="reference")
     rng = np.random.default_rng(0)
     obs = robot.reset(0)
+    terms = []
     for k in range(30):
         window = ref.window(k, a.lookahead)
         noisy = obs + rng.normal(scale=0.05, size=obs.shape)
         act_b = b.act(np.full_like(obs, np.nan) if k in (5, 6) else noisy, window, valid=k not in (5, 6))
         act_a = a.act(obs, window)
         assert np.all(np.isfinite(act_a)) and np.all(np.isfinite(act_b))
+        assert a._ff is not None
         np.testing.assert_array_equal(a._ff, b._ff)
+        terms.append(a._ff.copy())
         obs = robot.step(act_a)
+    assert np.ptp(np.array(terms), axis=0).max() > 1e-3  # the term moves along the reference
 
 
 def test_smoothed_term_is_the_centred_mean_of_the_unsmoothed_chain():

@@ -3,6 +3,7 @@ frozen; and the pipeline stage that does it (``acrkn_mpc.pipeline.InverseHeadSta
 
 from __future__ import annotations
 
+import copy
 from dataclasses import replace
 
 import numpy as np
@@ -39,6 +40,23 @@ def _model(target: str = "absolute", seed: int = 0):
     return model.eval()
 
 
+def _fused_head_rmse(model, data: Episodes, skip: int, target: str) -> float:
+    """The inverse head's RMSE (normalised actions) from the model's fused sequence pass over
+    ``data``, every observation kept, from step ``skip`` on: computed without ``head_samples``
+    or ``head_loss``."""
+    model = copy.deepcopy(model).double()
+    obs = torch.from_numpy(np.stack(data.obs)).double()
+    act = torch.from_numpy(np.stack(data.act)).double()
+    with torch.no_grad():
+        out = model(obs, act)
+    nz = model.normalizer
+    if target == "absolute":
+        residual = nz.norm("act", out.pred_action[:, skip:-1]) - nz.norm("act", act[:, skip:-1])
+    else:
+        residual = out.pred_action_diff[:, skip:-1] - nz.norm("act_diff", act[:, skip:-1] - act[:, skip - 1 : -2])
+    return float(torch.sqrt(torch.mean(residual**2)))
+
+
 @pytest.mark.parametrize("target", ["absolute", "difference"])
 def test_head_loss_on_the_samples_is_the_inverse_term_of_the_fused_pass(target):
     """With no dropped observations and skip 1, the samples from the single-step filter give the
@@ -47,17 +65,7 @@ def test_head_loss_on_the_samples_is_the_inverse_term_of_the_fused_pass(target):
     data = oscillator(5, 25, 3)
     samples = head_samples(model, data, imputation=0.0, skip=1, seed=0)
     assert len(samples) == 5 * (25 - 2)
-    obs = torch.from_numpy(np.stack(data.obs)).double()
-    act = torch.from_numpy(np.stack(data.act)).double()
-    with torch.no_grad():
-        out = model(obs, act)
-    nz = model.normalizer
-    if target == "absolute":
-        residual = nz.norm("act", out.pred_action[:, 1:-1]) - nz.norm("act", act[:, 1:-1])
-    else:
-        residual = out.pred_action_diff[:, 1:-1] - nz.norm("act_diff", act[:, 1:-1] - act[:, :-2])
-    expected = float(torch.sqrt(torch.mean(residual**2)))
-    assert head_loss(model, samples) == pytest.approx(expected, rel=1e-10)
+    assert head_loss(model, samples) == pytest.approx(_fused_head_rmse(model, data, 1, target), rel=1e-10)
 
 
 def test_fit_changes_only_the_head_and_recovers_the_action():
@@ -70,7 +78,8 @@ def test_fit_changes_only_the_head_and_recovers_the_action():
     for key, value in before.items():
         head = key.split(".")[0] in HEAD_MODULES
         assert torch.equal(value, after[key]) != head, key  # the head moved, nothing else did
-    assert res.val_loss == pytest.approx(head_loss(model, head_samples(model, val, 0.0, 2, cfg.seed + 1)))
+    # the reported loss is the fitted head's on the validation data, by the fused sequence pass
+    assert res.val_loss == pytest.approx(_fused_head_rmse(model, val, 2, "absolute"), rel=1e-6)
     assert res.train_samples == 48 * 27 and res.val_samples == 12 * 27
     # the action is a function of the transition: the refitted head gets most of it
     # (normalised units: 1 = predicting the mean action)

@@ -87,6 +87,7 @@ def test_the_effort_reference_is_the_reference_driven_inverse_chain(solver):
         mpc.act(np.concatenate([q[k], qd[k]]), _window(q, qd, k))
     expected = _chain_by_hand(model, q, qd, steps + H - 1)
     assert np.abs(expected).max() > 0.1  # a test on non-trivial actions
+    assert len(costs) == steps  # one solve a step, each checked below
     for k, cost in enumerate(costs):
         np.testing.assert_allclose(cost.u_ref, expected[k : k + H], rtol=0, atol=1e-10)
     mpc.reset()  # a reset starts the chain over

@@ -188,7 +188,7 @@ def test_mpc_actions_are_finite_and_bounded_also_on_nan_observations(solver):
         a = mpc.act(o, _reference(8, 2.0), valid=True)
         assert a.shape == (N_J,) and np.isfinite(a).all()
         assert np.all(a >= -1.0) and np.all(a <= 1.0)
-        assert mpc.diagnostics["status"] is not None
+        assert mpc.diagnostics["status"] in ("max_iterations", "converged")  # a plan, the NaN steps too
     assert mpc.diagnostics["missing_observations"] == 3
 
 
@@ -196,9 +196,15 @@ def test_mpc_over_budget_returns_a_valid_action_with_a_status():
     from acrkn_mpc.mpc import MPCConfig
 
     mpc = MPC(_model(), config=MPCConfig(horizon=8, max_iterations=50, time_budget_s=1e-9))
-    a = mpc.act(np.zeros(2 * N_J), _reference(8), valid=True)
-    assert np.isfinite(a).all() and np.all(np.abs(a) <= 1.0)
-    assert mpc.diagnostics["status"] in ("time_budget", "fallback_shifted_plan", "failed_fallback")
+    a = mpc.act(np.zeros(2 * N_J), _reference(8, 2.0), valid=True)
+    # no time for an iteration: the warm start (the inverse-head rollout, inside the bounds) is sent
+    assert (mpc.diagnostics["status"], mpc.diagnostics["iterations"]) == ("time_budget", 0)
+    plan = mpc.receding.previous.actions.copy()
+    assert np.isfinite(plan).all() and np.all(np.abs(plan) <= 1.0)
+    np.testing.assert_array_equal(a, plan[0])
+    a = mpc.act(np.full(2 * N_J, 0.01), _reference(8, 2.0), valid=True)
+    assert (mpc.diagnostics["status"], mpc.diagnostics["iterations"]) == ("time_budget", 0)
+    np.testing.assert_array_equal(a, plan[1])  # then the previous plan shifted by one step
 
 
 @pytest.mark.parametrize("solver", ["ilqr", "qp"])
@@ -364,7 +370,7 @@ def test_the_mpcs_qp_is_capped_at_qp_max_iterations():
     assert mpc.solver.config.max_iter == 1
     a = mpc.act(np.zeros(2 * N_J), _reference(5, 2.0))
     assert np.isfinite(a).all() and np.all(np.abs(a) <= 1.0)
-    assert mpc.diagnostics["status"] is not None
+    assert mpc.diagnostics["status"] in ("max_iterations", "converged")  # the capped QP's plan was used
 
 
 def test_mpc_follow_filters_the_observation_predicts_with_the_sent_action_and_plans_nothing():

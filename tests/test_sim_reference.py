@@ -40,7 +40,9 @@ def test_reference_starts_at_home_at_rest_and_is_consistent():
     # velocity integrates to position (trapezoid), within the sampling error
     q_int = ref.q[0] + np.concatenate([[np.zeros(7)], np.cumsum(0.5 * (ref.qd[1:] + ref.qd[:-1]) * ref.dt, axis=0)])
     assert np.abs(q_int - ref.q).max() < 1e-3
-    assert np.allclose(ref.q[-1], ref.q[-1]) and np.all(np.abs(ref.qd[-1]) < 1e-9)
+    # it ends at rest on the last of the seed's waypoints
+    waypoints = sim.reference.random_waypoints(robot, 2, np.random.default_rng(0))
+    assert np.abs(ref.q[-1] - waypoints[-1]).max() < 1e-6 and np.all(np.abs(ref.qd[-1]) < 1e-9)
     assert not np.array_equal(ref.q, make_reference(robot, n_waypoints=2, seed=1).q)
 
 

@@ -157,12 +157,31 @@ def test_pd_survives_dropped_observations_on_the_pam():
 
 
 @pytest.mark.mujoco
-def test_save_video_degrades_gracefully(tmp_path):
+def test_save_video_degrades_gracefully_without_gl(tmp_path, monkeypatch, capsys):
+    import mujoco
+
     robot = make_robot("pam")
-    ref = make_reference(robot, n_waypoints=1, seed=0)
-    res = run_closed_loop(robot, PD(robot), ref, n_steps=20)
-    ok = res.save_video(tmp_path / "run.gif")
-    assert ok == (tmp_path / "run.gif").exists()
+    res = run_closed_loop(robot, PD(robot), make_reference(robot, n_waypoints=1, seed=0), n_steps=20)
+
+    def no_gl(*args, **kwargs):
+        raise RuntimeError("no display")
+
+    monkeypatch.setattr(mujoco, "Renderer", no_gl)
+    assert res.save_video(tmp_path / "run.gif") is False
+    assert not (tmp_path / "run.gif").exists()
+    assert "no OpenGL backend available (no display)" in capsys.readouterr().err
+
+
+@pytest.mark.mujoco
+def test_save_video_writes_an_animated_gif_where_gl_works(tmp_path):
+    from PIL import Image
+
+    robot = make_robot("pam")
+    res = run_closed_loop(robot, PD(robot), make_reference(robot, n_waypoints=1, seed=0), n_steps=20)
+    if not res.save_video(tmp_path / "run.gif", fps=30):
+        pytest.skip("no GL backend on this machine (the test above covers that path)")
+    with Image.open(tmp_path / "run.gif") as gif:
+        assert gif.n_frames > 1 and gif.size == (480, 360)
 
 
 @pytest.mark.parametrize("preset", [None, "osmesa"])
