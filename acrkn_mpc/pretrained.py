@@ -235,8 +235,9 @@ FRESH_EPISODES = 30
 
 def spec_for(robot: str, kind: str = "acrkn") -> RobotModelSpec:
     """The spec of a shipped model: ``kind`` ``acrkn`` (ac-RKN + inverse head) or ``ffnn`` (the
-    feed-forward baseline on the same data, same layer widths, no imputation; without an
-    aggregation round, whose data the ac-RKN's own MPC collects)."""
+    feed-forward baseline on the same data, same layer widths, no imputation; without the
+    aggregation round: run with its own MPC, it made the FFNN's MPC worse, docs/learned_models.md
+    "The FFNN baseline and the second round")."""
     if robot not in PRETRAINED_SPECS:
         raise ValueError(f"no pretrained spec for robot {robot!r}; known: {sorted(PRETRAINED_SPECS)}")
     spec = PRETRAINED_SPECS[robot]
@@ -250,7 +251,7 @@ def spec_for(robot: str, kind: str = "acrkn") -> RobotModelSpec:
             train=replace(spec.train, imputation=0.0),
             finetune=finetune,
             inverse_head=None,
-            aggregate=None,  # an aggregation round collects with the ac-RKN's own MPC: not the FFNN's data
+            aggregate=None,  # tried with the FFNN's own MPC: its Panda MPC went 0.037 -> 0.081 rad (docstring)
         )
     raise ValueError(f"unknown kind {kind!r}; known: {KINDS}")
 
