@@ -202,7 +202,10 @@ class MPC:
         model: a trained :class:`~learned_models.acrkn.ACRKN` (or, as the "MPC on another
             learned model" baseline, a :class:`~learned_models.baselines.FFNN`); its metadata
             supplies the action limits and control period unless given here.
-        horizon, solver, warm_start: shortcuts for the :class:`MPCConfig` fields.
+        horizon, solver, warm_start: shortcuts for the :class:`MPCConfig` fields. The horizon's
+            default is ``MPCConfig``'s 20 (unless the model carries one); the demo and the
+            results tables plan 15 steps (``acrkn_mpc.demo.DEFAULT_HORIZON``), which on the
+            Panda is what fits its 5 ms period on a fast 2-core machine.
         config: full settings (``horizon``/``solver``/``warm_start`` override it when given);
             default: the settings the model carries (:func:`model_mpc_config`).
         action_low, action_high: ``(d_a,)`` actuator limits (default: ``model.metadata``).
