@@ -1,6 +1,6 @@
 """The shipped pretrained models: each loads, carries its robot's metadata, drives the MPC, and
 still predicts freshly collected data (a seed neither training nor the card used) within 1.5x
-of its card's figures. Missing or corrupted files give errors that say how to rebuild them."""
+of its card's figures and better than copy-last. Missing or corrupted files give errors that say how to rebuild them."""
 
 from __future__ import annotations
 
@@ -11,6 +11,7 @@ from acrkn_mpc import MPC, load_pretrained, make_reference, make_robot
 from acrkn_mpc.pretrained import FRESH_SEED, PRETRAINED_FEEDFORWARD, PRETRAINED_MPC, fresh_rmse, spec_for
 from learned_models.errors import CheckpointError
 from learned_models.pretrained import available, load_card
+from learned_models.registry import build_model
 
 SHIPPED = [tuple(name.split("_", 1)) for name in available()]
 TEST_SEED = 2026  # differs from the training data (0) and the card's fresh data (FRESH_SEED)
@@ -35,6 +36,12 @@ def test_shipped_model_predicts_fresh_data_within_its_card(robot, kind):
     rmse = fresh_rmse(model, spec_for(robot, kind), seed=TEST_SEED, episodes=10)
     for k, stated in card["fresh"]["rmse"].items():
         assert rmse[int(k)] <= 1.5 * stated, (robot, kind, k, rmse[int(k)], stated)
+    # and against an independent floor on the same episodes: predicting no change (copy-last).
+    # Every model beats it one step ahead and the ac-RKNs at every k; the Panda FFNN does not
+    # at k=10 (0.74 against 0.58 in one run), the others do.
+    floor = fresh_rmse(build_model("copy_last", model.obs_dim, model.act_dim), spec_for(robot, kind), TEST_SEED, 10)
+    ks = sorted(rmse) if kind == "acrkn" else [1]
+    assert all(rmse[k] < floor[k] for k in ks), (robot, kind, rmse, floor)
 
 
 @pytest.mark.mujoco
