@@ -111,14 +111,11 @@ class InverseFeedForward:
         robot has an actuator map (as ``ComputedTorque.for_robot``), and the settings the model
         carries (metadata ``"feedforward"``, e.g. ``{"belief": "reference"}``), updated by
         ``overrides`` (``belief=``, ``leak=``, ``smoothing_window=``)."""
-        if not isinstance(model, ACRKN):
-            raise TypeError(
-                f"InverseFeedForward needs a trained ACRKN with an inverse head, got {type(model).__name__}"
-            )
-        trained_on, name = model.metadata.get("robot"), getattr(robot, "name", None)
+        metadata = getattr(model, "metadata", {})  # (a non-model is refused by the constructor)
+        trained_on, name = metadata.get("robot"), getattr(robot, "name", None)
         if trained_on and name and trained_on != name:
             raise ValueError(f"the model was trained on {trained_on!r}, not on {name!r}")
-        settings = dict(getattr(model, "metadata", {}).get("feedforward") or {}) | overrides
+        settings = dict(metadata.get("feedforward") or {}) | overrides
         unknown = set(settings) - {"belief", "leak", "smoothing_window"}
         if unknown:
             raise ValueError(f"unknown feed-forward settings {sorted(unknown)} (the model's metadata or overrides)")
