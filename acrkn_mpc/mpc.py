@@ -322,8 +322,7 @@ class MPC:
         ``"no_observation"``)."""
         if self.chain is not None:  # it runs along the reference one step per control step
             self.chain.advance(reference)
-        action = self.tracker.last_action.copy()
-        self.tracker.applied(action)
+        action = self.tracker.last_action.copy()  # (already what the belief predicts with)
         self.diagnostics = solution_diagnostics(None, t0) | {
             "status": "no_observation",
             "reference_jump": False,

@@ -37,10 +37,10 @@ def test_shipped_model_predicts_fresh_data_within_its_card(robot, kind):
     for k, stated in card["fresh"]["rmse"].items():
         assert rmse[int(k)] <= 1.5 * stated, (robot, kind, k, rmse[int(k)], stated)
     # and against an independent floor on the same episodes: predicting no change (copy-last).
-    # Every model beats it one step ahead and the ac-RKNs at every k; the Panda FFNN does not
-    # at k=10 (0.74 against 0.58 in one run), the others do.
+    # Every model beats it at every k except the Panda FFNN, only one step ahead (k=10: 0.74
+    # against 0.58 in one run).
     floor = fresh_rmse(build_model("copy_last", model.obs_dim, model.act_dim), spec_for(robot, kind), TEST_SEED, 10)
-    ks = sorted(rmse) if kind == "acrkn" else [1]
+    ks = [1] if (robot, kind) == ("panda", "ffnn") else sorted(rmse)
     assert all(rmse[k] < floor[k] for k in ks), (robot, kind, rmse, floor)
 
 
