@@ -7,33 +7,35 @@ or non-finite observation leaves the prior (the model predicts through it, as th
 
 from __future__ import annotations
 
-import copy
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 import torch
 
-from acrkn_mpc.filter_numpy import NumpyBelief, NumpyFilter
 from learned_models.acrkn import ACRKN, Belief
+from learned_models.acrkn_filter_numpy import NumpyBelief, NumpyFilter
+from learned_models.acrkn_numpy import NumpyACRKNStep
+from learned_models.base import planning_copy
 
 
 class BeliefTracker:
     """The filtering side of a learned-model controller (float64, eval mode, no gradients).
 
-    The per-step filter runs in numpy (:class:`~acrkn_mpc.filter_numpy.NumpyFilter`, the same
-    numbers as the model's ``predict`` / ``filter``); :attr:`belief` gives the model's own
-    :class:`~learned_models.acrkn.Belief` for its heads.
+    The per-step filter runs in numpy (:class:`~learned_models.acrkn_filter_numpy.NumpyFilter`,
+    the same numbers as the model's ``predict`` / ``filter``); :attr:`belief` gives the model's own
+    :class:`~learned_models.acrkn.Belief` for its heads. As a state estimator of
+    :class:`controllers.RecedingHorizonMPC` it is ``ready`` once an observation was usable.
 
     Args:
-        model: a trained :class:`~learned_models.acrkn.ACRKN` (a float64 copy is used).
+        model: a trained :class:`~learned_models.acrkn.ACRKN` (its planning copy is used).
         initial_action: ``(d_a,)`` the action assumed before the first step (e.g. mid-range).
+        step: the numpy mean step of that planning copy, when the caller already has it.
     """
 
-    def __init__(self, model: ACRKN, initial_action: Sequence[float]) -> None:
-        self.model = copy.deepcopy(model).double().eval()
-        for p in self.model.parameters():
-            p.requires_grad_(False)
-        self.filter = NumpyFilter(self.model)
+    def __init__(self, model: ACRKN, initial_action: Sequence[float], step: NumpyACRKNStep | None = None) -> None:
+        self.model = planning_copy(model)
+        self.filter = NumpyFilter(self.model, step)
         self.initial_action = np.asarray(initial_action, dtype=np.float64)
         self.reset()
 
@@ -60,6 +62,15 @@ class BeliefTracker:
         self.observed |= usable
         self._belief = self.filter.filter(self._belief, obs, usable)
         self._started = True
+
+    @property
+    def ready(self) -> bool:
+        """Whether there is a state to plan from (a usable observation came in)."""
+        return self.observed
+
+    def report(self) -> dict[str, Any]:
+        """What the controller adds to its diagnostics each step."""
+        return {"missing_observations": self.missing_count}
 
     def state(self) -> np.ndarray:
         """The planning state ``[z ; mem]`` ``(2m + d_o,)`` of the current belief."""
@@ -103,17 +114,6 @@ def checked_observation(obs: np.ndarray, model) -> np.ndarray:
     return obs.reshape(-1)
 
 
-def reference_obs(q: np.ndarray, qd: np.ndarray, obs_dim: int) -> np.ndarray:
-    """Observations ``(L, d_o)`` that a reference ``q, qd (L, n)`` asks for: ``[q, qd]`` when the
-    model observes positions and velocities (``d_o = 2n``), ``q`` when only positions."""
-    n = q.shape[-1]
-    if obs_dim == 2 * n:
-        return np.concatenate([q, qd], axis=-1)
-    if obs_dim == n:
-        return np.asarray(q)
-    raise ValueError(f"a model with {obs_dim} observations does not match a {n}-joint reference")
-
-
 class ObservationTracker:
     """The state estimate of a Markov model (FFNN): the last observation, or the model's own
     prediction from the previous state and action when the observation is missing.
@@ -142,10 +142,19 @@ class ObservationTracker:
         if usable:
             self.x = obs.copy()
         elif self.x is not None:
-            self.x = self.dynamics.step_numpy(self.x[None], self.last_action[None])[0]
+            self.x = self.dynamics.step(self.x[None], self.last_action[None])[0]
         else:
             self.x = np.zeros(self.dynamics.state_dim)
         return self.x
+
+    @property
+    def ready(self) -> bool:
+        """Whether there is a state to plan from (a usable observation came in)."""
+        return self.observed
+
+    def report(self) -> dict[str, Any]:
+        """What the controller adds to its diagnostics each step."""
+        return {"missing_observations": self.missing_count}
 
     def state(self) -> np.ndarray:
         return self.x

@@ -9,10 +9,11 @@ from typing import Any
 import numpy as np
 import torch
 
-from acrkn_mpc.belief import BeliefTracker, reference_obs
+from acrkn_mpc.belief import BeliefTracker
 from acrkn_mpc.inverse_chain import ReferenceInverseChain
-from controllers import PD, FeedForwardPD
+from controllers import PD, FeedForwardPD, reference_outputs
 from learned_models.acrkn import ACRKN
+from sim.protocol import Robot
 
 BELIEFS = ("robot", "reference")
 
@@ -106,7 +107,7 @@ class InverseFeedForward:
         self.lookahead = max(1, pd.lookahead, ahead + 1)
 
     @classmethod
-    def for_robot(cls, robot: Any, model: ACRKN, **overrides: Any) -> InverseFeedForward:
+    def for_robot(cls, robot: Robot, model: ACRKN, **overrides: Any) -> InverseFeedForward:
         """With the robot's stated PD gains (``PD.for_robot``), summed in torque space where the
         robot has an actuator map (as ``ComputedTorque.for_robot``), and the settings the model
         carries (metadata ``"feedforward"``, e.g. ``{"belief": "reference"}``), updated by
@@ -142,7 +143,9 @@ class InverseFeedForward:
         if self.belief == "reference":
             return self._ff  # computed in act(), from the reference alone
         b = self.tracker.belief
-        desired = reference_obs(np.asarray(reference.q[1:2]), np.asarray(reference.qd[1:2]), self.tracker.model.obs_dim)
+        desired = reference_outputs(
+            np.asarray(reference.q[1:2]), np.asarray(reference.qd[1:2]), self.tracker.model.obs_dim
+        )
         last = self.tracker.last_action
         a = self.tracker.model.action(b, torch.from_numpy(desired), torch.from_numpy(last[None]))[0].numpy()
         if self._ff is not None and self._chained:

@@ -21,8 +21,10 @@ from typing import Any
 import numpy as np
 import torch
 
-from acrkn_mpc.belief import BeliefTracker, reference_obs
+from acrkn_mpc.belief import BeliefTracker
+from controllers import reference_outputs
 from learned_models.acrkn import ACRKN
+from learned_models.acrkn_numpy import NumpyACRKNStep
 
 
 class ReferenceInverseChain:
@@ -35,9 +37,12 @@ class ReferenceInverseChain:
         ahead: steps the chain runs past the current control step (the reference window must
             have ``ahead + 2`` rows).
         keep: how many of its latest outputs :meth:`advance` returns (``1 <= keep``).
+        step: the numpy mean step of the model's planning copy, when the caller has it.
     """
 
-    def __init__(self, model: ACRKN, low: np.ndarray, high: np.ndarray, ahead: int, keep: int) -> None:
+    def __init__(
+        self, model: ACRKN, low: np.ndarray, high: np.ndarray, ahead: int, keep: int, step: NumpyACRKNStep | None = None
+    ) -> None:
         if not getattr(model.config, "inverse", False):
             raise ValueError(
                 "the reference-driven inverse chain needs a model with an inverse head (config.inverse=True)"
@@ -46,7 +51,7 @@ class ReferenceInverseChain:
             raise ValueError(f"ahead must be an integer >= 0 and keep one >= 1, got {ahead}, {keep}")
         self.low, self.high = np.asarray(low, dtype=np.float64), np.asarray(high, dtype=np.float64)
         self.ahead = int(ahead)
-        self.tracker = BeliefTracker(model, (self.low + self.high) / 2)
+        self.tracker = BeliefTracker(model, (self.low + self.high) / 2, step)
         self.outputs: deque[np.ndarray] = deque(maxlen=int(keep))
         self.reset()
 
@@ -62,10 +67,10 @@ class ReferenceInverseChain:
         self._next = 0  # the next step the chain computes
 
     @torch.no_grad()
-    def advance(self, reference: Any) -> list[np.ndarray]:
+    def advance(self, reference: Any) -> np.ndarray:
         """Run the chain to ``ahead`` steps past this control step (row 0 of ``reference``, a
-        window with ``q, qd``) and return its latest outputs, oldest first: up to ``keep`` of
-        them, ending at step ``now + ahead`` (fewer at the start). One call per control step."""
+        window with ``q, qd``) and return its latest outputs ``(n, d_a)``, oldest first: up to
+        ``keep`` of them, ending at step ``now + ahead`` (fewer at the start). One call per control step."""
         model = self.tracker.model
         q, qd = np.asarray(reference.q), np.asarray(reference.qd)
         if len(q) < self.rows_needed:
@@ -74,8 +79,8 @@ class ReferenceInverseChain:
             )
         while self._next <= self._step + self.ahead:
             row = self._next - self._step
-            self.tracker.update(reference_obs(q[row : row + 1], qd[row : row + 1], model.obs_dim)[0])
-            desired = reference_obs(q[row + 1 : row + 2], qd[row + 1 : row + 2], model.obs_dim)
+            self.tracker.update(reference_outputs(q[row : row + 1], qd[row : row + 1], model.obs_dim)[0])
+            desired = reference_outputs(q[row + 1 : row + 2], qd[row + 1 : row + 2], model.obs_dim)
             last = self.tracker.last_action
             a = model.action(self.tracker.belief, torch.from_numpy(desired), torch.from_numpy(last[None]))[0].numpy()
             a = np.clip(a, self.low, self.high)
@@ -83,4 +88,4 @@ class ReferenceInverseChain:
             self.outputs.append(a)
             self._next += 1
         self._step += 1
-        return list(self.outputs)
+        return np.stack(self.outputs)

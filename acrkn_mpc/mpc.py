@@ -9,30 +9,33 @@ with a status in :attr:`MPC.diagnostics`; the action is always finite and inside
 Until the first usable observation there is nothing to plan from: the MPC holds the action its
 belief assumes (mid-range at the start), status ``"no_observation"``.
 
-The model's step is the control period it was trained at (``model.metadata["dt"]``).
+``MPC`` is a constructor of :class:`controllers.RecedingHorizonMPC` (the loop itself); the oracle
+MPC (:mod:`acrkn_mpc.oracle`) is another. The model's step is the control period it was trained
+at (``model.metadata["dt"]``).
 """
 
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from acrkn_mpc.belief import BeliefTracker, ObservationTracker, reference_obs
+from acrkn_mpc.belief import BeliefTracker, ObservationTracker
 from acrkn_mpc.dynamics import ACRKNDynamics, FFNNDynamics
 from acrkn_mpc.inverse_chain import ReferenceInverseChain
 from controllers import (
     ILQR,
     OSQPMPC,
     Bounds,
+    Controller,
+    Dynamics,
     ILQRConfig,
-    MPCSolution,
     QPConfig,
-    RecedingHorizon,
+    RecedingHorizonMPC,
+    Solver,
     TrackingCost,
-    shift_plan,
+    WarmStart,
 )
 from learned_models.acrkn import ACRKN
 from learned_models.baselines import FFNN
@@ -162,27 +165,6 @@ def tracking_cost(config: MPCConfig, obs_dim: int, action_low: np.ndarray, actio
     return TrackingCost(w, config.effort_weight / scale2, config.rate_weight / scale2, config.terminal_factor * w)
 
 
-def horizon_reference(reference: Any, obs_dim: int, horizon: int) -> np.ndarray:
-    """The output reference ``(H, d_o)`` for ``y_1 .. y_H`` from a reference window (rows 1..H,
-    padded by repeating the last row)."""
-    ref_obs = reference_obs(np.asarray(reference.q), np.asarray(reference.qd), obs_dim)
-    pad = np.repeat(ref_obs[-1:], max(0, horizon + 1 - len(ref_obs)), 0)
-    return np.concatenate([ref_obs, pad])[1 : horizon + 1]
-
-
-def solution_diagnostics(sol: MPCSolution | None, t0: float) -> dict[str, Any]:
-    """What an MPC controller reports after a step (``solve_time_s`` is read by the runner)."""
-    return {
-        "solve_time_s": time.perf_counter() - t0,
-        "status": None if sol is None else sol.status.value,
-        "iterations": None if sol is None else sol.iterations,
-        "cost": None if sol is None else float(sol.cost),
-        "predicted_outputs": None if sol is None else sol.outputs,
-        # the solver's own time split, e.g. linearize_s / backward_s / forward_s for iLQR
-        "timing": {} if sol is None else {k: v for k, v in sol.info.items() if k.endswith("_s")},
-    }
-
-
 def _limits(model: ACRKN, action_low, action_high) -> tuple[np.ndarray, np.ndarray]:
     meta = model.metadata
     low = action_low if action_low is not None else meta.get("action_low")
@@ -195,17 +177,62 @@ def _limits(model: ACRKN, action_low, action_high) -> tuple[np.ndarray, np.ndarr
     return low, high
 
 
-class MPC:
+def make_solver(config: MPCConfig, dynamics: Dynamics, bounds: Bounds) -> Solver:
+    """The solver ``config`` names, on ``dynamics`` (shared by :class:`MPC` and the oracle MPC)."""
+    c = config
+    if c.solver == "ilqr":
+        il = ILQRConfig(max_iterations=c.max_iterations, time_budget_s=c.time_budget_s)
+        return ILQR(dynamics, c.horizon, bounds, il)
+    qp = QPConfig(sqp_iterations=c.sqp_iterations, max_iter=c.qp_max_iterations, time_budget_s=c.time_budget_s)
+    return OSQPMPC(dynamics, c.horizon, bounds, qp)
+
+
+def config_with(base: MPCConfig, **overrides: Any) -> MPCConfig:
+    """``base`` with the overrides that are not None."""
+    return MPCConfig(**{**base.__dict__, **{k: v for k, v in overrides.items() if v is not None}})
+
+
+def _acrkn_parts(model: ACRKN, initial_action: np.ndarray) -> tuple[ACRKNDynamics, BeliefTracker]:
+    dynamics = ACRKNDynamics(model)  # one planning copy and one weight extraction, shared
+    return dynamics, BeliefTracker(dynamics.model, initial_action, dynamics.numpy_step)
+
+
+def _ffnn_parts(model: FFNN, initial_action: np.ndarray) -> tuple[FFNNDynamics, ObservationTracker]:
+    dynamics = FFNNDynamics(model)
+    return dynamics, ObservationTracker(dynamics, initial_action)
+
+
+# The planning dynamics and the state estimator of each kind of trained model.
+PLANNING_MODELS: tuple[tuple[type, Any], ...] = ((ACRKN, _acrkn_parts), (FFNN, _ffnn_parts))
+
+
+def planning_parts(model: Any, initial_action: np.ndarray) -> tuple[Any, Any]:
+    """``(dynamics, estimator)`` of a trained model (:data:`PLANNING_MODELS`).
+
+    Raises:
+        TypeError: a model of a kind the MPC cannot plan on.
+    """
+    for kind, parts in PLANNING_MODELS:
+        if isinstance(model, kind):
+            return parts(model, initial_action)
+    raise TypeError(_not_a_model(model))
+
+
+def _not_a_model(model: Any) -> str:
+    kinds = " or ".join(k.__name__ for k, _ in PLANNING_MODELS)
+    return f"MPC plans on a trained {kinds} model (e.g. acrkn_mpc.load_pretrained('panda')), got {type(model).__name__}"
+
+
+class MPC(RecedingHorizonMPC):
     """MPC on a trained ac-RKN (``from acrkn_mpc import MPC``).
 
     Args:
         model: a trained :class:`~learned_models.acrkn.ACRKN` (or, as the "MPC on another
             learned model" baseline, a :class:`~learned_models.baselines.FFNN`); its metadata
             supplies the action limits and control period unless given here.
-        horizon, solver, warm_start: shortcuts for the :class:`MPCConfig` fields. The horizon's
-            default is ``MPCConfig``'s 20 (unless the model carries one); the demo and the
-            results tables plan 15 steps (``acrkn_mpc.demo.DEFAULT_HORIZON``), which on the
-            Panda is what fits its 5 ms period on a fast 2-core machine.
+        horizon, solver, warm_start: shortcuts for the :class:`MPCConfig` fields (default: the
+            settings the model carries, else ``MPCConfig``'s; the demo plans
+            ``acrkn_mpc.demo.DEFAULT_HORIZON`` steps).
         config: full settings (``horizon``/``solver``/``warm_start`` override it when given);
             default: the settings the model carries (:func:`model_mpc_config`).
         action_low, action_high: ``(d_a,)`` actuator limits (default: ``model.metadata``).
@@ -221,152 +248,39 @@ class MPC:
         config: MPCConfig | None = None,
         action_low: Any = None,
         action_high: Any = None,
-        fallback: Any = None,
+        fallback: Controller | None = None,
     ) -> None:
-        if not isinstance(model, (ACRKN, FFNN)):
-            raise TypeError(
-                f"MPC plans on a trained ACRKN or FFNN model (e.g. acrkn_mpc.load_pretrained('panda')), "
-                f"got {type(model).__name__}"
-            )
+        if not any(isinstance(model, kind) for kind, _ in PLANNING_MODELS):  # before reading its config
+            raise TypeError(_not_a_model(model))
         base = config or model_mpc_config(model)
-        given = (("horizon", horizon), ("solver", solver), ("warm_start", warm_start))
-        overrides = {k: v for k, v in given if v is not None}
-        self.config = MPCConfig(**{**base.__dict__, **overrides})
+        self.config = c = config_with(base, horizon=horizon, solver=solver, warm_start=warm_start)
         for field in ("warm_start", "effort_reference"):
-            if getattr(self.config, field) == "inverse" and not getattr(model.config, "inverse", False):
+            if getattr(c, field) == "inverse" and not getattr(model.config, "inverse", False):
                 raise ValueError(f"{field}='inverse' needs a model with an inverse head (config.inverse=True)")
         self.low, self.high = _limits(model, action_low, action_high)
-        if isinstance(model, FFNN):
-            self.dynamics = FFNNDynamics(model)
-            self.tracker = ObservationTracker(self.dynamics, (self.low + self.high) / 2)
+        self.dynamics, self.tracker = planning_parts(model, (self.low + self.high) / 2)
+        bounds = action_bounds(c, self.low, self.high)
+        H = c.horizon  # the chain's last row asks for the window's last row
+        chain = None
+        if c.effort_reference == "inverse":
+            chain = ReferenceInverseChain(self.dynamics.model, self.low, self.high, H - 1, H, self.dynamics.numpy_step)
+        if c.warm_start == "inverse":
+            warm = WarmStart(self._inverse_guess, shift=True, cold_on_jump=True)
         else:
-            self.dynamics = ACRKNDynamics(model)
-            self.tracker = BeliefTracker(model, (self.low + self.high) / 2)
-        self.fallback = fallback
-        self.lookahead = self.config.horizon
-        H = self.config.horizon  # the chain's last row asks for the window's last row
-        self.chain = (
-            ReferenceInverseChain(model, self.low, self.high, ahead=H - 1, keep=H)
-            if self.config.effort_reference == "inverse"
-            else None
-        )
-        self.bounds = action_bounds(self.config, self.low, self.high)
-        self.solver = self._make_solver()
-        self.cost = self._make_cost()
-        self.receding = RecedingHorizon(self.bounds, self._fallback_action, deadline_s=None)
-        self.diagnostics: dict[str, Any] = {}
-        self.reset()
-
-    def _make_solver(self):
-        c = self.config
-        budget = c.time_budget_s
-        if c.solver == "ilqr":
-            return ILQR(
-                self.dynamics, c.horizon, self.bounds, ILQRConfig(max_iterations=c.max_iterations, time_budget_s=budget)
-            )
-        return OSQPMPC(
-            self.dynamics,
-            c.horizon,
-            self.bounds,
-            QPConfig(sqp_iterations=c.sqp_iterations, max_iter=c.qp_max_iterations, time_budget_s=budget),
+            warm = WarmStart(self.held_action, shift=c.warm_start == "shift")
+        super().__init__(
+            self.tracker,
+            make_solver(c, self.dynamics, bounds),
+            tracking_cost(c, self.dynamics.output_dim, self.low, self.high),
+            bounds,
+            self.dynamics.output_dim,
+            H,
+            warm,
+            fallback=fallback,
+            effort_reference=chain,
+            jump_threshold=c.jump_threshold,
         )
 
-    def _make_cost(self) -> TrackingCost:
-        return tracking_cost(self.config, self.dynamics.obs_dim, self.low, self.high)
-
-    def reset(self) -> None:
-        self.tracker.reset()
-        if self.chain is not None:
-            self.chain.reset()
-        self.solver.reset()
-        self.receding.reset()
-        self._last_ref: np.ndarray | None = None
-        self._obs, self._ref, self._valid = None, None, True
-        self.diagnostics = {}
-
-    def _fallback_action(self) -> np.ndarray:
-        if self.fallback is not None and self._obs is not None:
-            return np.asarray(self.fallback.act(self._obs, self._ref, self._valid), dtype=np.float64)
-        return self.tracker.last_action
-
-    def _guess(self, y_ref: np.ndarray, jump: bool) -> np.ndarray | None:
-        ws = self.config.warm_start
-        previous = self.receding.previous  # the last plan sent (already shifted after a fallback)
-        plan = None if previous is None else previous.actions
-        if ws == "inverse" and (plan is None or jump):
-            return self.tracker.inverse_rollout(y_ref, self.low, self.high)
-        if ws in ("inverse", "shift") and plan is not None:
-            return shift_plan(plan)
-        return np.broadcast_to(self.tracker.last_action, (self.config.horizon, self.low.size)).copy()
-
-    def act(self, obs: np.ndarray, reference: Any, valid: bool = True) -> np.ndarray:
-        """The action ``(d_a,)`` for the observation ``(d_o,)`` and a reference window with
-        ``q, qd`` of shape ``(horizon + 1, n_joints)``."""
-        t0 = time.perf_counter()
-        ref_obs, jump = self._take_in(obs, reference, valid)
-        if not self.tracker.observed:  # no usable observation yet: no state to plan from
-            return self._hold(reference, t0)
-        x0 = self.tracker.state()
-        guess = self._guess(ref_obs, jump)
-        u_ref = None if self.chain is None else np.stack(self.chain.advance(reference))  # (H, d_a)
-        cost = self.cost.build(ref_obs, u_prev=self.tracker.last_action, u_ref=u_ref)
-        action, sol = self.receding.step(lambda: self.solver.solve(x0, cost, warm_start=guess))
-        self.tracker.applied(action)
-        self._record(sol, t0, jump)
-        return action
-
-    def _hold(self, reference: Any, t0: float) -> np.ndarray:
-        """Before the first usable observation the belief is the model's prior, and a plan from it
-        can be anything (full-limit torques on the panda): send the action the belief assumes
-        (mid-range at the start) and plan from the first real observation on (status
-        ``"no_observation"``)."""
-        if self.chain is not None:  # it runs along the reference one step per control step
-            self.chain.advance(reference)
-        action = self.tracker.last_action.copy()  # (already what the belief predicts with)
-        self.diagnostics = solution_diagnostics(None, t0) | {
-            "status": "no_observation",
-            "reference_jump": False,
-            "missing_observations": self.tracker.missing_count,
-        }
-        return action
-
-    def _take_in(self, obs: np.ndarray, reference: Any, valid: bool) -> tuple[np.ndarray, bool]:
-        """What every step does first (``act`` and ``follow``): filter the observation into the
-        belief, read the horizon's output reference and note whether it jumped since last step."""
-        self._obs, self._ref, self._valid = obs, reference, valid
-        self.tracker.update(obs, valid)
-        H = self.config.horizon
-        ref_obs = horizon_reference(reference, self.dynamics.obs_dim, H)
-        jump = (
-            self._last_ref is not None
-            and float(np.max(np.abs(ref_obs[0] - self._last_ref))) > self.config.jump_threshold
-        )
-        self._last_ref = ref_obs[1] if H > 1 else ref_obs[0]
-        return ref_obs, jump
-
-    def follow(self, obs: np.ndarray, reference: Any, valid: bool, action: np.ndarray) -> None:
-        """A control step on which another controller acts (a
-        :class:`~controllers.supervisor.Supervisor`'s fallback), in place of :meth:`act`: the
-        observation is filtered into the belief as usual, ``action`` (the one sent) drives its next
-        predict step and starts the next step's rate bound, nothing is planned, and the next
-        :meth:`act` warm-starts afresh (as on the first step) instead of from a stale plan."""
-        t0 = time.perf_counter()
-        action = np.asarray(action, dtype=np.float64).reshape(-1)
-        if action.shape != self.low.shape or not np.isfinite(action).all():
-            raise ValueError(f"follow needs a finite action of shape {self.low.shape}, got {action}")
-        self._take_in(obs, reference, valid)
-        if self.chain is not None:  # it runs along the reference one step per control step
-            self.chain.advance(reference)
-        self.tracker.applied(action)
-        self.receding.previous = None
-        self.diagnostics = {
-            "status": "followed",
-            "solve_time_s": time.perf_counter() - t0,
-            "missing_observations": self.tracker.missing_count,
-        }
-
-    def _record(self, sol: MPCSolution | None, t0: float, jump: bool) -> None:
-        self.diagnostics = solution_diagnostics(sol, t0) | {
-            "reference_jump": jump,
-            "missing_observations": self.tracker.missing_count,
-        }
+    def _inverse_guess(self, y_ref: np.ndarray) -> np.ndarray:
+        """The inverse head's rollout along the reference from the current belief."""
+        return self.tracker.inverse_rollout(y_ref, self.low, self.high)

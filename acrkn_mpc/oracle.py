@@ -5,30 +5,23 @@ act]`` with the plant's own step (``robot.step_sim_state``, a scratch ``MjData``
 Jacobians (``robot.linearize``: ``mjd_transitionFD`` chained over one control period); the
 outputs are the observation ``y = C x`` (``robot.state_to_obs`` / ``robot.obs_jacobian``). It
 reads the true state every step instead of filtering observations: it is the limit a learned
-model can approach (``../shared/docs/evaluation.md``, section 2).
+model can approach (docs/evaluation.md).
 
-Same cost (:func:`tracking_cost`, the formula of ``MPC._make_cost`` with the same
-:class:`~acrkn_mpc.mpc.MPCConfig` weights), same solvers, same receding-horizon fallback.
+The same loop as :class:`~acrkn_mpc.mpc.MPC` (:class:`controllers.RecedingHorizonMPC`), with the
+same cost (:func:`~acrkn_mpc.mpc.tracking_cost` of the same :class:`~acrkn_mpc.mpc.MPCConfig`
+weights) and solvers; only the state estimator (the plant's true state) and the cold guess (the
+fallback controller's action held) differ.
 """
 
 from __future__ import annotations
 
-import time
 from typing import Any
 
 import numpy as np
 
-from acrkn_mpc.mpc import MPCConfig, action_bounds, horizon_reference, solution_diagnostics, tracking_cost
-from controllers import (
-    ILQR,
-    OSQPMPC,
-    PD,
-    ILQRConfig,
-    MPCSolution,
-    NumpyDynamics,
-    QPConfig,
-    RecedingHorizon,
-)
+from acrkn_mpc.mpc import MPCConfig, action_bounds, config_with, make_solver, tracking_cost
+from controllers import PD, Controller, NumpyDynamics, RecedingHorizonMPC, WarmStart
+from sim.protocol import OracleRobot
 
 
 class SimulatorDynamics(NumpyDynamics):
@@ -39,13 +32,14 @@ class SimulatorDynamics(NumpyDynamics):
     per horizon step, the output map is the linear ``obs = C x``.
 
     Args:
-        robot: a plant from ``sim.make_robot`` (anything with the oracle hooks of docs/design.md).
+        robot: a plant from ``sim.make_robot`` (a :class:`sim.OracleRobot`).
     """
 
-    def __init__(self, robot: Any) -> None:
+    def __init__(self, robot: OracleRobot) -> None:
         self.robot = robot
         self._C = np.asarray(robot.obs_jacobian(), dtype=np.float64)  # (d_o, nx)
-        super().__init__(
+        NumpyDynamics.__init__(
+            self,
             self._step_rows,
             self._outputs,
             int(robot.state_dim),
@@ -80,26 +74,57 @@ class SimulatorDynamics(NumpyDynamics):
         return np.broadcast_to(self._C, (xs.shape[0], *self._C.shape)).copy()
 
 
-class OracleMPC:
+class TrueState:
+    """The oracle's state estimator: the plant's true state ``robot.sim_state()``, always ready.
+
+    :meth:`state` snapshots the plant's full state (``robot.get_state()``) and :meth:`applied`
+    restores it if planning changed it (reported as ``plant_state_restored``): the planner must
+    never move the plant it controls.
+    """
+
+    def __init__(self, robot: OracleRobot, initial_action: np.ndarray) -> None:
+        self.robot, self.initial_action = robot, np.asarray(initial_action, dtype=np.float64)
+        self.ready = True
+        self.reset()
+
+    def reset(self) -> None:
+        self.last_action = self.initial_action.copy()
+        self._snapshot: np.ndarray | None = None
+        self.restored = False
+
+    def update(self, obs: np.ndarray, valid: bool) -> None:
+        """The observation is not needed (only the fallback controller reads it)."""
+
+    def state(self) -> np.ndarray:
+        self._snapshot = self.robot.get_state()
+        return np.asarray(self.robot.sim_state(), dtype=np.float64)
+
+    def applied(self, action: np.ndarray) -> None:
+        snapshot, self._snapshot = self._snapshot, None
+        self.restored = snapshot is not None and not np.array_equal(self.robot.get_state(), snapshot)
+        if self.restored:
+            self.robot.set_state(snapshot)
+        self.last_action = np.asarray(action, dtype=np.float64).copy()
+
+    def report(self) -> dict[str, Any]:
+        return {"plant_state_restored": self.restored}
+
+
+class OracleMPC(RecedingHorizonMPC):
     """MPC on the true simulator (a ``Controller``; ``from acrkn_mpc.oracle import OracleMPC``).
 
-    Each :meth:`act` reads the true oracle state ``robot.sim_state()`` (the observation is not
-    used, except by the fallback controller), builds the cost of :func:`tracking_cost` on the
-    reference window, solves warm-started from the shifted previous plan (the first step, and
-    every step with ``warm_start="none"``, start from the fallback controller's action held
-    over the horizon), and sends the first action through :class:`controllers.RecedingHorizon`
-    (finite, inside ``robot.action_low/high``). The plant's full state (``robot.get_state()``)
-    is checked after planning and restored if anything changed it.
-
-    The Jacobians are the simulator's (``robot.linearize(smooth=True)``: exact, except that a
-    command map with flat parts, the hydraulic valve's deadzone, gets its outer slope, or a plan
-    resting inside it would never leave).
+    Each :meth:`act` plans from the true oracle state ``robot.sim_state()`` (the observation is
+    only read by the fallback controller), warm-started from the shifted previous plan; the
+    first step, and every step with ``warm_start="none"``, start from the fallback controller's
+    action held over the horizon. The Jacobians are the simulator's
+    (``robot.linearize(smooth=True)``: exact, except that a command map with flat parts, the
+    hydraulic valve's deadzone, gets its outer slope, or a plan resting inside it would never
+    leave).
 
     Differences to :class:`~acrkn_mpc.mpc.MPC`: there is no inverse head, so
-    ``warm_start="inverse"`` (the config default) means "shift", and ``effort_reference`` must
-    be "zero" (the default; "inverse" is an error); ``time_budget_s=None`` means
-    no budget (the oracle measures the achievable tracking, not real-time speed: one
-    simulator linearisation costs milliseconds per horizon step).
+    ``warm_start="inverse"`` (the config default) means "shift", and ``effort_reference`` must be
+    "zero"; ``time_budget_s=None`` means no budget (the oracle measures the achievable tracking,
+    not real-time speed).
 
     Args:
         robot: the plant (``sim.make_robot``), the one the closed loop steps.
@@ -111,96 +136,35 @@ class OracleMPC:
 
     def __init__(
         self,
-        robot: Any,
+        robot: OracleRobot,
         horizon: int | None = None,
         solver: str | None = None,
         config: MPCConfig | None = None,
-        fallback: Any = None,
+        fallback: Controller | None = None,
     ) -> None:
-        base = config or MPCConfig()
-        overrides = {k: v for k, v in (("horizon", horizon), ("solver", solver)) if v}
-        self.config = MPCConfig(**{**base.__dict__, **overrides})
-        if self.config.effort_reference != "zero":
+        self.config = c = config_with(config or MPCConfig(), horizon=horizon or None, solver=solver or None)
+        if c.effort_reference != "zero":
             raise ValueError(
-                f"the oracle has no inverse head: effort_reference={self.config.effort_reference!r} needs one "
+                f"the oracle has no inverse head: effort_reference={c.effort_reference!r} needs one "
                 "(plan with effort_reference='zero')"
             )
         self.robot = robot
         self.low = np.asarray(robot.action_low, dtype=np.float64).copy()
         self.high = np.asarray(robot.action_high, dtype=np.float64).copy()
         self.dynamics = SimulatorDynamics(robot)
-        self.fallback = fallback if fallback is not None else PD.for_robot(robot)
-        self.lookahead = self.config.horizon
-        self.bounds = action_bounds(self.config, self.low, self.high)
-        self.cost = tracking_cost(self.config, self.dynamics.output_dim, self.low, self.high)
-        self.solver = self._make_solver()
-        self.receding = RecedingHorizon(self.bounds, self._fallback_action, deadline_s=None)
-        self.diagnostics: dict[str, Any] = {}
-        self.reset()
+        bounds = action_bounds(c, self.low, self.high)
+        super().__init__(
+            TrueState(robot, (self.low + self.high) / 2),
+            make_solver(c, self.dynamics, bounds),
+            tracking_cost(c, self.dynamics.output_dim, self.low, self.high),
+            bounds,
+            self.dynamics.output_dim,
+            c.horizon,
+            WarmStart(self.held_fallback, shift=c.warm_start != "none"),
+            fallback=fallback if fallback is not None else PD.for_robot(robot),
+        )
 
     @classmethod
-    def for_robot(cls, robot: Any, **kwargs: Any) -> OracleMPC:
+    def for_robot(cls, robot: OracleRobot, **kwargs: Any) -> OracleMPC:
         """The oracle MPC of ``robot`` (keyword arguments as in the constructor)."""
         return cls(robot, **kwargs)
-
-    def _make_solver(self):
-        c = self.config
-        if c.solver == "ilqr":
-            il = ILQRConfig(max_iterations=c.max_iterations, time_budget_s=c.time_budget_s)
-            return ILQR(self.dynamics, c.horizon, self.bounds, il)
-        qp = QPConfig(sqp_iterations=c.sqp_iterations, max_iter=c.qp_max_iterations, time_budget_s=c.time_budget_s)
-        return OSQPMPC(self.dynamics, c.horizon, self.bounds, qp)
-
-    def reset(self) -> None:
-        """Forget the plan, the last action and the fallback's state."""
-        self.solver.reset()
-        self.receding.reset()
-        if hasattr(self.fallback, "reset"):
-            self.fallback.reset()
-        self._plan: np.ndarray | None = None
-        self._last_action = (self.low + self.high) / 2
-        self._obs, self._ref, self._valid = None, None, True
-        self._fallback_cache: np.ndarray | None = None
-        self.diagnostics = {}
-
-    def _fallback_action(self) -> np.ndarray:
-        if self._fallback_cache is None:
-            if self._obs is None:
-                return self._last_action.copy()
-            self._fallback_cache = np.asarray(self.fallback.act(self._obs, self._ref, self._valid), dtype=np.float64)
-        return self._fallback_cache
-
-    def _guess(self) -> np.ndarray:
-        H = self.config.horizon
-        if self.config.warm_start != "none" and self._plan is not None:
-            return np.concatenate([self._plan[1:], self._plan[-1:]], axis=0)
-        fb = self._fallback_action()
-        first = np.clip(np.where(np.isfinite(fb), fb, 0.0), self.low, self.high)
-        return np.broadcast_to(first, (H, self.low.size)).copy()
-
-    def act(self, obs: np.ndarray, reference: Any, valid: bool = True) -> np.ndarray:
-        """The action ``(d_a,)`` for a reference window with ``q, qd`` of shape
-        ``(horizon + 1, n_joints)``; ``obs (d_o,)`` only feeds the fallback controller."""
-        t0 = time.perf_counter()
-        self._obs, self._ref, self._valid = obs, reference, valid
-        self._fallback_cache = None
-        robot, H = self.robot, self.config.horizon
-        snapshot = robot.get_state()
-        x0 = np.asarray(robot.sim_state(), dtype=np.float64)
-        ref_obs = horizon_reference(reference, self.dynamics.output_dim, H)
-        guess = self._guess()
-        cost = self.cost.build(ref_obs, u_prev=self._last_action)
-        try:
-            action, sol = self.receding.step(lambda: self.solver.solve(x0, cost, warm_start=guess))
-        finally:
-            restored = not np.array_equal(robot.get_state(), snapshot)
-            if restored:
-                robot.set_state(snapshot)
-        if sol is not None and sol.status.ok:
-            self._plan = sol.actions
-        self._last_action = action
-        self._record(sol, t0, restored)
-        return action
-
-    def _record(self, sol: MPCSolution | None, t0: float, restored: bool) -> None:
-        self.diagnostics = solution_diagnostics(sol, t0) | {"plant_state_restored": restored}

@@ -9,10 +9,11 @@ control to a fallback controller while the primary has lost the reference. See d
 from controllers.baselines import PD, ComputedTorque, FeedForwardPD
 from controllers.dynamics import (
     Dynamics,
+    DynamicsBase,
+    DynamicsStructure,
     NumpyDynamics,
     TorchDynamics,
     finite_difference_linearize,
-    linearize,
     rollout,
 )
 from controllers.errors import ControllerError, ProblemError, SolverError
@@ -29,7 +30,17 @@ from controllers.problem import (
 )
 from controllers.protocol import Controller, ReferenceWindow
 from controllers.qp import OSQPMPC, QPConfig
-from controllers.receding import RecedingHorizon, shift_plan
+from controllers.receding import (
+    EffortReference,
+    RecedingHorizon,
+    RecedingHorizonMPC,
+    Solver,
+    StateEstimator,
+    WarmStart,
+    horizon_reference,
+    reference_outputs,
+    shift_plan,
+)
 from controllers.supervisor import Supervisor, SupervisorConfig
 
 QPMPC = OSQPMPC
@@ -39,10 +50,11 @@ __all__ = [
     "ComputedTorque",
     "FeedForwardPD",
     "Dynamics",
+    "DynamicsBase",
+    "DynamicsStructure",
     "NumpyDynamics",
     "TorchDynamics",
     "finite_difference_linearize",
-    "linearize",
     "rollout",
     "ControllerError",
     "ProblemError",
@@ -65,7 +77,14 @@ __all__ = [
     "OSQPMPC",
     "QPMPC",
     "QPConfig",
+    "EffortReference",
     "RecedingHorizon",
+    "RecedingHorizonMPC",
+    "Solver",
+    "StateEstimator",
+    "WarmStart",
+    "horizon_reference",
+    "reference_outputs",
     "shift_plan",
     "Supervisor",
     "SupervisorConfig",

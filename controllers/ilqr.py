@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from controllers.boxqp import box_qp, cho_solve, cholesky
-from controllers.dynamics import Dynamics, accumulator_dim, linearize, output_numpy, rollout, step_numpy
+from controllers.dynamics import Dynamics, accumulator_dim, rollout
 from controllers.objective import (
     check_problem,
     evaluate_cost,
@@ -30,7 +30,6 @@ from controllers.problem import (
     QuadraticCost,
     SolveStatus,
 )
-from controllers.receding import shift_plan
 
 
 @dataclass(frozen=True)
@@ -80,18 +79,9 @@ class ILQR:
         self.config = config or ILQRConfig()
         self._n_mixed = dynamics.state_dim - accumulator_dim(dynamics)  # columns of A that are not [0; I]
         bounds.check_output_dim(dynamics.output_dim)
-        self._previous: MPCSolution | None = None
 
     def reset(self) -> None:
-        """Forget the previous plan used by :meth:`step`."""
-        self._previous = None
-
-    def step(self, x0: np.ndarray, cost: QuadraticCost) -> MPCSolution:
-        """Receding-horizon solve warm-started from the previous plan shifted by one step."""
-        guess = None if self._previous is None else shift_plan(self._previous.actions)
-        sol = self.solve(x0, cost, warm_start=guess)
-        self._previous = sol
-        return sol
+        """Nothing to forget: a solve depends only on its arguments."""
 
     def solve(self, x0: np.ndarray, cost: QuadraticCost, warm_start: np.ndarray | None = None) -> MPCSolution:
         """Minimise the cost from ``x0``.
@@ -127,7 +117,7 @@ class ILQR:
                 status = SolveStatus.TIME_BUDGET
                 break
             it += 1
-            lin = linearize(dyn, xs, us)
+            lin = dyn.linearize(xs, us)
             t_lin = time.perf_counter()
             timing["linearize_s"] += t_lin - t_it
             if not all(np.isfinite(a).all() for a in (lin.A, lin.B, lin.C)):
@@ -195,9 +185,9 @@ class ILQR:
             z = zs[:, k]
             u = self._clip_window(c[k] + z @ K_t[k], z[:, nx:])
             zs[:, k + 1, nx:] = u
-            zs[:, k + 1, :nx] = step_numpy(self.dynamics, z[:, :nx], u)
+            zs[:, k + 1, :nx] = self.dynamics.step(z[:, :nx], u)
         xs = zs[:, :, :nx]
-        return xs, output_numpy(self.dynamics, xs[:, 1:]), zs[:, 1:, nx:]
+        return xs, self.dynamics.output(xs[:, 1:]), zs[:, 1:, nx:]
 
     def _clip_window(self, u: np.ndarray, prev: np.ndarray) -> np.ndarray:
         b = self.bounds  # (np.minimum / np.maximum: half the cost of np.clip at these sizes)

@@ -1,10 +1,10 @@
 """QP-MPC: sequential quadratic programming in real-time-iteration form on OSQP.
 
-Each :meth:`OSQPMPC.step` linearises the dynamics around the previous plan shifted by one step
-(multiple shooting: the shifted predicted states with the measured ``x0`` in front), fills the
-fixed-pattern QP (``update(q, l, u, Ax[, Px])``, the OSQP workspace is set up once), warm-starts
-OSQP with the shifted primal and dual solution, solves, and takes the best of a few step sizes
-towards the QP solution (one batched nonlinear rollout; step 0 is the shifted plan itself).
+Each :meth:`OSQPMPC.solve` rolls the action guess out (the receding-horizon loop passes the
+shifted previous plan), linearises the dynamics along it, fills the fixed-pattern QP
+(``update(q, l, u, Ax[, Px])``, the OSQP workspace is set up once), warm-starts OSQP from the
+guess and the step size it estimated on the previous solve, solves, and takes the best of a few
+step sizes towards the QP solution (one batched nonlinear rollout; step 0 is the guess itself).
 With ``sqp_iterations > 1`` it iterates this to convergence (full SQP, Gauss-Newton Hessian).
 """
 
@@ -17,11 +17,10 @@ from typing import Literal
 import numpy as np
 import osqp
 
-from controllers.dynamics import Dynamics, accumulator_dim, linearize, output_selection, rollout
+from controllers.dynamics import Dynamics, accumulator_dim, output_selection, rollout
 from controllers.objective import check_problem, evaluate_cost, initial_guess, output_violation, project_actions
 from controllers.problem import Bounds, MPCSolution, QuadraticCost, SolveStatus
 from controllers.qp_layout import CondensedLayout, SparseLayout
-from controllers.receding import shift_plan
 
 _TL = osqp.SolverStatus.OSQP_TIME_LIMIT_REACHED
 _TIME_LIMIT = "time_limit_reached"
@@ -47,7 +46,7 @@ class QPConfig:
         sqp_iterations: QP solves per call (1 = real-time iteration).
         step_tolerance: SQP converged when ``max |u_new - u_old|`` is below this (action units).
         line_search: Step sizes towards the QP solution, tried in one batched rollout.
-        warm_start: Warm-start OSQP with the shifted primal / dual solution.
+        warm_start: Warm-start OSQP at the guess (zero duals) with the rho of its last solve.
         eps_abs, eps_rel, max_iter, polish, adaptive_rho, check_termination: OSQP settings
             (OSQP checks convergence every ``check_termination`` iterations).
         time_budget_s: Wall-time budget per call (s), None = unlimited; also OSQP's time limit.
@@ -92,27 +91,10 @@ class OSQPMPC:
         self.reset()
 
     def reset(self) -> None:
-        """Forget the previous plan and OSQP's warm-start point (keeps the OSQP setup)."""
-        self._previous: MPCSolution | None = None
+        """Forget OSQP's warm-start point and step size (keeps the OSQP setup)."""
         self._primal: np.ndarray | None = None
         self._dual: np.ndarray | None = None
         self._rho: float | None = None
-
-    def step(self, x0: np.ndarray, cost: QuadraticCost) -> MPCSolution:
-        """One receding-horizon call: linearise around the shifted previous plan and solve."""
-        if self._previous is None or not np.isfinite(self._previous.states).all():
-            guess = None if self._previous is None else shift_plan(self._previous.actions)
-            return self.solve(x0, cost, guess)
-        t0 = time.perf_counter()
-        x0 = check_problem(x0, cost, self.bounds, *self._dims())
-        us = project_actions(self.bounds, shift_plan(self._previous.actions), cost.u_prev)
-        xs = shift_plan(self._previous.states[1:])
-        xs = np.vstack([x0[None], xs])  # (T+1, nx): measured x0, shifted predictions
-        if self._primal is not None:
-            L = self.layout
-            self._primal = L.shift(self._primal, L.primal_groups)
-            self._dual = L.shift(self._dual, L.dual_groups)
-        return self._sqp(x0, cost, xs, us, t0)
 
     def solve(self, x0: np.ndarray, cost: QuadraticCost, warm_start: np.ndarray | None = None) -> MPCSolution:
         """Solve from an action guess (rolled out for the linearisation point).
@@ -150,7 +132,7 @@ class OSQPMPC:
                 status, it = SolveStatus.TIME_BUDGET, it - 1
                 break
             t = time.perf_counter()
-            lin = linearize(self.dynamics, xs, us)
+            lin = self.dynamics.linearize(xs, us)
             timing["linearize_s"] += time.perf_counter() - t
             if not _finite(lin):
                 status, osqp_status = SolveStatus.FAILED, "non-finite linearisation"
@@ -186,7 +168,7 @@ class OSQPMPC:
             cx, cy = rollout(self.dynamics, x0, us[None])
             best = (cx[0], us, cy[0], np.inf)
         xs, us, ys, J = best
-        self._previous = MPCSolution(
+        return MPCSolution(
             actions=us,
             states=xs,
             outputs=ys,
@@ -204,7 +186,6 @@ class OSQPMPC:
                 **timing,
             },
         )
-        return self._previous
 
     def _over_budget(self, t0: float) -> bool:
         budget = self.config.time_budget_s

@@ -8,6 +8,7 @@ normalises internally with the statistics it carries as buffers.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 from pathlib import Path
 from typing import Any, ClassVar, NamedTuple
@@ -17,6 +18,8 @@ from torch import nn
 
 from learned_models.errors import CheckpointError, ShapeError
 from learned_models.normalization import Normalizer
+
+_PLANNING_COPY = "_is_planning_copy"
 
 FORMAT = "acrkn-mpc-model"
 FORMAT_VERSION = 1
@@ -162,3 +165,18 @@ class SequenceModel(nn.Module):
 def _tuples(config: dict[str, Any]) -> dict[str, Any]:
     """JSON-like lists back to the tuples the frozen configs use."""
     return {k: tuple(v) if isinstance(v, list) else v for k, v in config.items()}
+
+
+def planning_copy(model: nn.Module) -> nn.Module:
+    """A frozen float64 eval-mode copy of ``model`` for control (no gradients, no dropout).
+
+    Idempotent: a planning copy is returned as it is, so the parts of one controller (dynamics,
+    filter, inverse chain) can share the one copy their constructor made.
+    """
+    if getattr(model, _PLANNING_COPY, False):
+        return model
+    frozen = copy.deepcopy(model).double().eval()
+    for p in frozen.parameters():
+        p.requires_grad_(False)
+    object.__setattr__(frozen, _PLANNING_COPY, True)
+    return frozen

@@ -36,10 +36,9 @@ import casadi as ca  # noqa: E402
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
-from acrkn_mpc.casadi_export import acrkn_smoothed_step_function, acrkn_step_function  # noqa: E402
 from acrkn_mpc.dynamics import ACRKNDynamics  # noqa: E402
 from acrkn_mpc.mpc import MPCConfig  # noqa: E402
-from acrkn_mpc.oracle import tracking_cost  # noqa: E402
+from acrkn_mpc.mpc import tracking_cost  # noqa: E402
 from controllers import (  # noqa: E402
     ILQR,
     OSQPMPC,
@@ -51,6 +50,7 @@ from controllers import (  # noqa: E402
     project_actions,
     rollout,
 )
+from learned_models.acrkn_casadi import acrkn_smoothed_step_function, acrkn_step_function  # noqa: E402
 from learned_models.registry import ModelSizes, build_model  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -236,9 +236,11 @@ def mpc_pytorch_solver(dyn: ACRKNDynamics, horizon: int, bounds: Bounds, iterati
     n_tau = n_aug + nu
     Cy = dyn._C  # (ny, nx) the output selection of the adapter
 
+    torch_step = dyn.torch_dynamics.step_torch  # the differentiable side of the same step
+
     class Dyn(torch.nn.Module):
         def forward(self, xa, u):
-            return torch.cat([dyn.step(xa[:, :nx], u), u], dim=-1)
+            return torch.cat([torch_step(xa[:, :nx], u), u], dim=-1)
 
     module = Dyn()
     lo = torch.from_numpy(np.tile(bounds.action_low, (T + 1, 1, 1)))
@@ -318,7 +320,7 @@ def bench_horizon(model, dyn, H: int, args, rows: list, details: list) -> None:
             if name == "ilqr" and k in sample_steps:
                 samples.append((x.copy(), cost, guess.copy(), sol.actions.copy(), dt))
             plan, u_prev = sol.actions, sol.first_action
-            x = dyn.step_numpy(x[None], u_prev[None])[0]
+            x = dyn.step(x[None], u_prev[None])[0]
         timing[name] = times
     # the sampled problems: every solver from the same x0, cost, bounds and initial guess
     costs: dict[str, list[float]] = {"ilqr": [], "qp": [], "mpc_pytorch": [], "ipopt": [], "ipopt_smooth": []}

@@ -9,6 +9,7 @@ from sim.collect import CollectConfig, collect_episodes
 from sim.episodes import read_episodes, write_episodes
 from sim.errors import ActionError, OverrideError, SimError, SimulationError, UnknownRobotError
 from sim.nominal import NominalModel
+from sim.protocol import NominalDynamics, OracleRobot, Robot
 from sim.reference import Reference, ReferenceWindow, make_reference, reference_from_waypoints
 from sim.registry import ROBOTS, make_robot, robot_config
 from sim.robots.base import MujocoRobot, RobotSpec
@@ -20,10 +21,13 @@ __all__ = [
     "ClosedLoopResult",
     "CollectConfig",
     "MujocoRobot",
+    "NominalDynamics",
     "NominalModel",
+    "OracleRobot",
     "OverrideError",
     "Reference",
     "ReferenceWindow",
+    "Robot",
     "RobotSpec",
     "SimError",
     "SimulationError",

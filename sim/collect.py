@@ -28,6 +28,7 @@ import numpy as np
 from tqdm import tqdm
 
 from sim.episodes import write_episodes
+from sim.protocol import Robot
 from sim.reference import Reference, random_waypoints, reference_from_waypoints
 from sim.registry import make_robot
 
@@ -54,7 +55,7 @@ def _episode_seed(seed: int, index: int) -> np.random.SeedSequence:
     return np.random.SeedSequence([int(seed), int(index)])
 
 
-def _long_reference(robot: Any, q0: np.ndarray, steps: int, speed: float, rng: np.random.Generator) -> Reference:
+def _long_reference(robot: Robot, q0: np.ndarray, steps: int, speed: float, rng: np.random.Generator) -> Reference:
     """A random reference from ``q0`` with at least ``steps`` samples."""
     waypoints = random_waypoints(robot, 3, rng, start=q0)
     ref = reference_from_waypoints(robot, waypoints, speed=speed)
@@ -89,7 +90,7 @@ def _open_loop_mask(rng: np.random.Generator, steps: int, dt: float, cfg: Collec
 
 
 def collect_episode(
-    robot: Any, steps: int, ss: np.random.SeedSequence, cfg: CollectConfig = CollectConfig()
+    robot: Robot, steps: int, ss: np.random.SeedSequence, cfg: CollectConfig = CollectConfig()
 ) -> dict[str, np.ndarray]:
     """One episode of ``steps`` control steps: ``obs``, ``action``, ``qacc``, ``torque``."""
     rng = np.random.default_rng(ss)

@@ -10,12 +10,12 @@ jerk limits of every segment. Limits are the robot's ``velocity_limit``,
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 import ruckig
 
 from sim.errors import SimError
+from sim.protocol import Robot
 
 
 @dataclass(frozen=True)
@@ -52,7 +52,7 @@ class Reference:
         return ReferenceWindow(q=self.q[idx], qd=self.qd[idx], qdd=self.qdd[idx])
 
 
-def _limits(robot: Any, speed: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _limits(robot: Robot, speed: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     if not 0.0 < speed <= 1.0:
         raise SimError(f"speed must be a fraction in (0, 1], got {speed}")
     return (
@@ -75,7 +75,7 @@ def _segment(start: np.ndarray, goal: np.ndarray, limits: tuple) -> ruckig.Traje
     return traj
 
 
-def reference_from_waypoints(robot: Any, waypoints: np.ndarray, speed: float = 0.3, hold_s: float = 0.2) -> Reference:
+def reference_from_waypoints(robot: Robot, waypoints: np.ndarray, speed: float = 0.3, hold_s: float = 0.2) -> Reference:
     """A reference through ``waypoints`` (rad), (W, n_joints); the first row is the start.
 
     Args:
@@ -107,7 +107,7 @@ def reference_from_waypoints(robot: Any, waypoints: np.ndarray, speed: float = 0
 
 
 def random_waypoints(
-    robot: Any, n_waypoints: int, rng: np.random.Generator, margin: float = 0.15, start: np.ndarray | None = None
+    robot: Robot, n_waypoints: int, rng: np.random.Generator, margin: float = 0.15, start: np.ndarray | None = None
 ) -> np.ndarray:
     """``n_waypoints`` uniform points inside the joint limits shrunk by ``margin`` of the range,
     preceded by ``start`` (default: the robot's home pose); (n_waypoints + 1, n_joints)."""
@@ -119,7 +119,7 @@ def random_waypoints(
 
 
 def make_reference(
-    robot: Any, n_waypoints: int = 4, seed: int = 0, speed: float = 0.3, margin: float = 0.15, hold_s: float = 0.2
+    robot: Robot, n_waypoints: int = 4, seed: int = 0, speed: float = 0.3, margin: float = 0.15, hold_s: float = 0.2
 ) -> Reference:
     """A Ruckig reference from the robot's home pose through random waypoints.
 

@@ -11,6 +11,7 @@ import numpy as np
 
 from sim.errors import SimulationError
 from sim.metrics import action_rate_metrics, tracking_metrics
+from sim.protocol import Robot
 from sim.reference import Reference
 
 
@@ -71,7 +72,7 @@ def _solve_time(controller: Any, wall: float) -> float:
 
 
 def run_closed_loop(
-    robot: Any,
+    robot: Robot,
     controller: Any,
     reference: Reference,
     seed: int = 0,
@@ -164,7 +165,7 @@ def run_closed_loop(
 
 
 def _result(
-    robot: Any,
+    robot: Robot,
     reference: Reference,
     obs: np.ndarray,
     measured: np.ndarray,

@@ -6,9 +6,18 @@ import ast
 from pathlib import Path
 
 import numpy as np
+import pytest
 import torch
 
-from controllers import NumpyDynamics, TorchDynamics, finite_difference_linearize, linearize
+from controllers import (
+    Dynamics,
+    DynamicsStructure,
+    NumpyDynamics,
+    ProblemError,
+    TorchDynamics,
+    finite_difference_linearize,
+    rollout,
+)
 
 DT = 0.02
 
@@ -74,7 +83,7 @@ def test_numpy_dynamics_finite_differences_and_supplied_jacobians():
     xs, us = _trajectory(T=6, seed=2)
     step, out = _np(cartpole_step), _np(cartpole_output)
     exact = TorchDynamics(cartpole_step, cartpole_output, 4, 1, 3).linearize(xs, us)
-    fd = linearize(NumpyDynamics(step, out, 4, 1, 3), xs, us)
+    fd = NumpyDynamics(step, out, 4, 1, 3).linearize(xs, us)
     for name in ("A", "B", "C", "c", "d", "f", "y"):
         np.testing.assert_allclose(getattr(fd, name), getattr(exact, name), atol=1e-7, err_msg=name)
 
@@ -87,10 +96,41 @@ def test_numpy_dynamics_finite_differences_and_supplied_jacobians():
         np.testing.assert_allclose(getattr(supplied, name), getattr(exact, name), atol=1e-14, err_msg=name)
     for name in ("C", "c", "d", "f", "y"):
         np.testing.assert_allclose(getattr(supplied, name), getattr(exact, name), atol=1e-7, err_msg=name)
-    # the numpy adapter also satisfies the torch-facing step of the protocol
-    x_t = torch.from_numpy(xs[:3])
-    u_t = torch.from_numpy(us[:3])
-    np.testing.assert_allclose(NumpyDynamics(step, out, 4, 1, 3).step(x_t, u_t).numpy(), step(xs[:3], us[:3]))
+
+
+def test_both_adapters_satisfy_the_numpy_protocol():
+    """The solvers call step / output / rollout / linearize on numpy arrays: the torch adapter's
+    numpy side equals its torch side, the default rollout equals stepping, and both adapters are
+    ``Dynamics`` by the runtime-checkable protocol."""
+    xs, us = _trajectory(T=6, seed=3)
+    step, out = _np(cartpole_step), _np(cartpole_output)
+    torch_dyn = TorchDynamics(cartpole_step, cartpole_output, 4, 1, 3)
+    numpy_dyn = NumpyDynamics(step, out, 4, 1, 3)
+    for dyn in (torch_dyn, numpy_dyn):
+        assert isinstance(dyn, Dynamics)
+        np.testing.assert_allclose(dyn.step(xs[:3], us[:3]), step(xs[:3], us[:3]), rtol=0, atol=1e-15)
+        ys = dyn.output(xs.reshape(1, -1, 4))  # leading axes are kept
+        assert ys.shape == (1, xs.shape[0], 3)
+        batch = np.stack([us, -us])  # (2, T, 1)
+        states, outputs = rollout(dyn, xs[0], batch)
+        stepped = [np.broadcast_to(xs[0], (2, 4))]
+        for k in range(us.shape[0]):
+            stepped.append(step(stepped[-1], batch[:, k]))
+        np.testing.assert_allclose(states, np.stack(stepped, axis=1), rtol=0, atol=1e-14)
+        np.testing.assert_allclose(outputs, out(states[:, 1:].reshape(-1, 4)).reshape(2, -1, 3), atol=1e-15)
+    grad_in = torch.from_numpy(xs[:2]).requires_grad_(True)
+    torch_dyn.step_torch(grad_in, torch.from_numpy(us[:2])).sum().backward()
+    assert grad_in.grad is not None and torch.isfinite(grad_in.grad).all()
+
+
+def test_declared_structure_is_validated():
+    """A structure that does not fit the dimensions is a ProblemError, not a silent wrong condensing."""
+    step, out = _np(cartpole_step), _np(cartpole_output)
+    NumpyDynamics(step, None, 4, 1, structure=DynamicsStructure(1, (0, 1, 2, 3)))  # fits
+    bad = [DynamicsStructure(4), DynamicsStructure(-1), DynamicsStructure(0, (0, 1, 4)), DynamicsStructure(0, (0.0, 1.0, 2.0))]
+    for structure in bad:
+        with pytest.raises(ProblemError):
+            NumpyDynamics(step, out, 4, 1, 3, structure=structure)
 
 
 def test_controllers_imports_no_other_layer():

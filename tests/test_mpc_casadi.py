@@ -17,7 +17,6 @@ import numpy as np
 import pytest
 import torch
 
-from acrkn_mpc.casadi_export import acrkn_output_function, acrkn_smoothed_step_function, acrkn_step_function
 from acrkn_mpc.dynamics import ACRKNDynamics
 from controllers import (
     ILQR,
@@ -30,6 +29,7 @@ from controllers import (
     evaluate_cost,
     rollout,
 )
+from learned_models.acrkn_casadi import acrkn_output_function, acrkn_smoothed_step_function, acrkn_step_function
 from learned_models.registry import ModelSizes, build_model
 
 N_J = 2  # joints; observation [q, qd], 2 actions
@@ -60,9 +60,9 @@ def test_casadi_step_equals_the_adapter_step(name):
     B = 16
     x = g.normal(size=(B, dyn.state_dim)) * 2.0
     u = g.uniform(-3, 3, size=(B, N_J))
-    with torch.no_grad():
-        ref = dyn.step(torch.from_numpy(x), torch.from_numpy(u)).numpy()
-        y_ref = dyn.output(torch.from_numpy(ref)).numpy()
+    with torch.no_grad():  # the torch side of the adapter (the numpy side is checked against it elsewhere)
+        ref = dyn.torch_dynamics.step_torch(torch.from_numpy(x), torch.from_numpy(u)).numpy()
+        y_ref = dyn.torch_dynamics.output_torch(torch.from_numpy(ref)).numpy()
     got = np.array(f.map(B)(x.T, u.T)).T
     np.testing.assert_allclose(got, ref, rtol=0, atol=1e-10)
     np.testing.assert_allclose(np.array(h.map(B)(got.T)).T, y_ref, rtol=0, atol=1e-10)

@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from acrkn_mpc.belief import BeliefTracker
-from acrkn_mpc.filter_numpy import NumpyFilter
+from learned_models.acrkn_filter_numpy import NumpyFilter
 from learned_models.registry import ModelSizes, build_model
 
 N_J = 2

@@ -36,7 +36,7 @@ def test_simulator_jacobians_match_finite_differences_of_its_own_step():
         xs.append(robot.step_sim_state(xs[-1], u))
     xs = np.stack(xs)
     lin = dyn.linearize(xs, us)
-    fd = finite_difference_linearize(dyn.step_numpy, dyn.output_numpy, xs, us, eps=1e-6)
+    fd = finite_difference_linearize(dyn.step, dyn.output, xs, us, eps=1e-6)
     for key in ("A", "B"):
         a, b = getattr(lin, key), getattr(fd, key)
         assert np.abs(a - b).max() <= 1e-5 * max(1.0, np.abs(b).max()), key
@@ -65,7 +65,7 @@ def test_tracking_cost_weights_by_hand():
     np.testing.assert_array_equal(got.terminal_weight, [14, 14, 14, 0.6, 0.6, 0.6])
     np.testing.assert_allclose(got.effort_weight, [0.2, 0.2, 0.2 / 16])
     np.testing.assert_allclose(got.rate_weight, [0.5, 0.5, 0.5 / 16])
-    np.testing.assert_array_equal(MPC(model, config=config).cost.output_weight, got.output_weight)
+    np.testing.assert_array_equal(MPC(model, config=config).weights.output_weight, got.output_weight)
 
 
 @pytest.mark.parametrize(

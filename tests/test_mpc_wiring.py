@@ -12,7 +12,6 @@ import torch
 from acrkn_mpc import MPC, PD, InverseFeedForward, MPCConfig
 from acrkn_mpc.dynamics import ACRKNDynamics
 from controllers import finite_difference_linearize
-from controllers.dynamics import output_numpy, step_numpy
 from learned_models.registry import ModelSizes, build_model
 
 SIZES = ModelSizes(lod=8, num_basis=4, encoder_hidden=(24,), decoder_hidden=(24,), control_hidden=(24, 24))
@@ -40,7 +39,7 @@ def test_adapter_jacobians_match_central_finite_differences(name):
     xs = g.normal(size=(T + 1, dyn.state_dim)) * 0.5
     us = g.uniform(-1, 1, size=(T, dyn.action_dim))
     lin = dyn.linearize(xs, us)
-    fd = finite_difference_linearize(lambda x, u: step_numpy(dyn, x, u), lambda x: output_numpy(dyn, x), xs, us, 1e-6)
+    fd = finite_difference_linearize(dyn.step, dyn.output, xs, us, 1e-6)
     auto = dyn.autograd_linearize(xs, us)
     for key in ("A", "B", "C", "f", "y"):
         np.testing.assert_allclose(getattr(lin, key), getattr(fd, key), atol=1e-7, rtol=1e-6, err_msg=key)
@@ -55,15 +54,16 @@ def test_accumulator_structure_is_what_the_adapter_declares_and_the_solver_uses_
     from controllers import ILQR, Bounds, ILQRConfig, TrackingCost
 
     dyn = ACRKNDynamics(_model("acrkn"))
-    n = dyn.state_dim - dyn.accumulator_dim
+    n = dyn.state_dim - dyn.structure.accumulator_dim
     g = np.random.default_rng(3)
     T = 8
     xs = g.normal(size=(T + 1, dyn.state_dim)) * 0.5
     us = g.uniform(-1, 1, size=(T, dyn.action_dim))
     A = dyn.linearize(xs, us).A
-    assert dyn.accumulator_dim == 2 * N_J
-    assert np.array_equal(A[:, :n, n:], np.zeros((T, n, dyn.accumulator_dim)))
-    assert np.array_equal(A[:, n:, n:], np.broadcast_to(np.eye(dyn.accumulator_dim), (T, 2 * N_J, 2 * N_J)))
+    a = dyn.structure.accumulator_dim
+    assert a == 2 * N_J
+    assert np.array_equal(A[:, :n, n:], np.zeros((T, n, a)))
+    assert np.array_equal(A[:, n:, n:], np.broadcast_to(np.eye(a), (T, 2 * N_J, 2 * N_J)))
     assert np.abs(A[:, n:, :n]).max() > 0  # the memory does depend on the latent state
     cost = TrackingCost(np.full(2 * N_J, 100.0), np.full(N_J, 1e-2), np.full(N_J, 1e-1), np.full(2 * N_J, 100.0))
     c = cost.build(g.normal(size=(T, 2 * N_J)) * 0.3, u_prev=np.zeros(N_J))
@@ -88,7 +88,7 @@ def test_condensed_qp_uses_the_declared_structure_and_gives_the_plain_condensing
     from controllers.qp_layout import CondensedLayout, effort_hessian
 
     dyn = ACRKNDynamics(_model("acrkn"), output_index=[0, 1, 3])
-    np.testing.assert_array_equal(dyn.output_state_index, 2 * SIZES.lod + np.array([0, 1, 3]))
+    np.testing.assert_array_equal(dyn.structure.output_state_index, 2 * SIZES.lod + np.array([0, 1, 3]))
     g = np.random.default_rng(4)
     xs = g.normal(size=(T + 1, dyn.state_dim)) * 0.5
     us = g.uniform(-1, 1, size=(T, dyn.action_dim))
@@ -137,11 +137,11 @@ def test_output_selection_rejects_indices_outside_the_state():
     from controllers.dynamics import output_selection
 
     dyn = ACRKNDynamics(_model("acrkn"))
-    dyn.output_state_index = np.array([0, 1, 2, dyn.state_dim])
+    dyn.structure = replace(dyn.structure, output_state_index=(0, 1, 2, dyn.state_dim))
     with pytest.raises(ProblemError, match="output_state_index"):
         output_selection(dyn)
     for bad in (np.array([0, 1]), np.array([-1, 0, 1, 2]), np.array([0.0, 1.0, 2.0, 3.0]), np.ones(4, dtype=bool)):
-        dyn.output_state_index = bad
+        dyn.structure = replace(dyn.structure, output_state_index=bad)
         with pytest.raises(ProblemError, match="output_state_index"):
             output_selection(dyn)
 
@@ -169,9 +169,11 @@ def test_adapter_step_is_the_models_predict():
     post = m64.filter(m64.initial_belief(3, torch.float64), obs)
     prior = m64.predict(post, act)
     x = torch.cat([post.latent.mean, post.mem], -1)
-    x_next = dyn.step(x, act)
+    x_next = dyn.torch_dynamics.step_torch(x, act)
     torch.testing.assert_close(x_next, torch.cat([prior.latent.mean, prior.mem], -1))
-    torch.testing.assert_close(dyn.output(x_next), prior.mem)
+    torch.testing.assert_close(dyn.torch_dynamics.output_torch(x_next), prior.mem)
+    np.testing.assert_allclose(dyn.step(x.numpy(), act.numpy()), x_next.numpy(), rtol=1e-12, atol=1e-12)
+    np.testing.assert_array_equal(dyn.output(x_next.numpy()), prior.mem.numpy())
 
 
 def _reference(H: int, value: float = 0.3):
@@ -253,7 +255,7 @@ def test_mpc_uses_the_settings_a_model_carries_unless_given_a_config():
     mpc = MPC(model, horizon=5)
     assert (mpc.config.rate_weight, mpc.config.position_weight, mpc.config.horizon) == (7.0, 3.0, 5)
     # the cost really carries it: rate weight / (half range 1)^2
-    np.testing.assert_allclose(mpc.cost.rate_weight, 7.0)
+    np.testing.assert_allclose(mpc.weights.rate_weight, 7.0)
     assert MPC(model, config=MPCConfig(horizon=5)).config.rate_weight == MPCConfig().rate_weight
     model.metadata["mpc"] = {"rate_wieght": 7.0}
     with pytest.raises(ValueError, match="rate_wieght"):
@@ -283,10 +285,10 @@ def test_numpy_rollout_step_equals_the_torch_step(name):
     x = g.normal(size=(5, dyn.state_dim))
     u = g.uniform(-1, 1, size=(5, dyn.action_dim))
     with torch.no_grad():
-        ref = dyn.step(torch.from_numpy(x), torch.from_numpy(u)).numpy()
-        y_ref = dyn.output(torch.from_numpy(x)).numpy()
-    np.testing.assert_allclose(dyn.step_numpy(x, u), ref, rtol=1e-12, atol=1e-12)
-    np.testing.assert_allclose(dyn.output_numpy(x), y_ref, rtol=0, atol=0)
+        ref = dyn.torch_dynamics.step_torch(torch.from_numpy(x), torch.from_numpy(u)).numpy()
+        y_ref = dyn.torch_dynamics.output_torch(torch.from_numpy(x)).numpy()
+    np.testing.assert_allclose(dyn.step(x, u), ref, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(dyn.output(x), y_ref, rtol=0, atol=0)
 
 
 @pytest.mark.parametrize("name", ["acrkn", "acrkn_linear", "acrkn_locally_linear", "acrkn_inverse_no_feedback"])
@@ -301,12 +303,12 @@ def test_batched_rollout_equals_stepping(name):
     us = g.uniform(-1, 1, size=(3, 7, dyn.action_dim))
     xs = [x0]
     for k in range(us.shape[1]):
-        xs.append(dyn.step_numpy(xs[-1], us[:, k]))
+        xs.append(dyn.step(xs[-1], us[:, k]))
     stepped = np.stack(xs, axis=1)
-    np.testing.assert_allclose(dyn.rollout_numpy(x0, us), stepped, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(dyn.rollout(x0, us), stepped, rtol=1e-12, atol=1e-12)
     via, ys = rollout(dyn, x0[0], us[:1])
     np.testing.assert_allclose(via[0], stepped[0], rtol=1e-12, atol=1e-12)
-    np.testing.assert_allclose(ys[0], dyn.output_numpy(stepped[0, 1:]), rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(ys[0], dyn.output(stepped[0, 1:]), rtol=1e-12, atol=1e-12)
 
 
 def test_mpc_plans_on_an_ffnn_model_too():
@@ -332,7 +334,7 @@ def test_mlp_jacobian_matches_central_differences(sizes, relu_last, d_in, d_out)
     """``mlp_forward_and_jacobian_t`` on MLPs of one to three hidden layers, with and without a
     ReLU after the last layer, both accumulation orders, against central differences (a ReLU
     MLP is piecewise linear, so they are exact away from the kinks)."""
-    from acrkn_mpc.acrkn_jacobians import mlp_forward_and_jacobian_t
+    from learned_models.acrkn_jacobians import mlp_forward_and_jacobian_t
 
     g = np.random.default_rng(len(sizes) + d_in)
     widths = [d_in, *sizes, d_out]
@@ -417,5 +419,6 @@ def test_mpc_follow_keeps_the_inverse_effort_chain_in_step_with_the_reference():
     followed.act(obs, ref)
     for _ in range(3):
         acted.act(obs, ref)
-    assert followed.chain._step == acted.chain._step == 3
-    np.testing.assert_allclose(np.stack(followed.chain.outputs), np.stack(acted.chain.outputs), rtol=0, atol=1e-12)
+    chain_f, chain_a = followed.effort_reference, acted.effort_reference
+    assert chain_f._step == chain_a._step == 3
+    np.testing.assert_allclose(np.stack(chain_f.outputs), np.stack(chain_a.outputs), rtol=0, atol=1e-12)

@@ -29,8 +29,8 @@ import numpy as np
 import torch
 from torch import nn
 
-from acrkn_mpc.acrkn_numpy import dense_basis
 from learned_models.acrkn import ACRKN
+from learned_models.acrkn_numpy import dense_basis
 
 
 def _np(t: torch.Tensor) -> np.ndarray:

@@ -8,7 +8,7 @@ with ``A(z) = sum_k alpha_k(z) A_k`` and ``alpha = softmax(W z + c)``. Hence
     dmem'/dx = [S J_dec(z') dz'/dz , I],   dmem'/du = S J_dec(z') dz'/du
 
 All of it is batched over the horizon in numpy on the weights of a
-:class:`~acrkn_mpc.acrkn_numpy.NumpyACRKNStep` (no autograd, no loop over time), float64. The MLP
+:class:`~learned_models.acrkn_numpy.NumpyACRKNStep` (no autograd, no loop over time), float64. The MLP
 Jacobians are returned transposed, ``(T, d_in, d_out)``, and each layer is one matrix product
 over the whole horizon. Autograd through :class:`controllers.TorchDynamics` gives the same
 numbers (tested) but, on CPU, an order of magnitude slower.
@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from acrkn_mpc.acrkn_numpy import NumpyACRKNStep, softmax
+from learned_models.acrkn_numpy import NumpyACRKNStep, softmax
 
 
 def mlp_forward_and_jacobian_t(layers, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

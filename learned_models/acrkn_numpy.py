@@ -31,7 +31,7 @@ def softmax(logits: np.ndarray) -> np.ndarray:
     return e / e.sum(axis=-1, keepdims=True)
 
 
-def _mlp_layers(net: nn.Sequential) -> list[tuple[np.ndarray, np.ndarray, bool]]:
+def mlp_layers(net: nn.Sequential) -> list[tuple[np.ndarray, np.ndarray, bool]]:
     """``(W, b, relu_after)`` per linear layer of a Linear/ReLU MLP, float64."""
     layers = []
     for layer in net:
@@ -46,7 +46,7 @@ def _mlp_layers(net: nn.Sequential) -> list[tuple[np.ndarray, np.ndarray, bool]]
     return [tuple(x) for x in layers]
 
 
-def _mlp(layers, x: np.ndarray) -> np.ndarray:
+def mlp_apply(layers, x: np.ndarray) -> np.ndarray:
     for W, b, relu in layers:
         x = x @ W + b
         if relu:
@@ -86,11 +86,11 @@ class NumpyACRKNStep:
         # so that A(z) z costs K n w instead of K n^2 (w = 4 bandwidth + 2 columns per row).
         self.cols, self.band_vals = _row_band(self.A_k)  # (n, w), (K, n w)
         self.coef_W, self.coef_b = f64(model.transition.coefficients.weight).T, f64(model.transition.coefficients.bias)
-        self.decoder = _mlp_layers(model.decoder)
+        self.decoder = mlp_layers(model.decoder)
         ctrl = model.control
         self.control_kind = None if ctrl is None else ctrl.kind
         if self.control_kind == "nonlinear":
-            self.control = _mlp_layers(ctrl.net)
+            self.control = mlp_layers(ctrl.net)
         elif self.control_kind == "linear":
             self.control_W = f64(ctrl.net.weight).T  # (d_a, n)
         elif self.control_kind == "locally_linear":
@@ -125,10 +125,10 @@ class NumpyACRKNStep:
         z_next = out[:, :n]
         self._transition(z, z_next)
         if self.control_kind == "nonlinear":
-            z_next += _mlp(self._control_folded, u)
+            z_next += mlp_apply(self._control_folded, u)
         elif self.control_kind is not None:
             z_next += self._control(z, (u - self.act_mean) / self.act_std)
-        np.add(x[:, n:], _mlp(self._decoder_folded, z_next), out=out[:, n:])
+        np.add(x[:, n:], mlp_apply(self._decoder_folded, z_next), out=out[:, n:])
         return out
 
     def rollout(self, x0: np.ndarray, us: np.ndarray) -> np.ndarray:
@@ -140,7 +140,7 @@ class NumpyACRKNStep:
         B, T, _ = us.shape
         n = self.n
         if self.control_kind == "nonlinear":
-            b_u = _mlp(self._control_folded, us.reshape(B * T, -1)).reshape(B, T, n)
+            b_u = mlp_apply(self._control_folded, us.reshape(B * T, -1)).reshape(B, T, n)
         elif self.control_kind == "linear":
             b_u = (((us - self.act_mean) / self.act_std) @ self.control_W).reshape(B, T, n)
         zs = np.empty((B, T + 1, n))
@@ -152,6 +152,6 @@ class NumpyACRKNStep:
                 z_next += b_u[:, k]
             elif self.control_kind is not None:
                 z_next += self._control(z, (us[:, k] - self.act_mean) / self.act_std)
-        diffs = _mlp(self._decoder_folded, zs[:, 1:].reshape(B * T, n)).reshape(B, T, -1)
+        diffs = mlp_apply(self._decoder_folded, zs[:, 1:].reshape(B * T, n)).reshape(B, T, -1)
         mem = np.cumsum(np.concatenate([x0[:, None, n:], diffs], axis=1), axis=1)  # sequential sums
         return np.concatenate([zs, mem], axis=2)

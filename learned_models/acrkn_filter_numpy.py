@@ -1,10 +1,10 @@
 """The ac-RKN's belief filter (predict + Kalman update, batch 1) in plain numpy, for the control loop.
 
-In ``acrkn_mpc.MPC`` the torch filter step took 1.8 ms of a 17 ms control step, nearly all of it
-torch's per-op overhead on tensors of a few dozen numbers. :class:`NumpyFilter` computes the same
+At these sizes torch's per-op overhead dominates a filter step, so the control loop filters in
+numpy. :class:`NumpyFilter` computes the same
 numbers as :meth:`learned_models.acrkn.ACRKN.predict` and :meth:`~learned_models.acrkn.ACRKN.filter`
 (tested to 1e-12) on numpy copies of the weights: the mean and the memory with the planning step
-:class:`~acrkn_mpc.acrkn_numpy.NumpyACRKNStep` (they are the same recursion), the factorised
+:class:`~learned_models.acrkn_numpy.NumpyACRKNStep` (they are the same recursion), the factorised
 covariance and the update with the cell's equations (``learned_models/acrkn_cell.py``), in the same
 order of operations.
 """
@@ -16,9 +16,9 @@ from typing import NamedTuple
 import numpy as np
 import torch
 
-from acrkn_mpc.acrkn_numpy import NumpyACRKNStep, _mlp, _mlp_layers, softmax
 from learned_models.acrkn import ACRKN, R_FLOOR, Belief
 from learned_models.acrkn_cell import LatentBelief
+from learned_models.acrkn_numpy import NumpyACRKNStep, mlp_apply, mlp_layers, softmax
 
 
 class NumpyBelief(NamedTuple):
@@ -40,13 +40,15 @@ class NumpyFilter:
     Args:
         model: an :class:`~learned_models.acrkn.ACRKN` (not the RKN baseline, whose encoder also
             takes the action).
+        step: the mean step's weights when they were already extracted from ``model`` (e.g. by
+            the planning dynamics); default: extracted here.
     """
 
-    def __init__(self, model: ACRKN) -> None:
+    def __init__(self, model: ACRKN, step: NumpyACRKNStep | None = None) -> None:
         c = model.config
         if c.action_in_encoder:
             raise ValueError("NumpyFilter does not cover the RKN baseline (action_in_encoder)")
-        self.step = NumpyACRKNStep(model)
+        self.step = NumpyACRKNStep(model) if step is None else step
         f64 = lambda t: t.detach().double().numpy().copy()  # noqa: E731
         tr = model.transition
         self.m, self.bandwidth = c.lod, tr.bandwidth
@@ -58,7 +60,7 @@ class NumpyFilter:
         self.coef_W, self.coef_b = f64(tr.coefficients.weight).T, f64(tr.coefficients.bias)
         norm = model.normalizer
         self.obs_mean, self.obs_std = f64(norm.obs_mean), f64(norm.obs_std)
-        self.encoder = _mlp_layers(model.encoder) if c.encoder_hidden else []
+        self.encoder = mlp_layers(model.encoder) if c.encoder_hidden else []
         if self.encoder:  # ACRKN.encode applies a ReLU after the encoder MLP
             W, b, _ = self.encoder[-1]
             self.encoder[-1] = (W, b, True)
@@ -105,7 +107,7 @@ class NumpyFilter:
         obs = np.asarray(obs, dtype=np.float64)
         if not (valid and np.isfinite(obs).all()):
             return belief
-        h = _mlp(self.encoder, (obs - self.obs_mean) / self.obs_std)
+        h = mlp_apply(self.encoder, (obs - self.obs_mean) / self.obs_std)
         wv = h @ self.enc_w[0] + self.enc_w[1]
         w = wv / max(float(np.sqrt(wv @ wv)), 1e-8)
         r = _elup1(h @ self.enc_r[0] + self.enc_r[1]) + R_FLOOR
