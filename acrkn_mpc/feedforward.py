@@ -26,44 +26,36 @@ class InverseFeedForward:
 
     The head predicts the *change* of the action (the paper's loss is on action differences):
     ``model.action(belief_t, o_ref_{t+1}, a_{t-1}) = a_{t-1} + delta_t`` with ``a_{t-1}`` the
-    applied action. Used as it is, the feed-forward would contain last step's PD term, so the PD
-    part would be summed up every step: an integral controller with the PD gains, which
-    oscillates (0.22 rad on the hydraulic arm against 0.05 rad for PD alone). The feed-forward is
-    therefore the head's own chain plus a leak of the feedback into it,
-    ``a_ff_t = a_ff_{t-1} + delta_t + leak (a_{t-1} - a_ff_{t-1})``: the prediction minus
-    ``1 - leak`` times last step's feedback part. ``leak = 0`` (the pure chain) sums up the head's
-    errors and drifted away (0.19 rad over the tracking table's five hydraulic references);
-    ``leak = 1`` is the integrating form. 0.05 was chosen on hydraulic references 11-13
-    (0.028 / 0.032 / 0.092 / 0.134 rad for 0.03 / 0.05 / 0.1 / 0.15), not on the table's, with
-    the sum in action space (before the torque-space sum below was added).
+    applied action. Used as it is, the feed-forward would contain last step's PD term, and the
+    PD part would be summed up every step (an integral controller with the PD gains, which
+    oscillates). The feed-forward is therefore the head's own chain plus a leak of the feedback
+    into it, ``a_ff_t = a_ff_{t-1} + delta_t + leak (a_{t-1} - a_ff_{t-1})``: ``leak = 0`` (the
+    pure chain) sums up the head's errors, ``leak = 1`` is the integrating form.
 
     With ``belief="reference"`` the belief follows the *reference* instead: each step filters
     the reference's current sample as if it were the observation and predicts with the
     feed-forward action alone, so the term is a function of the reference only (like computed
     torque's ``tau(q_ref, qd_ref, qdd_ref)``) and no feedback runs through the model; a
-    difference head is then chained on its own output (no leak). On references 11-13 this was
-    better on pam (0.024 against 0.203 rad, PD 0.040) and panda (0.051 against 0.069, PD
-    0.045), worse on the hydraulic arm (0.036 against 0.0057); a shipped model carries its
-    choice (metadata ``"feedforward"``, read by :meth:`for_robot`).
+    difference head is then chained on its own output (no leak). Which belief suits a robot is
+    measured per robot (docs/notebook/); a shipped model carries its choice (metadata
+    ``"feedforward"``, read by :meth:`for_robot`).
 
     With the reference-driven belief the term can be smoothed without lag
     (``smoothing_window=w``, odd): the chain runs ``w // 2`` steps ahead of the control step on
     the reference's coming samples (the controller's ``lookahead`` grows to match) and the term
-    is the mean of its outputs over the ``w`` steps centred on now (fewer at the start). The
-    refitted panda head's term changes by 0.15-0.49 of the half range per step on references
-    11-13 (command change RMS), mostly a step-to-step alternation; ``w=5`` cut that 7-10x for
-    2 % more tracking error (0.0162 -> 0.0165 rad, a one-off study run).
+    is the mean of its outputs over the ``w`` steps centred on now (fewer at the start), which
+    damps a step-to-step alternation of the head's output.
 
     Args:
         model: a trained ac-RKN with an inverse head.
         pd: the feedback part (gains, slices, actuator map and limits), e.g. ``PD.for_robot(robot)``.
         leak: share of last step's feedback action that the feed-forward takes over, in [0, 1]
-            (``belief="robot"`` with a difference head only).
+            (``belief="robot"`` with a difference head only); default 0.05.
         belief: "robot" (filter the observations, action feedback = the applied action) or
             "reference" (filter the reference, action feedback = the feed-forward term).
         action_to_torque: optional ``(action, obs) -> tau``: then feed-forward and PD are summed
-            in torque space (see ``FeedForwardPD``), which nonlinear actuators need: on the
-            muscle arm an action-space sum counts the co-contraction level twice.
+            in torque space (see ``FeedForwardPD``), which nonlinear actuators need (on the
+            muscle arm an action-space sum counts the co-contraction level twice).
         smoothing_window: odd number of the chain's outputs averaged into the term, centred on
             the current step (``belief="reference"`` only); 1 = none.
     """

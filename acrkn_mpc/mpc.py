@@ -67,21 +67,14 @@ class MPCConfig:
         rate_limit: hard bound on ``|u_k - u_{k-1}|`` per control step (the first step against
             the last applied action) as a share of each action's half range; None = no bound.
             A learned model knows little about fast torque changes its data never had, and a
-            plan that uses them can chatter (docs/learned_models.md, "The panda model"). A
-            tight bound can itself destabilise the loop: on the panda, 0.05 turned the torques
-            into a rate-saturated oscillation that diverged (a rate_weight works better).
-        max_iterations: iLQR iterations per step. 1 (the default) is the real-time-iteration
-            scheme: one Gauss-Newton step per control step, warm-started from the shifted plan;
-            measured on the hydraulic arm it tracks as well as 10 iterations.
+            plan that uses them can chatter; a tight bound can itself destabilise the loop, so
+            the shipped models use a ``rate_weight`` instead (docs/notebook/).
+        max_iterations: iLQR iterations per step; 1 is the real-time-iteration scheme (one
+            Gauss-Newton step per control step, warm-started from the shifted plan).
         sqp_iterations: QP solves per step (1 = RTI).
-        qp_max_iterations: OSQP's iteration cap per QP (``QPConfig.max_iter``, whose default
-            of 1000 suits converged solves). On the benchmark problem of ``scripts/bench_mpc.py``
-            a tenth of the real-time steps took 300-825 OSQP iterations, which made the QP step's
-            p99 at horizon 20 about twice its p50; capped at 200 the step goes on from OSQP's
-            last iterate (the next step warm-starts from it) and the benchmark's QP p99 fell from
-            13.2 to 8.3 ms, while the QP rows of the tracking table stayed the same to four
-            digits on every reference of every robot (docs/mpc.md, "Where the MPC step time
-            goes").
+        qp_max_iterations: OSQP's iteration cap per QP (``QPConfig.max_iter``, whose default of
+            1000 suits converged solves): a capped step goes on from OSQP's last iterate and the
+            next step warm-starts from it, which keeps the QP step's tail time near its median.
         time_budget_s: per-step solve budget (s), None = none (missed control periods are
             reported by the runner); an anytime solve stops with its best plan so far.
         jump_threshold: a reference step larger than this (rad) counts as a jump.
