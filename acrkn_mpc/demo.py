@@ -18,6 +18,7 @@ from learned_models.errors import CheckpointError
 from learned_models.pretrained import load_pretrained
 from sim import make_reference, make_robot, run_closed_loop
 from sim.plots import plot_comparison
+from sim.protocol import Robot
 
 DEMO_CONTROLLERS = ("pd", "pd_rbd_ff", "pd_acrkn_ff", "mpc")
 # On request (--controllers): the MPC under a Supervisor that hands control to computed torque
@@ -71,7 +72,7 @@ class DemoConfig:
     n_steps: int | None = None  # stop early (tests)
 
 
-def make_demo_controller(name: str, robot: Any, model: SequenceModel, horizon: int, solver: str) -> Any:
+def make_demo_controller(name: str, robot: Robot, model: SequenceModel, horizon: int, solver: str) -> Any:
     """A controller by its table key (:data:`DEMO_CONTROLLERS`)."""
     if name == "pd":
         return PD.for_robot(robot)
@@ -89,7 +90,7 @@ def make_demo_controller(name: str, robot: Any, model: SequenceModel, horizon: i
 
 def run_demo(config: DemoConfig, log=print) -> dict[str, Any]:
     """Run every controller of ``config`` on the same reference; write ``summary.json``,
-    ``tracking.png`` (reference against actual joints, error over time) and, when a GL backend
+    ``tracking.png`` (error over time, reference against actual joints, commands) and, when a GL backend
     exists, ``mpc.gif`` into ``config.out``. Returns the summary (rows keyed by controller)."""
     unknown = set(config.controllers) - set(DEMO_CONTROLLERS + EXTRA_CONTROLLERS)
     if unknown:
@@ -129,8 +130,9 @@ def run_demo(config: DemoConfig, log=print) -> dict[str, Any]:
         log(f"  {label}: RMSE {m['rmse']:.4f} rad ({rows[name]['wall_s']:.0f} s)")
     out = Path(config.out)
     out.mkdir(parents=True, exist_ok=True)
-    title = f"{config.robot}, reference seed {config.seed}: reference (dashed) against actual joints"
-    plot = plot_comparison({rows[k]["label"]: r for k, r in results.items()}, out / "tracking.png", title=title)
+    title = f"{config.robot}, Ruckig reference seed {config.seed}, {n} control steps of {robot.dt * 1e3:.0f} ms"
+    labels = {k: row["label"] for k, row in rows.items()}
+    plot = plot_comparison(results, out / "tracking.png", title, labels, robot.action_names)
     video = None
     if config.video and "mpc" in results:
         video = out / "mpc.gif"

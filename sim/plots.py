@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import sys
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -43,38 +44,153 @@ def plot_result(result: Any, path: Path) -> Path:
     return path
 
 
-def plot_comparison(results: dict[str, Any], path: Path, title: str = "") -> Path:
-    """Several controllers on one reference: per joint the reference (black, dashed) against each
-    controller's joint angle, and below the max joint error over time (log scale)."""
+# One colour per controller short name, the same in every plot (the demo's names and the
+# tracking table's); a name not listed gets a fixed colour from its name (controller_color).
+CONTROLLER_COLORS: dict[str, str] = {
+    "pd": "tab:blue",
+    "pd_rbd_ff": "tab:orange",
+    "pd_acrkn_ff": "tab:green",
+    "mpc": "tab:red",
+    "mpc_ilqr": "tab:red",
+    "mpc_qp": "tab:brown",
+    "mpc_ct_fallback": "tab:purple",
+    "mpc_ilqr_ct_fallback": "tab:purple",
+    "mpc_qp_ct_fallback": "tab:pink",
+    "mpc_ilqr_no_inverse_warm_start": "tab:olive",
+    "mpc_ffnn": "tab:cyan",
+    "oracle": "tab:gray",
+}
+REFERENCE_STYLE: dict[str, Any] = {"color": "black", "ls": "--", "lw": 0.9}
+_SPARE_COLORS = ("#1b9e77", "#d95f02", "#7570b3", "#e7298a", "#66a61e", "#e6ab02", "#a6761d", "#666666")
+
+
+def controller_color(name: str) -> str:
+    """The colour of controller ``name``: :data:`CONTROLLER_COLORS`, else one picked by a stable
+    hash of the name (the same in every run and every plot)."""
+    import zlib
+
+    return CONTROLLER_COLORS.get(name) or _SPARE_COLORS[zlib.crc32(name.encode()) % len(_SPARE_COLORS)]
+
+
+def _shared_x_axes(subfig: Any, n: int, share: Any) -> list[Any]:
+    axes = [subfig.add_subplot(n, 1, i + 1) for i in range(n)]
+    for ax in axes:
+        ax.sharex(share)
+        ax.grid(alpha=0.3, lw=0.5)
+        ax.locator_params(axis="y", nbins=4 if n <= 4 else 3)
+    for ax in axes[:-1]:
+        ax.tick_params(labelbottom=False)
+    return axes
+
+
+def _row_major(n: int, ncol: int) -> list[int]:
+    """The order to hand ``n`` entries to a legend of ``ncol`` columns so that they read by rows."""
+    nrow = -(-n // ncol)
+    return [r * ncol + c for c in range(ncol) for r in range(nrow) if r * ncol + c < n]
+
+
+def plot_comparison(
+    results: dict[str, Any],
+    path: Path,
+    title: str = "",
+    labels: dict[str, str] | None = None,
+    action_names: Sequence[str] | None = None,
+) -> Path:
+    """Write :func:`comparison_figure` to the PNG ``path``; returns ``path``."""
+    fig = comparison_figure(results, title, labels, action_names)
+    import matplotlib.pyplot as plt
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def comparison_figure(
+    results: dict[str, Any],
+    title: str = "",
+    labels: dict[str, str] | None = None,
+    action_names: Sequence[str] | None = None,
+) -> Any:
+    """Several controllers on one reference, one matplotlib figure.
+
+    Top: the largest joint error over time (log scale). Below, left: per joint the reference
+    (black, dashed) against each controller's joint angle; right: per actuator the command each
+    controller sent. One legend for the figure, above the axes; each controller keeps its
+    :func:`controller_color`.
+
+    Args:
+        results: :class:`sim.runner.ClosedLoopResult` per controller short name (e.g. ``"mpc"``),
+            all on the same reference, in legend order.
+        title: figure title (default: the robot's name).
+        labels: legend text per short name (default: the name).
+        action_names: one name per command, e.g. a robot's ``action_names`` (default: u1, u2, ...).
+    """
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    labels = labels or {}
     first = next(iter(results.values()))
     n_joints = first.reference.q.shape[1]
-    fig, axes = plt.subplots(n_joints + 1, 1, figsize=(10, 1.6 * n_joints + 3), sharex=True)
-    for name, res in results.items():
+    n_act = max((res.actions.shape[1] for res in results.values() if res.actions.ndim == 2), default=0)
+    names = list(action_names) if action_names is not None else [f"u{i + 1}" for i in range(n_act)]
+    rows = max(n_joints, (n_act + 1) // 2, 1)
+    fig = plt.figure(figsize=(14, 1.25 * rows + 3.6), layout="constrained")
+    fig.suptitle(title or f"{first.robot}: reference against actual joints")
+    outer = fig.add_gridspec(2, 1, height_ratios=[2.2, 1.25 * rows])
+    top, bottom = fig.add_subfigure(outer[0]), fig.add_subfigure(outer[1])
+    ax_err = top.add_subplot(1, 1, 1)
+    ax_err.grid(alpha=0.3, lw=0.5, which="both")
+    inner = bottom.add_gridspec(1, 2, width_ratios=[1.0, 1.0] if n_act else [1.0, 0.01])
+    left, right = bottom.add_subfigure(inner[0]), bottom.add_subfigure(inner[1])
+    ax_q = _shared_x_axes(left, n_joints, ax_err)
+    ax_u = _shared_x_axes(right, n_act, ax_err) if n_act else []
+
+    medians = []
+    for key, res in results.items():
+        color = controller_color(key)
         q = res.obs[:, res.position_slice]
         err = np.abs(q - res.reference.q[: len(q)]).max(axis=1)
-        for j in range(n_joints):
-            axes[j].plot(res.t, q[:, j], lw=1, label=name)
-        axes[-1].semilogy(res.t, np.maximum(err, 1e-6), lw=1, label=f"{name} (RMSE {res.metrics['rmse']:.4f} rad)")
-    ref = first.reference
+        medians.append(float(np.nanmedian(err)) if len(err) else 0.0)
+        m = res.metrics
+        text = f"{labels.get(key, key)}: RMSE {m['rmse']:.4f}, max {m['max_error']:.4f} rad"
+        ax_err.plot(
+            res.t[: len(err)], err, color=color, lw=1.1, label=text + ("" if res.error is None else ", diverged")
+        )
+        for j, ax in enumerate(ax_q):
+            ax.plot(res.t[: len(q)], q[:, j], color=color, lw=1.0)
+        k = len(res.actions)
+        for i, ax in enumerate(ax_u[: res.actions.shape[1] if k else 0]):
+            ax.plot(res.t[:k], res.actions[:, i], color=color, lw=0.8, drawstyle="steps-post")
+    floor = max(1e-6, 0.1 * min(medians))
+    ax_err.set_yscale("log")
+    ax_err.set_ylim(bottom=floor)
+    ax_err.set_ylabel("largest joint\nerror (rad)")
+    ax_err.set_xlabel("t (s)")
+
     t_ref = np.arange(len(first.t)) * first.dt
-    for j in range(n_joints):
-        axes[j].plot(t_ref, ref.q[: len(t_ref), j], "k--", lw=0.9, label="reference")
-        axes[j].set_ylabel(f"q{j + 1} (rad)")
-    axes[0].legend(ncol=len(results) + 1, fontsize=7, loc="upper right")
-    axes[-1].set_ylabel("max joint error (rad)")
-    axes[-1].set_xlabel("t (s)")
-    axes[-1].legend(fontsize=7, loc="upper right")
-    axes[0].set_title(title or f"{first.robot}: reference against actual joints")
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
+    for j, ax in enumerate(ax_q):
+        ax.plot(t_ref, first.reference.q[: len(t_ref), j], zorder=3, **REFERENCE_STYLE)
+        ax.set_ylabel(f"q{j + 1} (rad)")
+    ax_q[-1].set_xlabel("t (s)")
+    left.suptitle("joint angles (dashed: reference)", fontsize="medium")
+    for i, ax in enumerate(ax_u):
+        ax.set_ylabel(names[i] if i < len(names) else f"u{i + 1}")
+    if ax_u:
+        ax_u[-1].set_xlabel("t (s)")
+        right.suptitle("commands sent", fontsize="medium")
+
+    handles, texts = ax_err.get_legend_handles_labels()
+    (ref_line,) = ax_err.plot([], [], **REFERENCE_STYLE)
+    handles, texts = [ref_line, *handles], ["reference", *texts]
+    ncol = min(len(texts), 3)
+    order = _row_major(len(texts), ncol)  # matplotlib fills legend columns first; read it by rows
+    top.legend(
+        [handles[i] for i in order], [texts[i] for i in order], loc="outside upper center", ncol=ncol, fontsize="small"
+    )
+    return fig
 
 
 def save_video(result: Any, path: Path, fps: int = 30, width: int = 480, height: int = 360) -> bool:

@@ -1,4 +1,5 @@
-"""``acrkn-mpc train``: train a learned dynamics model on PAM data or an episode file."""
+"""``acrkn-mpc train``: train a learned dynamics model on PAM data or an episode file, score it
+on the test split and save a checkpoint."""
 
 from __future__ import annotations
 
@@ -8,19 +9,20 @@ import sys
 import time
 from pathlib import Path
 
-import torch
+from acrkn_mpc.cli.common import MODEL_NAMES, PAM_ACTION_INPUTS, positive_int
 
-from acrkn_mpc.cli import positive_int
-from learned_models.data import PAM_ACTION_INPUTS, load_dataset, make_windows, split_episodes
-from learned_models.evaluate import k_step_rmse
-from learned_models.registry import MODEL_NAMES, ModelSizes, build_model
-from learned_models.train import TrainConfig, train_model
+HELP = "train a learned dynamics model"
 
 
 def add_data_arguments(p: argparse.ArgumentParser) -> None:
+    """The data flags ``train`` and ``evaluate`` share."""
     p.add_argument("--data", default="pam", help="'pam' (real pneumatic arm) or an episode file (.npz)")
-    p.add_argument("--pam-file", default=None, help="PAM recordings (default: $ACRKN_PAM_DATA or ../shared/data/pam)")
-    p.add_argument("--action-input", default="pressure", choices=PAM_ACTION_INPUTS, help="PAM only")
+    p.add_argument(
+        "--pam-file",
+        default=None,
+        help="PAM recordings (default: $ACRKN_PAM_DATA, else ../shared/data/pam beside the repo)",
+    )
+    p.add_argument("--action-input", default="pressure", choices=PAM_ACTION_INPUTS, help="PAM only: the model's input")
     p.add_argument("--window", type=positive_int, default=40, help="window length (steps)")
     p.add_argument("--split-seed", type=int, default=0, help="seed of the by-episode 70/10/20 split")
     p.add_argument("--ks", type=int, nargs="+", default=[1, 3, 5, 10], help="k-step horizons to score")
@@ -28,23 +30,36 @@ def add_data_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--model", default="acrkn", choices=MODEL_NAMES)
+    """Flags of ``acrkn-mpc train``."""
+    p.add_argument("--model", default="acrkn", choices=MODEL_NAMES, help="model family (learned_models.registry)")
     add_data_arguments(p)
-    p.add_argument("--lod", type=positive_int, default=30)
-    p.add_argument("--num-basis", type=positive_int, default=15)
+    p.add_argument("--lod", type=positive_int, default=30, help="latent observation dimension")
+    p.add_argument("--num-basis", type=positive_int, default=15, help="number of basis transition matrices")
     p.add_argument("--encoder", type=int, nargs="+", default=[120], help="encoder hidden layers")
     p.add_argument("--decoder", type=int, nargs="+", default=[120], help="decoder hidden layers")
-    p.add_argument("--control-hidden", type=int, nargs="+", default=[120, 120, 120])
-    p.add_argument("--epochs", type=positive_int, default=40)
-    p.add_argument("--batch-size", type=positive_int, default=64)
-    p.add_argument("--lr", type=float, default=3.1e-3)
-    p.add_argument("--imputation", type=float, default=0.75)
-    p.add_argument("--max-minutes", type=float, default=5.0)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "--control-hidden", type=int, nargs="+", default=[120, 120, 120], help="action network hidden layers"
+    )
+    p.add_argument("--epochs", type=positive_int, default=40, help="most training epochs")
+    p.add_argument("--batch-size", type=positive_int, default=64, help="windows per batch")
+    p.add_argument("--lr", type=float, default=3.1e-3, help="Adam learning rate")
+    p.add_argument(
+        "--imputation", type=float, default=0.75, help="share of observations marked missing during training"
+    )
+    p.add_argument("--max-minutes", type=float, default=5.0, help="wall-clock limit of the training")
+    p.add_argument("--seed", type=int, default=0, help="torch seed")
     p.add_argument("--out", type=Path, default=Path("runs/model.pt"), help="checkpoint to write")
 
 
 def run(args: argparse.Namespace) -> int:
+    """Train, score on the test split, save."""
+    import torch
+
+    from learned_models.data import load_dataset, make_windows, split_episodes
+    from learned_models.evaluate import k_step_rmse
+    from learned_models.registry import ModelSizes, build_model
+    from learned_models.train import TrainConfig, train_model
+
     torch.set_num_threads(args.threads)
     torch.manual_seed(args.seed)
     episodes = load_dataset(args.data, args.action_input, args.pam_file)

@@ -1,17 +1,36 @@
-"""``acrkn-mpc collect``: collect episodes from a simulated robot into one episode file."""
+"""``acrkn-mpc collect``: collect episodes from a simulated robot into one episode file (PD on
+seeded references with command noise, or a trained model's MPC in the loop with --mpc-model)."""
 
 from __future__ import annotations
 
 import argparse
 import json
+from typing import Any
 
-from acrkn_mpc.cli import positive_int
-from sim.registry import ROBOTS
+from acrkn_mpc.cli.common import ROBOTS, positive_int
+
+HELP = "collect episodes from a simulated robot"
+# Defaults of sim.collect.CollectConfig (PD) and experiments.mpc_collect.MPCCollectConfig
+# (--mpc-model); an unset flag keeps them. tests/test_cli.py checks that these agree.
+PD_EXCITATION = {"noise_frac": 0.05, "noise_cutoff_hz": 3.0, "open_loop_share": 0.2, "speed": (0.2, 0.5)}
+MPC_EXCITATION = {"noise_frac": 0.05, "noise_cutoff_hz": 10.0, "speed": (0.2, 0.45), "references": 16, "steps": 1600}
+
+
+def _show(value: object) -> str:
+    return " ".join(map(str, value)) if isinstance(value, tuple) else str(value)
+
+
+def _default(field: str) -> str:
+    """``(default: PD's; with --mpc-model MPC's)`` for an excitation flag."""
+    text = f"(default: {_show(PD_EXCITATION[field])}"
+    if field in MPC_EXCITATION:
+        text += f"; with --mpc-model {_show(MPC_EXCITATION[field])}"
+    return text + ")"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Flags of ``acrkn-mpc collect``."""
-    parser.add_argument("--robot", default="panda", choices=sorted(ROBOTS), help="simulated robot")
+    parser.add_argument("--robot", default="panda", choices=ROBOTS, help="simulated robot")
     parser.add_argument("--episodes", type=positive_int, default=10, help="number of episodes")
     parser.add_argument("--steps", type=positive_int, default=1000, help="control steps per episode")
     parser.add_argument("--seed", type=int, default=0, help="master seed")
@@ -25,23 +44,47 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="physical override, e.g. payload_kg=1.0 (repeatable)",
     )
     # excitation (sim.collect.CollectConfig); unset flags keep its defaults
-    parser.add_argument("--noise-frac", type=float, help="command noise std, share of the half action range")
-    parser.add_argument("--noise-cutoff-hz", type=float, help="low-pass cutoff of the command noise (Hz)")
-    parser.add_argument("--open-loop-share", type=float, help="share of open-loop segments")
     parser.add_argument(
-        "--speed", type=float, nargs=2, metavar=("LO", "HI"), help="reference speed range, share of the limits"
+        "--noise-frac", type=float, help=f"command noise std, share of the half action range {_default('noise_frac')}"
+    )
+    parser.add_argument(
+        "--noise-cutoff-hz", type=float, help=f"low-pass cutoff of the command noise (Hz) {_default('noise_cutoff_hz')}"
+    )
+    parser.add_argument(
+        "--open-loop-share", type=float, help=f"share of open-loop segments, PD only {_default('open_loop_share')}"
+    )
+    parser.add_argument(
+        "--speed",
+        type=float,
+        nargs=2,
+        metavar=("LO", "HI"),
+        help=f"reference speed range, share of the limits {_default('speed')}",
     )
     parser.add_argument(
         "--start",
         choices=("home", "random"),
-        help="episode start: near home (default) or a uniform pose inside the joint limits",
+        help="episode start: near home or a uniform pose inside the joint limits (default: home)",
     )
-    # data aggregation: a trained model's own MPC in the loop (acrkn_mpc.mpc_collect)
-    parser.add_argument("--mpc-model", help="collect with this checkpoint's MPC in the loop instead of PD")
-    parser.add_argument("--references", type=positive_int, help="with --mpc-model: number of seeded references")
-    parser.add_argument("--run-steps", type=positive_int, help="with --mpc-model: control steps per reference")
+    # data aggregation: a trained model's own MPC in the loop
     parser.add_argument(
-        "--mpc", action="append", default=[], metavar="FIELD=VALUE", help="with --mpc-model: an MPCConfig field"
+        "--mpc-model", help="collect with this checkpoint's MPC in the loop instead of PD (default: PD)"
+    )
+    parser.add_argument(
+        "--references",
+        type=positive_int,
+        help=f"with --mpc-model: number of seeded references (default: {MPC_EXCITATION['references']})",
+    )
+    parser.add_argument(
+        "--run-steps",
+        type=positive_int,
+        help=f"with --mpc-model: control steps per reference (default: {MPC_EXCITATION['steps']})",
+    )
+    parser.add_argument(
+        "--mpc",
+        action="append",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="with --mpc-model: an MPCConfig field, repeatable (default: the model's tuned settings)",
     )
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
 
@@ -59,7 +102,7 @@ def _overrides(items: list[str]) -> dict:
 def _run_mpc(args: argparse.Namespace, excitation: dict) -> int:
     from pathlib import Path
 
-    from acrkn_mpc.mpc_collect import MPCCollectConfig, collect_mpc_episodes, mpc_collection_name
+    from experiments.mpc_collect import MPCCollectConfig, collect_mpc_episodes, mpc_collection_name
     from learned_models.base import SequenceModel
 
     if args.override or args.open_loop_share is not None:
@@ -82,7 +125,7 @@ def run(args: argparse.Namespace) -> int:
     from sim import collect_episodes
     from sim.collect import CollectConfig
 
-    excitation = {
+    excitation: dict[str, Any] = {
         k: v
         for k, v in (
             ("noise_frac", args.noise_frac),

@@ -8,50 +8,59 @@ from __future__ import annotations
 import argparse
 import json
 from pathlib import Path
+from typing import Any
 
-import numpy as np
-import torch
+from acrkn_mpc.cli.common import ROBOTS, SOLVERS, positive_int
 
-from acrkn_mpc.cli import positive_int
-from acrkn_mpc.mpc import MPC
-from learned_models.base import SequenceModel
-from learned_models.pretrained import load_pretrained
-from sim import make_reference, make_robot, run_closed_loop
+HELP = "MPC step time of a shipped model on this machine (per horizon and solver)"
 
 
 class _Recorder:
     """A controller that passes everything to ``inner`` and keeps each step's solver time split."""
 
-    def __init__(self, inner) -> None:
-        self.inner, self.timings = inner, []
+    def __init__(self, inner: Any) -> None:
+        self.inner = inner
+        self.timings: list[dict[str, float]] = []
         self.lookahead = inner.lookahead
 
     @property
-    def diagnostics(self):
+    def diagnostics(self) -> Any:
         return self.inner.diagnostics
 
     def reset(self) -> None:
         self.inner.reset()
         self.timings = []
 
-    def act(self, obs, reference, valid=True):
+    def act(self, obs: Any, reference: Any, valid: bool = True) -> Any:
         action = self.inner.act(obs, reference, valid)
         self.timings.append(self.inner.diagnostics.get("timing", {}))
         return action
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--robot", default="panda", choices=("panda", "pam", "hydraulic"))
-    p.add_argument("--model", type=Path, default=None, help="a checkpoint instead of the shipped model")
-    p.add_argument("--horizons", type=positive_int, nargs="+", default=[10, 20, 50])
-    p.add_argument("--solvers", nargs="+", default=["ilqr", "qp"], choices=("ilqr", "qp"))
+    """Flags of ``acrkn-mpc bench``."""
+    p.add_argument("--robot", default="panda", choices=ROBOTS, help="simulated robot")
+    p.add_argument(
+        "--model", type=Path, default=None, help="a checkpoint instead of the shipped model (default: shipped model)"
+    )
+    p.add_argument("--horizons", type=positive_int, nargs="+", default=[10, 20, 50], help="MPC horizons to time")
+    p.add_argument("--solvers", nargs="+", default=list(SOLVERS), choices=SOLVERS, help="MPC solvers to time")
     p.add_argument("--steps", type=positive_int, default=100, help="timed control steps per horizon and solver")
     p.add_argument("--warmup", type=int, default=5, help="untimed first steps")
     p.add_argument("--seed", type=int, default=1, help="reference seed")
-    p.add_argument("--json", type=Path, default=None, help="also write the rows as JSON")
+    p.add_argument("--json", type=Path, default=None, help="also write the rows as JSON (default: no JSON)")
 
 
 def run(args: argparse.Namespace) -> int:
+    """Time every (solver, horizon) and print a Markdown table."""
+    import numpy as np
+    import torch
+
+    from acrkn_mpc.mpc import MPC
+    from learned_models.base import SequenceModel
+    from learned_models.pretrained import load_pretrained
+    from sim import make_reference, make_robot, run_closed_loop
+
     torch.set_num_threads(1)
     if args.steps < 1 or min(args.horizons) < 1:
         raise SystemExit("acrkn-mpc bench: error: --steps and --horizons must be >= 1")

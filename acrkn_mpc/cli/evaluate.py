@@ -1,4 +1,5 @@
-"""``acrkn-mpc evaluate``: k-step prediction RMSE of a saved model, and a prediction plot."""
+"""``acrkn-mpc evaluate``: k-step prediction RMSE of a saved model on a data split, and a
+prediction plot."""
 
 from __future__ import annotations
 
@@ -6,23 +7,33 @@ import argparse
 import json
 from pathlib import Path
 
-import torch
+from acrkn_mpc.cli.train import add_data_arguments
 
-from acrkn_mpc.cli_train import add_data_arguments
-from learned_models.base import SequenceModel
-from learned_models.data import load_dataset, make_windows, split_episodes
-from learned_models.evaluate import k_step_rmse, plot_predictions
+HELP = "k-step prediction RMSE of a trained model"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    """Flags of ``acrkn-mpc evaluate``."""
     p.add_argument("checkpoint", type=Path, help="a model saved by acrkn-mpc train")
     add_data_arguments(p)
-    p.add_argument("--split", default="test", choices=("train", "val", "test"))
-    p.add_argument("--plot", type=Path, default=None, help="prediction plot (default: beside the checkpoint)")
-    p.add_argument("--json", type=Path, default=None, help="also write the scores as JSON")
+    p.add_argument("--split", default="test", choices=("train", "val", "test"), help="which split to score")
+    p.add_argument(
+        "--plot",
+        type=Path,
+        default=None,
+        help="prediction plot (default: beside the checkpoint, <checkpoint>.prediction.png)",
+    )
+    p.add_argument("--json", type=Path, default=None, help="also write the scores as JSON (default: no JSON)")
 
 
 def run(args: argparse.Namespace) -> int:
+    """Score the checkpoint and write the plot."""
+    import torch
+
+    from learned_models.base import SequenceModel
+    from learned_models.data import load_dataset, make_windows, split_episodes
+    from learned_models.evaluate import k_step_rmse, plot_predictions
+
     torch.set_num_threads(args.threads)
     model = SequenceModel.load(args.checkpoint)
     action_input = model.metadata.get("action_input") or args.action_input
