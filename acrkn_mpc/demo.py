@@ -15,7 +15,7 @@ from acrkn_mpc.mpc import MPC
 from controllers import PD, ComputedTorque, Supervisor, SupervisorConfig
 from learned_models.base import SequenceModel
 from learned_models.errors import CheckpointError
-from learned_models.pretrained import load_pretrained
+from learned_models.pretrained import load_model, load_pretrained
 from sim import make_reference, make_robot, run_closed_loop
 from sim.plots import plot_comparison
 from sim.protocol import Robot
@@ -96,7 +96,7 @@ def run_demo(config: DemoConfig, log=print) -> dict[str, Any]:
     if unknown:
         raise ValueError(f"unknown controller(s) {sorted(unknown)}; choose from {DEMO_CONTROLLERS + EXTRA_CONTROLLERS}")
     robot = make_robot(config.robot)
-    model = SequenceModel.load(config.model) if config.model else load_pretrained(config.robot)
+    model = load_model(config.model) if config.model else load_pretrained(config.robot)
     if model.metadata.get("robot") not in (None, config.robot):
         raise CheckpointError(
             f"{config.model}: the model was trained on {model.metadata['robot']!r}, not on {config.robot!r}"

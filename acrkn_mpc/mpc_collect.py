@@ -3,7 +3,7 @@
 A model trained on PD data is asked, under MPC, about states and torque sequences that PD never
 produced; where it is wrong there, the plan exploits the error and the loop can oscillate
 (docs/learned_models.md, "The panda model"). Collecting with the MPC in the loop puts exactly
-those states into the data, and a fine-tuning stage on them (``pipeline.FineTune``) corrects
+those states into the data, and a fine-tuning stage on them (``experiments.pipeline.FineTune``) corrects
 the model where the controller needs it.
 
 Each reference ``i`` draws its waypoints, speed and command noise from

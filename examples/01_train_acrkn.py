@@ -10,7 +10,7 @@ from pathlib import Path
 
 import torch
 
-from acrkn_mpc.pipeline import RobotModelSpec, collect_and_train
+from experiments.pipeline import RobotModelSpec, collect_and_train
 from learned_models import build_model
 from learned_models.data import load_episodes, make_windows, split_episodes
 from learned_models.evaluate import k_step_rmse, plot_predictions

@@ -13,7 +13,7 @@ import torch
 
 from acrkn_mpc import MPC, PD, ComputedTorque, make_reference, make_robot, run_closed_loop
 from acrkn_mpc.demo import DEFAULT_HORIZON
-from acrkn_mpc.pipeline import model_for_example
+from experiments import model_for_example
 
 p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
 p.add_argument("--robot", default="panda", choices=("panda", "pam", "hydraulic"))

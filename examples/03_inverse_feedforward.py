@@ -15,7 +15,7 @@ from pathlib import Path
 import torch
 
 from acrkn_mpc import PD, InverseFeedForward, make_reference, make_robot, run_closed_loop
-from acrkn_mpc.pipeline import model_for_example
+from experiments import model_for_example
 
 p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
 p.add_argument("--robot", default="hydraulic", choices=("panda", "pam", "hydraulic"))

@@ -14,32 +14,30 @@ works; ``pip install --no-deps mpc``) and by IPOPT on the CasADi export of the m
 returned plan is scored by one shared cost evaluation (``controllers.evaluate_cost`` on the
 nonlinear rollout).
 
-    OPENBLAS_NUM_THREADS=1 python scripts/bench_mpc.py            # writes docs/results/mpc_timing.{json,md}
+    OPENBLAS_NUM_THREADS=1 python -m scripts.bench_mpc            # writes docs/results/mpc_timing.{json,md}
 """
 
 from __future__ import annotations
 
+import scripts.single_thread  # noqa: F401  (first: one BLAS / OpenMP thread, before numpy loads)
+
+# isort: split
+import argparse
+import json
 import os
+import platform
+import sys
+import time
+from functools import partial
+from pathlib import Path
 
-os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
-os.environ.setdefault("OMP_NUM_THREADS", "1")
+import casadi as ca
+import numpy as np
+import torch
 
-import argparse  # noqa: E402
-import json  # noqa: E402
-import platform  # noqa: E402
-import sys  # noqa: E402
-import time  # noqa: E402
-from functools import partial  # noqa: E402
-from pathlib import Path  # noqa: E402
-
-import casadi as ca  # noqa: E402
-import numpy as np  # noqa: E402
-import torch  # noqa: E402
-
-from acrkn_mpc.dynamics import ACRKNDynamics  # noqa: E402
-from acrkn_mpc.mpc import MPCConfig  # noqa: E402
-from acrkn_mpc.mpc import tracking_cost  # noqa: E402
-from controllers import (  # noqa: E402
+from acrkn_mpc.dynamics import ACRKNDynamics
+from acrkn_mpc.mpc import MPCConfig, tracking_cost
+from controllers import (
     ILQR,
     OSQPMPC,
     Bounds,
@@ -50,12 +48,11 @@ from controllers import (  # noqa: E402
     project_actions,
     rollout,
 )
-from learned_models.acrkn_casadi import acrkn_smoothed_step_function, acrkn_step_function  # noqa: E402
-from learned_models.registry import ModelSizes, build_model  # noqa: E402
+from learned_models.acrkn_casadi import acrkn_smoothed_step_function, acrkn_step_function
+from learned_models.registry import ModelSizes, build_model
+from scripts.machine_info import cpu_text
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(Path(__file__).resolve().parent))  # machine_info, also when imported
-from machine_info import cpu_text  # noqa: E402
 
 HIGH = np.array([87.0] * 4 + [12.0] * 3)  # Nm, panda-like torque limits
 SIZES = ModelSizes(lod=30, encoder_hidden=(120,), decoder_hidden=(240,), control_hidden=(30, 30, 30))
@@ -583,7 +580,7 @@ def main(argv=None) -> None:
         bench_horizon(model, dyn, H, args, rows, details)
     rat = ratios(rows, details)
     machine_str = machine()
-    command = "OPENBLAS_NUM_THREADS=1 python scripts/bench_mpc.py " + " ".join(
+    command = "OPENBLAS_NUM_THREADS=1 python -m scripts.bench_mpc " + " ".join(
         argv if argv is not None else sys.argv[1:]
     )
     args.out.parent.mkdir(parents=True, exist_ok=True)

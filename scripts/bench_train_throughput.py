@@ -1,7 +1,7 @@
 """Benchmark: ac-RKN training throughput against torch.nn.LSTM (same state size, batch 256,
 length 150, forward + backward), lod 15, 30, 60. Writes docs/results/train_throughput.{json,md}.
 
-    python scripts/bench_train_throughput.py [--threads 2] [--repeats 5]
+    python -m scripts.bench_train_throughput [--threads 2] [--repeats 5]
 """
 
 from __future__ import annotations
@@ -15,10 +15,9 @@ from pathlib import Path
 
 import torch
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+from learned_models.benchmark import training_throughput
 
-from learned_models.benchmark import training_throughput  # noqa: E402
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def main(argv=None) -> int:
@@ -44,7 +43,7 @@ def main(argv=None) -> int:
             f"steps/s, ratio {r['ratio']:.2f}"
         )
     args.out.mkdir(parents=True, exist_ok=True)
-    command = "python scripts/bench_train_throughput.py " + " ".join(sys.argv[1:] if argv is None else argv)
+    command = "python -m scripts.bench_train_throughput " + " ".join(sys.argv[1:] if argv is None else argv)
     (args.out / "train_throughput.json").write_text(
         json.dumps(
             {"rows": rows, "machine": machine, "batch": args.batch, "length": args.length, "command": command}, indent=1

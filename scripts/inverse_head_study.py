@@ -15,36 +15,34 @@ Rows per robot (the same fit settings as the shipped stage, ``spec.inverse_head.
 
 PD and computed torque on the same references give the scale.
 
-    OPENBLAS_NUM_THREADS=1 python scripts/inverse_head_study.py      # docs/results/inverse_head_study.{json,md}
-    python scripts/inverse_head_study.py --smoke --out /tmp/ih       # tiny models, checks the script runs
+    OPENBLAS_NUM_THREADS=1 python -m scripts.inverse_head_study      # docs/results/inverse_head_study.{json,md}
+    python -m scripts.inverse_head_study --smoke --out /tmp/ih       # tiny models, checks the script runs
 """
 
 from __future__ import annotations
 
-import os
+import scripts.single_thread_blas  # noqa: F401  (first: one BLAS thread, before numpy loads)
 
-os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+# isort: split
+import argparse
+import copy
+import json
+import platform
+import sys
+import time
+from dataclasses import asdict, replace
+from pathlib import Path
 
-import argparse  # noqa: E402
-import copy  # noqa: E402
-import json  # noqa: E402
-import platform  # noqa: E402
-import sys  # noqa: E402
-import time  # noqa: E402
-from dataclasses import asdict, replace  # noqa: E402
-from pathlib import Path  # noqa: E402
+import numpy as np
+import torch
 
-import numpy as np  # noqa: E402
-import torch  # noqa: E402
+from acrkn_mpc import PD, ComputedTorque, InverseFeedForward, make_reference, make_robot, run_closed_loop
+from experiments.pipeline import collect_and_train, collection_name
+from experiments.pretrained import spec_for
+from learned_models.data import load_episodes, split_episodes
+from learned_models.inverse_head import fit_inverse_head
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-from acrkn_mpc import PD, ComputedTorque, InverseFeedForward, make_reference, make_robot, run_closed_loop  # noqa: E402
-from acrkn_mpc.pipeline import collect_and_train, collection_name  # noqa: E402
-from acrkn_mpc.pretrained import spec_for  # noqa: E402
-from learned_models.data import load_episodes, split_episodes  # noqa: E402
-from learned_models.inverse_head import fit_inverse_head  # noqa: E402
 
 SMOOTHING = (3, 5)
 
@@ -171,7 +169,7 @@ def main(argv=None) -> int:
     torch.set_num_threads(1)
     if args.smoke:
         args.cache = args.cache.parent / (args.cache.name + "_smoke")
-    command = "python scripts/inverse_head_study.py " + " ".join(sys.argv[1:] if argv is None else argv)
+    command = "python -m scripts.inverse_head_study " + " ".join(sys.argv[1:] if argv is None else argv)
     doc = {
         "seeds": args.seeds,
         "steps": args.steps,

@@ -1,11 +1,12 @@
 """Rebuild the shipped pretrained models from nothing: collect data on each simulated robot,
 train the ac-RKN (forward + inverse) and the FFNN baseline, score them on fresh episodes, and
-write ``learned_models/pretrained/<robot>_<kind>.{pt,json,md}``.
+write ``learned_models/pretrained/<robot>_<kind>.{pt,json,md}`` (and, beside them, the tuned runtime
+settings ``<robot>_<kind>.settings.json``, which a rebuild keeps: they are data, edited by hand).
 
-    python scripts/make_pretrained.py                      # all robots (about 70 min on 2 cores)
-    python scripts/make_pretrained.py --robots hydraulic   # one robot
-    python scripts/make_pretrained.py --smoke --out /tmp/p # tiny models, checks the pipeline only
-    python scripts/make_pretrained.py --settings-only      # only the settings the models carry
+    python -m scripts.make_pretrained                      # all robots (about 70 min on 2 cores)
+    python -m scripts.make_pretrained --robots hydraulic   # one robot
+    python -m scripts.make_pretrained --smoke --out /tmp/p # tiny models, checks the pipeline only
+    python -m scripts.make_pretrained --settings-only      # cards updated from the settings files
 
 Data and checkpoints are cached in --cache (delete a file there to redo that step).
 """
@@ -19,11 +20,10 @@ from pathlib import Path
 
 import torch
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+import experiments.pretrained as pretrained
+from learned_models.pretrained import PRETRAINED_DIR
 
-import acrkn_mpc.pretrained as pretrained  # noqa: E402
-from learned_models.pretrained import PRETRAINED_DIR  # noqa: E402
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def main(argv=None) -> int:
@@ -38,7 +38,7 @@ def main(argv=None) -> int:
     p.add_argument(
         "--settings-only",
         action="store_true",
-        help="only write the MPC / feed-forward settings the models carry into the shipped files and cards",
+        help="only bring the cards up to date with the settings files (<robot>_<kind>.settings.json)",
     )
     args = p.parse_args(argv)
     torch.set_num_threads(1)
@@ -46,7 +46,7 @@ def main(argv=None) -> int:
         for robot in args.robots:
             for kind in args.kinds:
                 card = pretrained.update_carried_settings(robot, kind, args.out)
-                print(f"{robot} {kind}: carries mpc {card['mpc']}, feedforward {card['feedforward']}")
+                print(f"{robot} {kind}: settings: mpc {card['mpc']}, feedforward {card['feedforward']}")
         return 0
     if args.smoke:
         smoke = {r: s.smoke() for r, s in pretrained.PRETRAINED_SPECS.items()}

@@ -25,30 +25,29 @@ Every plan is scored by one shared evaluation (``bench_mpc.shared_cost``: the no
 the plan, projected into the bounds). Every plan's cost is an upper bound on the optimum (a local
 one: the problem is not convex); the lowest found is the reference.
 
-    OPENBLAS_NUM_THREADS=1 python scripts/mpc_optimality.py     # docs/results/mpc_optimality.{json,md}
+    OPENBLAS_NUM_THREADS=1 python -m scripts.mpc_optimality     # docs/results/mpc_optimality.{json,md}
 """
 
 from __future__ import annotations
 
-import os
+import scripts.single_thread_blas  # noqa: F401  (first: one BLAS thread, before numpy loads)
 
-os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+# isort: split
+import argparse
+import json
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
 
-import argparse  # noqa: E402
-import json  # noqa: E402
-import sys  # noqa: E402
-import time  # noqa: E402
-from dataclasses import replace  # noqa: E402
-from pathlib import Path  # noqa: E402
+import numpy as np
+import torch
 
-import numpy as np  # noqa: E402
-import torch  # noqa: E402
-
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from bench_mpc import (  # noqa: E402
+from acrkn_mpc import MPC, load_pretrained, make_reference, make_robot, run_closed_loop
+from acrkn_mpc.demo import DEFAULT_HORIZON
+from acrkn_mpc.mpc import MPCConfig
+from controllers import ILQR, OSQPMPC, QPConfig
+from scripts.bench_mpc import (
     IpoptMX,
     add_continuation_arguments,
     machine,
@@ -58,10 +57,7 @@ from bench_mpc import (  # noqa: E402
     versions,
 )
 
-from acrkn_mpc import MPC, load_pretrained, make_reference, make_robot, run_closed_loop  # noqa: E402
-from acrkn_mpc.demo import DEFAULT_HORIZON  # noqa: E402
-from acrkn_mpc.mpc import MPCConfig  # noqa: E402
-from controllers import ILQR, OSQPMPC, QPConfig  # noqa: E402
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def record_problems(robot_name: str, seed: int, steps: list[int]) -> tuple[MPC, list[dict]]:
@@ -325,7 +321,7 @@ def main(argv=None) -> int:
             flush=True,
         )
     summary = summarise(results)
-    command = "OPENBLAS_NUM_THREADS=1 python scripts/mpc_optimality.py " + " ".join(
+    command = "OPENBLAS_NUM_THREADS=1 python -m scripts.mpc_optimality " + " ".join(
         argv if argv is not None else sys.argv[1:]
     )
     args.out.parent.mkdir(parents=True, exist_ok=True)

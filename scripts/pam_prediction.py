@@ -5,8 +5,8 @@ Writes ``docs/results/pam_prediction.json``, ``docs/results/pam_prediction.md`` 
 ``docs/RESULTS.md``; run ``scripts/make_results.py`` afterwards) and ``docs/pam_prediction.png``.
 Resumable: every run is cached in ``--cache`` (outside git) and skipped when present.
 
-    python scripts/pam_prediction.py --workers 2            # full table (about an hour on 2 cores)
-    python scripts/pam_prediction.py --smoke                # seconds, for the test suite
+    python -m scripts.pam_prediction --workers 2            # full table (about an hour on 2 cores)
+    python -m scripts.pam_prediction --smoke                # seconds, for the test suite
 """
 
 from __future__ import annotations
@@ -22,14 +22,13 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+from learned_models.data import load_pam, make_windows, split_episodes
+from learned_models.evaluate import k_step_rmse, plot_predictions
+from learned_models.experiment import RunSpec, aggregate_runs, load_run, run_cached
+from learned_models.registry import ModelSizes, build_model
+from learned_models.train import TrainConfig
 
-from learned_models.data import load_pam, make_windows, split_episodes  # noqa: E402
-from learned_models.evaluate import k_step_rmse, plot_predictions  # noqa: E402
-from learned_models.experiment import RunSpec, aggregate_runs, load_run, run_cached  # noqa: E402
-from learned_models.registry import ModelSizes, build_model  # noqa: E402
-from learned_models.train import TrainConfig  # noqa: E402
+ROOT = Path(__file__).resolve().parents[1]
 
 MODELS = ("acrkn", "rkn", "lstm", "gru", "ffnn", "copy_last")
 ABLATION = {"linear": "acrkn_linear", "locally_linear": "acrkn_locally_linear", "nonlinear": "acrkn"}
@@ -219,7 +218,7 @@ def markdown(doc: dict) -> str:
 def main(argv=None) -> int:
     args = parse(argv)
     args.cache = args.cache / (args.action_input + ("_smoke" if args.smoke else ""))
-    command = "python scripts/pam_prediction.py " + " ".join(sys.argv[1:] if argv is None else argv)
+    command = "python -m scripts.pam_prediction " + " ".join(sys.argv[1:] if argv is None else argv)
     split, windows = load_split(args)
     print(f"PAM windows train/val/test: {[len(w[0]) for w in windows]}; machine: {machine()}", flush=True)
     jobs = [(args, s) for s in specs(args)]

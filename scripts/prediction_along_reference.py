@@ -8,23 +8,20 @@ the largest velocity error, and, for segments given with ``--segments``, their m
 where it lies in the reference's distribution (the mean share of the reference's windows below
 the segment's windows). This is the measurement behind docs/mpc.md, "Command chatter":
 
-    python scripts/prediction_along_reference.py --robot panda --seeds 1 5 13 \\
+    python -m scripts.prediction_along_reference --robot panda --seeds 1 5 13 \\
         --segments 1:680-800 5:1580-1640 13:1540-1640
 """
 
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 import numpy as np
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from acrkn_mpc import ComputedTorque, load_pretrained, make_reference, make_robot, run_closed_loop  # noqa: E402
-from learned_models.base import SequenceModel  # noqa: E402
+from acrkn_mpc import ComputedTorque, load_pretrained, make_reference, make_robot, run_closed_loop
+from learned_models.pretrained import load_model
 
 
 def window_errors(model, obs: np.ndarray, act: np.ndarray, n_joints: int, context: int, k: int, stride: int):
@@ -79,7 +76,7 @@ def main(argv=None) -> int:
     segments = parse_segments(args.segments)
     torch.set_num_threads(1)
     robot = make_robot(args.robot)
-    model = SequenceModel.load(args.model) if args.model else load_pretrained(args.robot)
+    model = load_model(args.model) if args.model else load_pretrained(args.robot)
     nj = robot.n_joints
     print(f"{args.robot}: {args.k}-step prediction after {args.context} filtered steps, along computed torque's runs")
     for seed in args.seeds:

@@ -3,28 +3,23 @@ the solver's own time split (``MPC.diagnostics["timing"]``), medians over the st
 closed loop with the shipped model; prints the markdown table of docs/mpc.md, "Where the MPC step
 time goes".
 
-    OPENBLAS_NUM_THREADS=1 python scripts/profile_mpc_step.py                 # panda, iLQR and QP
-    OPENBLAS_NUM_THREADS=1 python scripts/profile_mpc_step.py --robot hydraulic --solvers ilqr
+    OPENBLAS_NUM_THREADS=1 python -m scripts.profile_mpc_step                 # panda, iLQR and QP
+    OPENBLAS_NUM_THREADS=1 python -m scripts.profile_mpc_step --robot hydraulic --solvers ilqr
 """
 
 from __future__ import annotations
 
-import os
+import scripts.single_thread_blas  # noqa: F401  (first: one BLAS thread, before numpy loads)
 
-os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+# isort: split
+import argparse
+import time
 
-import argparse  # noqa: E402
-import sys  # noqa: E402
-import time  # noqa: E402
-from pathlib import Path  # noqa: E402
+import numpy as np
+import torch
 
-import numpy as np  # noqa: E402
-import torch  # noqa: E402
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from acrkn_mpc import MPC, load_pretrained, make_reference, make_robot, run_closed_loop  # noqa: E402
-from acrkn_mpc.demo import DEFAULT_HORIZON  # noqa: E402
+from acrkn_mpc import MPC, load_pretrained, make_reference, make_robot, run_closed_loop
+from acrkn_mpc.demo import DEFAULT_HORIZON
 
 
 def profile(

@@ -6,7 +6,7 @@ against the true plant, and run the stated PD (and, for context, PD + the nomina
 inverse dynamics) on three seeded references. Writes docs/results/sim_baselines.json and
 docs/results/sim_baselines.md.
 
-    python scripts/sim_baselines.py            # about a minute on 2 CPU cores
+    python -m scripts.sim_baselines            # about a minute on 2 CPU cores
 """
 
 from __future__ import annotations
@@ -132,7 +132,7 @@ def main(argv: list[str] | None = None) -> int:
         "ruckig": getattr(ruckig, "__version__", "?"),
         "gymnasium": gymnasium.__version__,
     }
-    command = "python scripts/sim_baselines.py"
+    command = "python -m scripts.sim_baselines"
     print(f"machine: {_machine()}\nversions: {versions}\nseeds: data {DATA_SEED}, references {list(REF_SEEDS)}")
     t0 = time.perf_counter()
     robots = {}

@@ -5,14 +5,14 @@ rigid-body model, mean and std over seeds. Inverse dynamics (panda only): action
 per joint of the ac-RKN inverse head, the same model without action feedback, an LSTM and an FFNN
 inverse model, and the rigid-body inverse dynamics.
 
-Data: each robot's shipped-model collection (``acrkn_mpc.pretrained.PRETRAINED_SPECS``: episodes,
+Data: each robot's shipped-model collection (``experiments.pretrained.PRETRAINED_SPECS``: episodes,
 steps, seed 0), split by episode 70/10/20 (seed 0), windows of the spec's length. Every learned
 model gets the same sizes, epochs and wall-clock cap; runs are cached in --cache (resumable).
 
 Writes docs/results/sim_prediction.{json,md}, docs/results/inverse.{json,md}.
 
-    python scripts/sim_prediction.py --workers 2      # about an hour on 2 cores
-    python scripts/sim_prediction.py --smoke          # seconds, for the test suite
+    python -m scripts.sim_prediction --workers 2      # about an hour on 2 cores
+    python -m scripts.sim_prediction --smoke          # seconds, for the test suite
 """
 
 from __future__ import annotations
@@ -27,16 +27,15 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+from experiments.pretrained import PRETRAINED_SPECS
+from learned_models.data import load_episodes, make_windows, split_episodes
+from learned_models.evaluate import plot_predictions
+from learned_models.experiment import RunSpec, aggregate_runs, load_run, run_cached
+from learned_models.registry import ModelSizes
+from learned_models.train import TrainConfig
+from sim import collect_episodes, make_robot
 
-from acrkn_mpc.pretrained import PRETRAINED_SPECS  # noqa: E402
-from learned_models.data import load_episodes, make_windows, split_episodes  # noqa: E402
-from learned_models.evaluate import plot_predictions  # noqa: E402
-from learned_models.experiment import RunSpec, aggregate_runs, load_run, run_cached  # noqa: E402
-from learned_models.registry import ModelSizes  # noqa: E402
-from learned_models.train import TrainConfig  # noqa: E402
-from sim import collect_episodes, make_robot  # noqa: E402
+ROOT = Path(__file__).resolve().parents[1]
 
 FORWARD = ("acrkn", "rkn", "lstm", "gru", "ffnn")
 INVERSE = ("acrkn_inverse", "acrkn_inverse_no_feedback", "lstm_inverse", "ffnn_inverse")
@@ -167,7 +166,7 @@ def main(argv=None) -> int:
     if args.smoke:
         args.cache = args.cache.parent / (args.cache.name + "_smoke")
         args.data_cache = args.data_cache.parent / (args.data_cache.name + "_smoke")
-    command = "python scripts/sim_prediction.py " + " ".join(sys.argv[1:] if argv is None else argv)
+    command = "python -m scripts.sim_prediction " + " ".join(sys.argv[1:] if argv is None else argv)
     jobs = [(r, args, s) for r in args.robots for s in run_specs(r, args)]
     for r in args.robots:
         data_path(r, args)  # collect once, before the workers start

@@ -5,8 +5,8 @@ FFNN model, and the oracle MPC on the true simulator, over seeded Ruckig referen
 Writes docs/results/tracking.{json,md} and docs/tracking_<robot>.png. Resumable: models and
 runs are cached in --cache (outside git).
 
-    python scripts/tracking.py --robots hydraulic pam panda --seeds 1 2 3 4 5
-    python scripts/tracking.py --smoke          # tiny, checks the pipeline only
+    python -m scripts.tracking --robots hydraulic pam panda --seeds 1 2 3 4 5
+    python -m scripts.tracking --smoke          # tiny, checks the pipeline only
 """
 
 from __future__ import annotations
@@ -24,19 +24,16 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from acrkn_mpc import MPC, make_reference, make_robot, run_closed_loop
+from acrkn_mpc.demo import DEFAULT_HORIZON, SUPERVISOR, make_demo_controller
+from acrkn_mpc.mpc import MPCConfig, without_inverse_effort
+from experiments.pipeline import collect_and_train
+from experiments.pretrained import PRETRAINED_SPECS, spec_for
+from learned_models.pretrained import load_card, load_pretrained
+from scripts.machine_info import cpu_text
+from sim.metrics import LOST_ABOVE
+
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(Path(__file__).resolve().parent))  # machine_info, also when imported
-
-from machine_info import cpu_text  # noqa: E402
-
-from acrkn_mpc import MPC, make_reference, make_robot, run_closed_loop  # noqa: E402
-from acrkn_mpc.demo import DEFAULT_HORIZON, SUPERVISOR, make_demo_controller  # noqa: E402
-from acrkn_mpc.mpc import MPCConfig, without_inverse_effort  # noqa: E402
-from acrkn_mpc.pipeline import collect_and_train  # noqa: E402
-from acrkn_mpc.pretrained import PRETRAINED_SPECS, spec_for  # noqa: E402
-from learned_models.pretrained import load_card, load_pretrained  # noqa: E402
-from sim.metrics import LOST_ABOVE  # noqa: E402
 
 CONTROLLERS = (
     "pd",
@@ -104,7 +101,7 @@ def oracle_settings(acrkn) -> dict:
 
 
 def robot_models(robot: str, args) -> tuple[dict, dict]:
-    """The shipped pretrained ac-RKN and FFNN (``scripts/make_pretrained.py``); with --smoke, tiny
+    """The shipped pretrained ac-RKN and FFNN (``python -m scripts.make_pretrained``); with --smoke, tiny
     ones trained here on their specs' smoke variants."""
     if not args.smoke:
         models = {k: load_pretrained(robot, k) for k in ("acrkn", "ffnn")}
@@ -348,7 +345,7 @@ def main(argv=None) -> int:
     torch.set_num_threads(1)
     if args.smoke:
         args.cache = args.cache.parent / (args.cache.name + "_smoke")
-    command = "python scripts/tracking.py " + " ".join(sys.argv[1:] if argv is None else argv)
+    command = "python -m scripts.tracking " + " ".join(sys.argv[1:] if argv is None else argv)
     doc = {
         "scenarios": [{"robot": r, "seed": s} for r in args.robots for s in args.seeds],
         "robots": {},
@@ -487,7 +484,7 @@ def markdown(doc: dict) -> str:
             "observation entries (positions in rad and velocities in rad/s) "
             f"{k_step_text(m['test_rmse'], doc['horizon'].get(robot))}."
             + (
-                f" Its MPC settings {settings} (carried by the model) apply to every MPC row here, the "
+                f" Its MPC settings {settings} (its settings file) apply to every MPC row here, the "
                 "FFNN's and the oracle's included"
                 + (
                     f" (those two, having no inverse head, plan with {without_inverse_effort(settings)}: "

@@ -1,12 +1,13 @@
 """MPC settings on tuning references (not the tables' 1-5): joint RMSE of MPC variants, with PD
 and computed torque for scale. This is how the shipped models' MPC settings were chosen
-(``acrkn_mpc.pretrained.PRETRAINED_MPC``; numbers in docs/learned_models.md, "The panda model").
+(the ``"mpc"`` entry of ``learned_models/pretrained/<robot>_<kind>.settings.json``; numbers in
+docs/learned_models.md, "The panda model").
 
 Each ``--set`` is one variant, ``field=value,field=value`` of ``acrkn_mpc.mpc.MPCConfig`` on
-top of the settings the model carries (``-`` alone: those settings unchanged):
+top of the settings the model loads with (``-`` alone: those settings unchanged):
 
-    python scripts/tune_mpc.py --robot panda --set - --set rate_weight=10 --feedforward
-    python scripts/tune_mpc.py --robot panda --model other.pt \
+    python -m scripts.tune_mpc --robot panda --set - --set rate_weight=10 --feedforward
+    python -m scripts.tune_mpc --robot panda --model other.pt \
         --set position_weight=2e5,terminal_factor=1,rate_weight=100   # the shipped panda settings
 """
 
@@ -14,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -22,10 +22,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-from acrkn_mpc import (  # noqa: E402
+from acrkn_mpc import (
     MPC,
     PD,
     ComputedTorque,
@@ -34,10 +31,11 @@ from acrkn_mpc import (  # noqa: E402
     make_robot,
     run_closed_loop,
 )
-from acrkn_mpc.mpc import model_mpc_config  # noqa: E402
-from learned_models.base import SequenceModel  # noqa: E402
-from learned_models.pretrained import load_pretrained  # noqa: E402
-from sim.metrics import LOST_ABOVE  # noqa: E402
+from acrkn_mpc.mpc import model_mpc_config
+from learned_models.pretrained import load_model, load_pretrained
+from sim.metrics import LOST_ABOVE
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def parse_setting(text: str) -> dict:
@@ -77,7 +75,7 @@ def main(argv=None) -> int:
     from acrkn_mpc.demo import DEFAULT_HORIZON
 
     robot = make_robot(args.robot)
-    model = SequenceModel.load(args.model) if args.model else load_pretrained(args.robot)
+    model = load_model(args.model) if args.model else load_pretrained(args.robot)
     horizon = args.horizon or DEFAULT_HORIZON[args.robot]
     refs = [make_reference(robot, n_waypoints=3, seed=s) for s in args.seeds]
     variants = {"PD": lambda: PD.for_robot(robot), "computed torque": lambda: ComputedTorque.for_robot(robot)}

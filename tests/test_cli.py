@@ -87,7 +87,7 @@ def test_demo_help_explains_every_controller_name():
 def test_the_parser_s_names_and_defaults_match_the_library():
     """The parser must not import the library, so it keeps copies; they must agree."""
     from acrkn_mpc.demo import DEFAULT_HORIZON, DEMO_CONTROLLERS, SUPERVISOR, DemoConfig
-    from experiments.mpc_collect import MPCCollectConfig
+    from acrkn_mpc.mpc_collect import MPCCollectConfig
     from learned_models.data import PAM_ACTION_INPUTS
     from learned_models.registry import MODEL_NAMES
     from sim.collect import CollectConfig

@@ -127,7 +127,8 @@ def test_declared_structure_is_validated():
     """A structure that does not fit the dimensions is a ProblemError, not a silent wrong condensing."""
     step, out = _np(cartpole_step), _np(cartpole_output)
     NumpyDynamics(step, None, 4, 1, structure=DynamicsStructure(1, (0, 1, 2, 3)))  # fits
-    bad = [DynamicsStructure(4), DynamicsStructure(-1), DynamicsStructure(0, (0, 1, 4)), DynamicsStructure(0, (0.0, 1.0, 2.0))]
+    bad = [DynamicsStructure(4), DynamicsStructure(-1), DynamicsStructure(0, (0, 1, 4))]
+    bad.append(DynamicsStructure(0, (0.0, 1.0, 2.0)))  # floats would cast quietly
     for structure in bad:
         with pytest.raises(ProblemError):
             NumpyDynamics(step, out, 4, 1, 3, structure=structure)

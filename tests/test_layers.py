@@ -1,19 +1,25 @@
 """The dependency rule (architecture.md): learned_models, controllers and sim do not import each
-other; only acrkn_mpc joins them."""
+other; only acrkn_mpc joins them. None of the four (the runtime a user imports) imports the
+experiment pipeline (``experiments``) or the scripts; those may import all four."""
 
 from __future__ import annotations
 
+import ast
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
+ROOT = Path(__file__).resolve().parents[1]
 LAYERS = ("learned_models", "controllers", "sim")
+RUNTIME = ("acrkn_mpc", *LAYERS)
+NOT_RUNTIME = ("experiments", "scripts")  # the pipeline that rebuilds the shipped models and results
 
 
 @pytest.mark.parametrize("layer", LAYERS)
 def test_a_layer_imports_no_other_layer(layer):
-    others = tuple(x for x in (*LAYERS, "acrkn_mpc") if x != layer)
+    others = tuple(x for x in (*LAYERS, "acrkn_mpc", *NOT_RUNTIME) if x != layer)
     code = (
         f"import pkgutil, importlib, sys, {layer}\n"
         f"for m in pkgutil.walk_packages({layer}.__path__, '{layer}.'):\n"
@@ -24,3 +30,26 @@ def test_a_layer_imports_no_other_layer(layer):
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stdout + out.stderr
+
+
+def _imported_names(path: Path) -> list[tuple[int, str]]:
+    """Every absolute import in a file, with its line: top-level and inside functions alike."""
+    found = []
+    for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
+        if isinstance(node, ast.Import):
+            found += [(node.lineno, alias.name) for alias in node.names]
+        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+            found.append((node.lineno, node.module))
+    return found
+
+
+@pytest.mark.parametrize("package", RUNTIME)
+def test_the_runtime_never_imports_the_experiments(package):
+    """Read from the source, so that an import inside a function (a CLI branch) counts too."""
+    bad = [
+        f"{path.relative_to(ROOT)}:{line} imports {name}"
+        for path in sorted((ROOT / package).rglob("*.py"))
+        for line, name in _imported_names(path)
+        if name.split(".")[0] in NOT_RUNTIME
+    ]
+    assert not bad, "\n".join(bad)

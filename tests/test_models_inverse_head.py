@@ -1,5 +1,5 @@
 """``learned_models.inverse_head``: refitting an ac-RKN's inverse head with the forward model
-frozen; and the pipeline stage that does it (``acrkn_mpc.pipeline.InverseHeadStage``)."""
+frozen; and the pipeline stage that does it (``experiments.pipeline.InverseHeadStage``)."""
 
 from __future__ import annotations
 
@@ -118,7 +118,7 @@ def test_imputation_drops_observations_from_the_beliefs():
 
 @pytest.mark.mujoco
 def test_pipeline_stage_refits_the_head_of_the_trained_model_and_is_cached(tmp_path):
-    from acrkn_mpc.pipeline import InverseHeadStage, RobotModelSpec, collect_and_train, collection_name
+    from experiments.pipeline import InverseHeadStage, RobotModelSpec, collect_and_train, collection_name
     from learned_models.base import SequenceModel
     from sim.collect import CollectConfig
 
@@ -144,7 +144,7 @@ def test_pipeline_stage_refits_the_head_of_the_trained_model_and_is_cached(tmp_p
 
 
 def test_the_ffnn_baseline_spec_has_no_inverse_head_stage():
-    from acrkn_mpc.pretrained import spec_for
+    from experiments.pretrained import spec_for
 
     assert spec_for("panda").inverse_head is not None
     assert spec_for("panda", "ffnn").inverse_head is None

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from acrkn_mpc.mpc_collect import MPCCollectConfig, file_sha256, mpc_collect_command, mpc_collection_name
-from acrkn_mpc.pipeline import FineTune, RobotModelSpec, collect_and_train
+from experiments.pipeline import FineTune, RobotModelSpec, collect_and_train
 from learned_models.base import SequenceModel
 from learned_models.data import load_episodes
 from learned_models.train import TrainConfig
@@ -91,7 +91,7 @@ def test_aggregation_round_collects_with_the_refitted_model_trains_on_and_refits
 
     import torch
 
-    from acrkn_mpc.pipeline import InverseHeadStage, collection_name
+    from experiments.pipeline import InverseHeadStage, collection_name
     from learned_models.inverse_head import InverseHeadFitConfig
     from sim.collect import CollectConfig
 

@@ -1,4 +1,4 @@
-"""``acrkn_mpc.pipeline``: collect + train, and the second (fine-tuning) stage on data with
+"""``experiments.pipeline``: collect + train, and the second (fine-tuning) stage on data with
 stronger excitation."""
 
 from __future__ import annotations
@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from acrkn_mpc.pipeline import FineTune, RobotModelSpec, collect_and_train, collect_command, collection_name
+from experiments.pipeline import FineTune, RobotModelSpec, collect_and_train, collect_command, collection_name
 from learned_models.base import SequenceModel
 from learned_models.data import load_episodes
 from learned_models.train import TrainConfig

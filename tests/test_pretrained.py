@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from acrkn_mpc import MPC, load_pretrained, make_reference, make_robot
-from acrkn_mpc.pretrained import FRESH_SEED, PRETRAINED_FEEDFORWARD, PRETRAINED_MPC, fresh_rmse, spec_for
+from experiments.pretrained import FRESH_SEED, fresh_rmse, spec_for
 from learned_models.errors import CheckpointError
-from learned_models.pretrained import available, load_card
+from learned_models.pretrained import available, load_card, load_settings
 from learned_models.registry import build_model
 
 SHIPPED = [tuple(name.split("_", 1)) for name in available()]
@@ -53,8 +53,8 @@ def test_mpc_needs_nothing_but_the_pretrained_model(robot):
     action = mpc.act(obs, make_reference(sim_robot, seed=1).window(0, mpc.lookahead))
     assert np.all(np.isfinite(action))
     assert np.all(action >= sim_robot.action_low - 1e-9) and np.all(action <= sim_robot.action_high + 1e-9)
-    # the shipped file carries the MPC settings its spec tunes, and MPC(model) uses them
-    for field, value in PRETRAINED_MPC.get(robot, {}).items():
+    # the settings file beside the weights holds the MPC settings tuned for the model, and MPC(model) uses them
+    for field, value in load_settings(robot)["mpc"].items():
         assert getattr(mpc.config, field) == value, field
 
 
@@ -64,18 +64,18 @@ def test_feedforward_uses_the_settings_the_model_carries(robot):
     from acrkn_mpc import InverseFeedForward
 
     ff = InverseFeedForward.for_robot(make_robot(robot), load_pretrained(robot))
-    assert ff.belief == PRETRAINED_FEEDFORWARD.get(robot, {}).get("belief", "robot")
+    assert ff.belief == load_settings(robot).get("feedforward", {}).get("belief", "robot")
 
 
 def test_missing_model_names_the_file_and_the_rebuild_command(tmp_path):
-    with pytest.raises(CheckpointError, match=r"make_pretrained\.py --robots panda") as info:
+    with pytest.raises(CheckpointError, match=r"python -m scripts\.make_pretrained --robots panda") as info:
         load_pretrained("panda", directory=tmp_path)
     assert str(tmp_path / "panda_acrkn.pt") in str(info.value)
 
 
 def test_corrupted_model_names_the_file_and_the_rebuild_command(tmp_path):
     (tmp_path / "panda_acrkn.pt").write_bytes(b"not a checkpoint")
-    with pytest.raises(CheckpointError, match=r"(?s)corrupted.*make_pretrained\.py --robots panda"):
+    with pytest.raises(CheckpointError, match=r"(?s)corrupted.*scripts\.make_pretrained --robots panda"):
         load_pretrained("panda", directory=tmp_path)
 
 
@@ -83,12 +83,12 @@ def test_card_rebuild_time_says_what_it_leaves_out():
     """A card's rebuild time sums the times its checkpoint recorded; cached steps are named."""
     from dataclasses import replace
 
-    from acrkn_mpc.pretrained import _timing_words
+    from experiments.pretrained import _timing_words
 
     panda, pam = spec_for("panda", "acrkn"), spec_for("pam", "acrkn")
     assert _timing_words([{"collect_seconds": 3.0}], pam) == "the recorded collection and training times"
     assert _timing_words([{"collect_seconds": None}], pam) == "the recorded training times, the collection not timed"
-    from acrkn_mpc.pipeline import FineTune
+    from experiments.pipeline import FineTune
 
     three = replace(panda, aggregate=FineTune(collections=panda.finetune.collections, train=panda.finetune.train))
     n = m = len(panda.finetune.collections)
@@ -108,58 +108,88 @@ def test_card_rebuild_time_says_what_it_leaves_out():
     )
 
 
-def test_carried_settings_update_leaves_the_weights_and_the_rest_of_the_card(tmp_path, monkeypatch):
-    """``make_pretrained.py --settings-only``: the new settings reach the file and the card; the
-    weights and every other card entry stay as they were."""
+def test_carried_settings_update_leaves_the_weights_and_the_rest_of_the_card(tmp_path):
+    """``python -m scripts.make_pretrained --settings-only``: an edited settings file reaches the
+    card; a weights file that still carries settings (the format before settings files) loses
+    them, its weights and every other entry unchanged."""
     import json
     import shutil
 
     import torch
 
-    from acrkn_mpc import pretrained
+    from experiments import pretrained
     from learned_models.base import SequenceModel
-    from learned_models.pretrained import PRETRAINED_DIR
+    from learned_models.pretrained import PRETRAINED_DIR, settings_path
 
     for suffix in (".pt", ".json", ".md"):
         shutil.copy(PRETRAINED_DIR / f"hydraulic_acrkn{suffix}", tmp_path)
     md_before = (tmp_path / "hydraulic_acrkn.md").read_text().splitlines()
     before = SequenceModel.load(tmp_path / "hydraulic_acrkn.pt")
+    before.save(tmp_path / "hydraulic_acrkn.pt", mpc={"rate_weight": 1.0}, feedforward={"belief": "robot"})
     card_before = json.loads((tmp_path / "hydraulic_acrkn.json").read_text())
-    monkeypatch.setitem(pretrained.PRETRAINED_MPC, "hydraulic", {"rate_weight": 3.0, "effort_weight": 0.5})
-    monkeypatch.setitem(pretrained.PRETRAINED_FEEDFORWARD, "hydraulic", None)
+    settings_path("hydraulic", "acrkn", tmp_path).write_text(
+        json.dumps({"mpc": {"rate_weight": 3.0, "effort_weight": 0.5}})
+    )
     card = pretrained.update_carried_settings("hydraulic", "acrkn", tmp_path)
     after = SequenceModel.load(tmp_path / "hydraulic_acrkn.pt")
-    assert after.metadata["mpc"] == {"rate_weight": 3.0, "effort_weight": 0.5}
-    assert "feedforward" not in after.metadata
+    assert not set(after.metadata) & set(pretrained.CARRIED_KEYS)
     for key, value in before.state_dict().items():
         assert torch.equal(value, after.state_dict()[key]), key
-    assert {k: v for k, v in after.metadata.items() if k not in pretrained.CARRIED_KEYS} == {
-        k: v for k, v in before.metadata.items() if k not in pretrained.CARRIED_KEYS
-    }
+    assert after.metadata == before.metadata
     assert card == json.loads((tmp_path / "hydraulic_acrkn.json").read_text())
     assert card["mpc"] == {"rate_weight": 3.0, "effort_weight": 0.5} and card["feedforward"] is None
     changed = {k for k in card if card[k] != card_before.get(k)}
-    assert changed <= {"mpc", "feedforward", "size_bytes"}
+    assert changed <= {"mpc", "feedforward", "size_bytes", "rebuild"}
     md = (tmp_path / "hydraulic_acrkn.md").read_text().splitlines()
-    carries = [line for line in md if line.startswith("- Carries MPC settings")]
-    assert carries and carries[0].endswith(": rate_weight 3.0, effort_weight 0.5.")
-    assert [line for line in md if line not in carries] == [line for line in md_before if "Carries MPC" not in line]
-    assert MPC(after).config.rate_weight == 3.0
+    settings = [line for line in md if line.startswith("- MPC settings (`hydraulic_acrkn.settings.json`")]
+    assert settings and settings[0].endswith(": rate_weight 3.0, effort_weight 0.5.")
+    assert [line for line in md if line not in settings] == [line for line in md_before if "- MPC settings" not in line]
+    loaded = load_pretrained("hydraulic", directory=tmp_path)
+    assert loaded.metadata["mpc"] == {"rate_weight": 3.0, "effort_weight": 0.5}
+    assert MPC(loaded).config.rate_weight == 3.0
 
 
 @pytest.mark.parametrize(("robot", "kind"), SHIPPED)
-def test_shipped_files_carry_the_current_settings_and_the_mpc_accepts_them(robot, kind):
-    """A change of PRETRAINED_MPC / PRETRAINED_FEEDFORWARD must reach the shipped files
-    (``make_pretrained.py --settings-only``), and what a file carries must build its MPC (the
-    FFNN has no inverse head, so it carries no pull toward one)."""
-    from acrkn_mpc.pretrained import CARRIED_KEYS, carried_settings
+def test_shipped_settings_are_data_beside_the_weights_and_the_mpc_accepts_them(robot, kind):
+    """The tuned settings live in ``<robot>_<kind>.settings.json``, not in the weights file;
+    ``load_pretrained`` puts them into the metadata, where ``MPC(model)`` reads them; the cards
+    say the same (``python -m scripts.make_pretrained --settings-only``); the FFNN, having no
+    inverse head, carries no pull toward one."""
+    import dataclasses
 
-    model = load_pretrained(robot, kind)
-    expected = carried_settings(robot, kind)
+    import torch
+
+    from acrkn_mpc import MPCConfig
+    from acrkn_mpc.mpc import without_inverse_effort
+    from experiments.pretrained import CARRIED_KEYS
+    from learned_models.pretrained import pretrained_path, settings_path
+
+    assert settings_path(robot, kind).is_file()
+    raw = torch.load(pretrained_path(robot, kind), map_location="cpu", weights_only=True)["metadata"]
+    assert not set(raw) & set(CARRIED_KEYS), (robot, kind, sorted(raw))
+    settings = load_settings(robot, kind)
+    assert set(settings["mpc"]) <= {f.name for f in dataclasses.fields(MPCConfig)}, settings
+    model, card = load_pretrained(robot, kind), load_card(robot, kind)
     for key in CARRIED_KEYS:
-        assert model.metadata.get(key) == expected.get(key), (robot, kind, key)
+        assert model.metadata.get(key) == settings.get(key) == card.get(key), (robot, kind, key)
+    if kind == "ffnn":
+        assert settings["mpc"] == without_inverse_effort(load_settings(robot, "acrkn")["mpc"])
+        assert "feedforward" not in settings
     warm = "inverse" if kind == "acrkn" else "shift"
-    assert MPC(model, horizon=3, warm_start=warm).config.rate_weight == PRETRAINED_MPC[robot]["rate_weight"]
+    assert MPC(model, horizon=3, warm_start=warm).config.rate_weight == settings["mpc"]["rate_weight"]
+
+
+def test_a_settings_file_with_an_unknown_entry_is_refused(tmp_path):
+    import shutil
+
+    from learned_models.pretrained import PRETRAINED_DIR, settings_path
+
+    shutil.copy(PRETRAINED_DIR / "hydraulic_acrkn.pt", tmp_path)
+    settings_path("hydraulic", "acrkn", tmp_path).write_text('{"mcp": {"rate_weight": 3.0}}')
+    with pytest.raises(CheckpointError, match=r"hydraulic_acrkn\.settings\.json has unknown entries \['mcp'\]"):
+        load_pretrained("hydraulic", directory=tmp_path)
+    settings_path("hydraulic", "acrkn", tmp_path).unlink()  # no settings file: the MPCConfig defaults
+    assert "mpc" not in load_pretrained("hydraulic", directory=tmp_path).metadata
 
 
 @pytest.mark.mujoco
@@ -170,9 +200,9 @@ def test_card_of_a_model_with_an_aggregation_round_describes_every_stage(tmp_pat
     import json
     from dataclasses import replace
 
-    from acrkn_mpc import pretrained
     from acrkn_mpc.mpc_collect import MPCCollectConfig
-    from acrkn_mpc.pipeline import FineTune, InverseHeadStage, RobotModelSpec
+    from experiments import pretrained
+    from experiments.pipeline import FineTune, InverseHeadStage, RobotModelSpec
     from learned_models.inverse_head import InverseHeadFitConfig
     from learned_models.train import TrainConfig
     from sim.collect import CollectConfig
@@ -207,7 +237,7 @@ def test_card_of_a_model_with_an_aggregation_round_describes_every_stage(tmp_pat
 @pytest.mark.parametrize("robot", ["hydraulic", "pam", "panda"])
 def test_shipped_acrkn_cards_carry_the_current_provenance_note(robot):
     """A note on where the weights came from (``PRETRAINED_NOTES``) reaches the card, in both forms."""
-    from acrkn_mpc.pretrained import PRETRAINED_NOTES
+    from experiments.pretrained import PRETRAINED_NOTES
     from learned_models.pretrained import PRETRAINED_DIR
 
     note = PRETRAINED_NOTES.get(robot)

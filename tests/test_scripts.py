@@ -1,5 +1,5 @@
 """The results scripts run end to end on tiny settings (their --smoke flag), so a results table
-can always be regenerated."""
+can always be regenerated. They run as modules from the repository root (``python -m scripts.NAME``)."""
 
 from __future__ import annotations
 
@@ -11,11 +11,17 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-SCRIPTS = Path(__file__).resolve().parents[1] / "scripts"
+ROOT = Path(__file__).resolve().parents[1]
 
 
-def _run(args, cwd, timeout=600):
-    out = subprocess.run([sys.executable, *map(str, args)], capture_output=True, text=True, timeout=timeout, cwd=cwd)
+def _module(script: str) -> list[str]:
+    """The command line of a script: ``python -m scripts.NAME``, run from the repository root."""
+    return [sys.executable, "-m", f"scripts.{script}"]
+
+
+def _run(script, args, timeout=600):
+    cmd = _module(script) + list(map(str, args))
+    out = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, cwd=ROOT)
     assert out.returncode == 0, out.stdout[-2000:] + out.stderr[-4000:]
     return out.stdout
 
@@ -23,8 +29,8 @@ def _run(args, cwd, timeout=600):
 @pytest.mark.data
 def test_pam_prediction_script_smoke(tmp_path, pam_path):
     _run(
+        "pam_prediction",
         [
-            SCRIPTS / "pam_prediction.py",
             "--smoke",
             "--data",
             pam_path,
@@ -35,7 +41,6 @@ def test_pam_prediction_script_smoke(tmp_path, pam_path):
             "--cache",
             tmp_path / "cache",
         ],
-        tmp_path,
     )
     doc = json.loads((tmp_path / "results" / "pam_prediction_smoke.json").read_text())
     assert set(doc["models"]) == {"acrkn", "rkn", "lstm", "gru", "ffnn", "copy_last"}
@@ -47,8 +52,8 @@ def test_pam_prediction_script_smoke(tmp_path, pam_path):
 @pytest.mark.mujoco
 def test_tracking_script_smoke(tmp_path):
     _run(
+        "tracking",
         [
-            SCRIPTS / "tracking.py",
             "--smoke",
             "--robots",
             "hydraulic",
@@ -59,7 +64,6 @@ def test_tracking_script_smoke(tmp_path):
             "--cache",
             tmp_path / "cache",
         ],
-        tmp_path,
     )
     doc = json.loads((tmp_path / "results" / "tracking_smoke.json").read_text())
     rows = doc["robots"]["hydraulic"]
@@ -80,7 +84,7 @@ def test_tracking_script_smoke(tmp_path):
     # every fresh run records the commit it ran on (the cache is not keyed by the code)
     try:
         head = subprocess.run(
-            ["git", "rev-parse", "--short", "HEAD"], cwd=SCRIPTS.parent, capture_output=True, text=True
+            ["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True
         ).stdout.strip()
     except OSError:
         head = ""
@@ -97,13 +101,13 @@ def test_tracking_script_smoke(tmp_path):
     page = tmp_path / "results" / "tracking_smoke.md"
     written = page.read_text()
     page.unlink()
-    _run([SCRIPTS / "tracking.py", "--smoke", "--markdown-only", "--out", tmp_path], tmp_path)
+    _run("tracking", ["--smoke", "--markdown-only", "--out", tmp_path])
     assert page.read_text() == written
     # a second fragment from the same cache under another name, for more references: the table stays
     _run(
-        [SCRIPTS / "tracking.py", "--smoke", "--robots", "hydraulic", "--seeds", "1", "2", "--out", tmp_path]
+        "tracking",
+        ["--smoke", "--robots", "hydraulic", "--seeds", "1", "2", "--out", tmp_path]
         + ["--cache", tmp_path / "cache", "--controllers", "pd", "--name", "wide", "--perturbed-runs", "0"],
-        tmp_path,
     )
     wide = json.loads((tmp_path / "results" / "wide_smoke.json").read_text())
     assert wide["robots"]["hydraulic"]["pd"]["rmse_per_seed"][0] == rows["pd"]["rmse"]  # the cached run
@@ -117,11 +121,9 @@ def test_tracking_script_smoke(tmp_path):
 
 
 def test_perturbed_observations_are_a_seeded_relative_change():
-    import importlib.util
+    import importlib
 
-    spec = importlib.util.spec_from_file_location("tracking_script", SCRIPTS / "tracking.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = importlib.import_module("scripts.tracking")
 
     class Recorder:
         lookahead = 7
@@ -154,11 +156,9 @@ def test_perturbed_observations_are_a_seeded_relative_change():
 
 
 def test_make_results_assembles_fragments(tmp_path, monkeypatch):
-    import importlib.util
+    import importlib
 
-    spec = importlib.util.spec_from_file_location("make_results", SCRIPTS / "make_results.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = importlib.import_module("scripts.make_results")
     (tmp_path / "docs" / "results").mkdir(parents=True)
     (tmp_path / "docs" / "results" / "tracking.md").write_text("## T\n")
     (tmp_path / "docs" / "results" / "pam_prediction.md").write_text("## P\n")
@@ -173,7 +173,8 @@ def test_make_results_assembles_fragments(tmp_path, monkeypatch):
 def test_sim_prediction_script_smoke(tmp_path):
     common = ["--out", tmp_path, "--cache", tmp_path / "cache", "--data-cache", tmp_path / "data"]
     _run(
-        [SCRIPTS / "sim_prediction.py", "--smoke", "--robots", "hydraulic", "panda", "--seeds", "0", *common], tmp_path
+        "sim_prediction",
+        ["--smoke", "--robots", "hydraulic", "panda", "--seeds", "0", *common],
     )
     doc = json.loads((tmp_path / "results" / "sim_prediction_smoke.json").read_text())
     assert set(doc["robots"]) == {"hydraulic", "panda"}
@@ -188,24 +189,32 @@ def test_sim_prediction_script_smoke(tmp_path):
 def test_make_pretrained_script_smoke(tmp_path):
     out = tmp_path / "pretrained"
     _run(
-        [SCRIPTS / "make_pretrained.py", "--smoke", "--robots", "hydraulic", "--out", out, "--cache", tmp_path / "c"],
-        tmp_path,
+        "make_pretrained",
+        ["--smoke", "--robots", "hydraulic", "--out", out, "--cache", tmp_path / "c"],
     )
-    from learned_models.pretrained import load_card, load_pretrained
+    import torch
+
+    from learned_models.pretrained import load_card, load_pretrained, load_settings
 
     for kind in ("acrkn", "ffnn"):
         card = load_card("hydraulic", kind, directory=out)
         assert card["data"]["command"].startswith("acrkn-mpc collect --robot hydraulic")
         assert set(card["fresh"]["rmse"]) == set(card["test_rmse"]) and (out / f"hydraulic_{kind}.md").is_file()
-        assert load_pretrained("hydraulic", kind, directory=out).metadata["robot"] == "hydraulic"
+        model = load_pretrained("hydraulic", kind, directory=out)
+        assert model.metadata["robot"] == "hydraulic"
+        # the rebuild keeps the shipped settings as data beside the weights, not in them
+        assert load_settings("hydraulic", kind, directory=out) == load_settings("hydraulic", kind)
+        assert model.metadata["mpc"] == load_settings("hydraulic", kind)["mpc"] == card["mpc"]
+        assert "mpc" not in torch.load(out / f"hydraulic_{kind}.pt", weights_only=True)["metadata"]
+        assert card["rebuild"] == "python -m scripts.make_pretrained --robots hydraulic"
 
 
 @pytest.mark.mujoco
-def test_tune_mpc_script_runs_each_variant(tmp_path):
+def test_tune_mpc_script_runs_each_variant():
     out = _run(
-        [SCRIPTS / "tune_mpc.py", "--robot", "hydraulic", "--seeds", "11", "12", "--steps", "20", "--horizon", "4"]
+        "tune_mpc",
+        ["--robot", "hydraulic", "--seeds", "11", "12", "--steps", "20", "--horizon", "4"]
         + ["--set", "-", "--set", "rate_weight=10,solver=ilqr", "--feedforward", "--fail-above", "0.004"],
-        tmp_path,
     )
     lines = [line.strip() for line in out.splitlines()]
     assert any(line.startswith("MPC rate_weight=10,solver=ilqr") for line in lines), out
@@ -219,11 +228,9 @@ def test_tune_mpc_script_runs_each_variant(tmp_path):
 
 
 def test_tracking_page_says_where_a_k_step_mean_is_a_few_diverged_windows():
-    import importlib.util
+    import importlib
 
-    spec = importlib.util.spec_from_file_location("tracking_script", SCRIPTS / "tracking.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = importlib.import_module("scripts.tracking")
     assert mod.k_step_text({"1": 0.004048, "10": 0.02259}) == "k=1 0.00405, k=10 0.0226"
     text = mod.k_step_text({"1": 0.065, "50": 1.43e15}, horizon=15)
     assert text.startswith("k=1 0.065, k=50 1.43e+15 (k=50: a mean over the test windows this large")
@@ -235,13 +242,11 @@ def test_tracking_page_says_where_a_k_step_mean_is_a_few_diverged_windows():
 def test_tracking_cache_key_follows_weights_and_mpc_settings():
     """A cached tracking run is reused only for the same weights and, for the MPC rows, the
     same carried MPC settings (a retuned model must not be scored with the old runs)."""
-    import importlib.util
+    import importlib
 
     import torch
 
-    spec = importlib.util.spec_from_file_location("tracking_script", SCRIPTS / "tracking.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = importlib.import_module("scripts.tracking")
 
     class Model(torch.nn.Linear):
         def __init__(self, mpc):
@@ -271,9 +276,9 @@ def test_tracking_cache_key_follows_weights_and_mpc_settings():
 
 
 @pytest.mark.mujoco
-def test_profile_mpc_step_prints_the_split(tmp_path):
+def test_profile_mpc_step_prints_the_split():
     args = ["--robot", "hydraulic", "--steps", "30", "--skip", "5", "--horizon", "4"]
-    out = _run([SCRIPTS / "profile_mpc_step.py", *args], tmp_path)
+    out = _run("profile_mpc_step", [*args])
     assert out.startswith("hydraulic, horizon 4,"), out
     rows = {line.split("|")[1].strip(): line for line in out.splitlines() if line.startswith("| ")}
     assert {"filter", "linearize_s", "backward_s", "forward_s", "qp_build_s", "osqp_s"} <= set(rows), out
@@ -282,11 +287,9 @@ def test_profile_mpc_step_prints_the_split(tmp_path):
 
 @pytest.mark.mujoco
 def test_profile_mpc_step_profiles_the_horizon_asked_for(monkeypatch):
-    import importlib.util
+    import importlib
 
-    spec = importlib.util.spec_from_file_location("profile_script", SCRIPTS / "profile_mpc_step.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = importlib.import_module("scripts.profile_mpc_step")
     built = []
 
     class Recorded(mod.MPC):
@@ -305,7 +308,7 @@ def test_mpc_optimality_resolves_the_recorded_problems(tmp_path):
     out = tmp_path / "opt"
     args = ["--robot", "hydraulic", "--sample-steps", "5", "20", "35", "--iterations", "3", "--ipopt-max-iter", "3"]
     args += ["--smooth-sharpness", "10", "100"]
-    _run([SCRIPTS / "mpc_optimality.py", *args, "--out", out], tmp_path)
+    _run("mpc_optimality", [*args, "--out", out])
     doc = json.loads(out.with_suffix(".json").read_text())
     assert [p["step"] for p in doc["problems"]] == [5, 20, 35]
     for p in doc["problems"]:
@@ -341,7 +344,7 @@ def test_mpc_optimality_resolves_the_recorded_problems(tmp_path):
 def test_inverse_head_study_script_smoke(tmp_path):
     out = tmp_path / "ih"
     args = ["--smoke", "--robots", "pam", "--seeds", "11", "--steps", "30", "--cache", tmp_path / "c", "--out", out]
-    _run([SCRIPTS / "inverse_head_study.py", *args], tmp_path)
+    _run("inverse_head_study", [*args])
     doc = json.loads(out.with_suffix(".json").read_text())
     rows = doc["robots"]["pam"]["rows"]
     assert set(rows) == {
@@ -362,9 +365,9 @@ def test_inverse_head_study_script_smoke(tmp_path):
 
 
 @pytest.mark.mujoco
-def test_prediction_along_reference_rates_a_segment(tmp_path):
+def test_prediction_along_reference_rates_a_segment():
     args = ["--robot", "hydraulic", "--seeds", "1", "--steps", "80", "--k", "5", "--context", "10"]
-    out = _run([SCRIPTS / "prediction_along_reference.py", *args, "--segments", "1:30-70", "--worst", "2"], tmp_path)
+    out = _run("prediction_along_reference", [*args, "--segments", "1:30-70", "--worst", "2"])
     lines = out.splitlines()
     assert lines[0].startswith("hydraulic: 5-step prediction after 10 filtered steps"), out
     segment = next(line for line in lines if "segment 30-70" in line)
@@ -372,10 +375,10 @@ def test_prediction_along_reference_rates_a_segment(tmp_path):
     assert 0.0 <= share <= 1.0, segment
     assert sum("worst: step" in line for line in lines) == 2, out
     bad = subprocess.run(
-        [sys.executable, SCRIPTS / "prediction_along_reference.py", "--robot", "hydraulic", "--segments", "1:70-30"],
+        [*_module("prediction_along_reference"), "--robot", "hydraulic", "--segments", "1:70-30"],
         capture_output=True,
         text=True,
-        cwd=tmp_path,
+        cwd=ROOT,
     )
     assert bad.returncode != 0 and "is empty" in bad.stderr, bad.stderr
 
@@ -384,7 +387,7 @@ def test_bench_mpc_script_compares_every_solver_on_the_same_problem(tmp_path):
     out = tmp_path / "bench"
     args = ["--horizons", "3", "--steps", "3", "--warmup", "1", "--samples", "2", "--ipopt-horizons", "3"]
     args += ["--ipopt-max-iter", "5", "--smooth-sharpness", "10", "100", "--converged-iterations", "4"]
-    _run([SCRIPTS / "bench_mpc.py", *args, "--no-mpc-pytorch", "--out", out], tmp_path)
+    _run("bench_mpc", [*args, "--no-mpc-pytorch", "--out", out])
     doc = json.loads(out.with_suffix(".json").read_text())
     assert {r["solver"] for r in doc["rows"]} == {"ilqr", "qp", "ipopt", "ipopt_smooth"}
     assert all(r["horizon"] == 3 and r["p99_ms"] >= r["p50_ms"] > 0 for r in doc["rows"])
@@ -406,11 +409,9 @@ def test_bench_mpc_script_compares_every_solver_on_the_same_problem(tmp_path):
 
 
 def test_continuation_stops_after_the_first_stage_that_fails_and_keeps_the_lowest_cost():
-    import importlib.util
+    import importlib
 
-    spec = importlib.util.spec_from_file_location("bench_script", SCRIPTS / "bench_mpc.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = importlib.import_module("scripts.bench_mpc")
 
     class Scripted:  # IpoptMX's solve: a plan and a status per sharpness
         def __init__(self, outcomes):

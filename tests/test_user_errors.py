@@ -132,7 +132,7 @@ def test_load_pretrained_suggests_the_name_for_a_typo_and_a_rebuild_for_a_missin
         load_pretrained("Panda")
     with pytest.raises(CheckpointError, match="the names are"):
         load_pretrained("quadrotor")
-    with pytest.raises(CheckpointError, match="build it with `python scripts/make_pretrained.py --robots panda`"):
+    with pytest.raises(CheckpointError, match="build it with `python -m scripts.make_pretrained --robots panda`"):
         load_pretrained("panda", kind="lstm")
 
 

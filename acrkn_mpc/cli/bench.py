@@ -57,15 +57,14 @@ def run(args: argparse.Namespace) -> int:
     import torch
 
     from acrkn_mpc.mpc import MPC
-    from learned_models.base import SequenceModel
-    from learned_models.pretrained import load_pretrained
+    from learned_models.pretrained import load_model, load_pretrained
     from sim import make_reference, make_robot, run_closed_loop
 
     torch.set_num_threads(1)
     if args.steps < 1 or min(args.horizons) < 1:
         raise SystemExit("acrkn-mpc bench: error: --steps and --horizons must be >= 1")
     robot = make_robot(args.robot)
-    model = SequenceModel.load(args.model) if args.model else load_pretrained(args.robot)
+    model = load_model(args.model) if args.model else load_pretrained(args.robot)
     ref = make_reference(robot, n_waypoints=3, seed=args.seed)
     n = min(args.warmup + args.steps, len(ref) - 1)
     print(f"{args.robot}, model {model.metadata.get('model_name', model.model_type)}, {n - args.warmup} timed steps")

@@ -10,7 +10,7 @@ from typing import Any
 from acrkn_mpc.cli.common import ROBOTS, positive_int
 
 HELP = "collect episodes from a simulated robot"
-# Defaults of sim.collect.CollectConfig (PD) and experiments.mpc_collect.MPCCollectConfig
+# Defaults of sim.collect.CollectConfig (PD) and acrkn_mpc.mpc_collect.MPCCollectConfig
 # (--mpc-model); an unset flag keeps them. tests/test_cli.py checks that these agree.
 PD_EXCITATION = {"noise_frac": 0.05, "noise_cutoff_hz": 3.0, "open_loop_share": 0.2, "speed": (0.2, 0.5)}
 MPC_EXCITATION = {"noise_frac": 0.05, "noise_cutoff_hz": 10.0, "speed": (0.2, 0.45), "references": 16, "steps": 1600}
@@ -102,7 +102,7 @@ def _overrides(items: list[str]) -> dict:
 def _run_mpc(args: argparse.Namespace, excitation: dict) -> int:
     from pathlib import Path
 
-    from experiments.mpc_collect import MPCCollectConfig, collect_mpc_episodes, mpc_collection_name
+    from acrkn_mpc.mpc_collect import MPCCollectConfig, collect_mpc_episodes, mpc_collection_name
     from learned_models.base import SequenceModel
 
     if args.override or args.open_loop_share is not None:

@@ -1,9 +1,13 @@
-"""Shipped pretrained checkpoints: ``<robot>_<kind>.pt`` with a model card beside it
+"""Shipped pretrained checkpoints: ``<robot>_<kind>.pt`` (the weights) with, beside it, the
+runtime settings tuned for it (``<robot>_<kind>.settings.json``) and a model card
 (``<robot>_<kind>.json`` for programs, ``<robot>_<kind>.md`` for people).
 
-``kind`` is ``acrkn`` (an ac-RKN forward + inverse model) or a baseline (``ffnn``). Every file
-here is written by ``python scripts/make_pretrained.py``; this module only finds and loads them
-(it knows nothing about the simulator that produced the data).
+``kind`` is ``acrkn`` (an ac-RKN forward + inverse model) or a baseline (``ffnn``). The settings
+file holds ``{"mpc": {<MPCConfig field>: value}, "feedforward": {...}}`` (each entry optional);
+:func:`load_pretrained` puts its entries into ``model.metadata``, where ``MPC(model)`` and
+``InverseFeedForward.for_robot`` read them. Every file here is written by
+``python -m scripts.make_pretrained``; this module only finds and loads them (it knows nothing
+about the simulator that produced the data).
 """
 
 from __future__ import annotations
@@ -17,12 +21,56 @@ from learned_models.base import SequenceModel
 from learned_models.errors import CheckpointError
 
 PRETRAINED_DIR = Path(__file__).resolve().parent
-REBUILD = "python scripts/make_pretrained.py --robots {robot}"
+REBUILD = "python -m scripts.make_pretrained --robots {robot}"
+# the entries of a settings file, each put into the loaded model's metadata under its name
+SETTINGS_KEYS = ("mpc", "feedforward")
 
 
 def pretrained_path(name: str, kind: str = "acrkn", directory: str | Path | None = None) -> Path:
     """The checkpoint file of ``name`` (a robot, e.g. ``"panda"``) and ``kind``."""
     return Path(directory or PRETRAINED_DIR) / f"{name}_{kind}.pt"
+
+
+def settings_path(name: str, kind: str = "acrkn", directory: str | Path | None = None) -> Path:
+    """The runtime settings file of ``name`` and ``kind`` (beside its checkpoint)."""
+    return Path(directory or PRETRAINED_DIR) / f"{name}_{kind}.settings.json"
+
+
+def load_settings(name: str, kind: str = "acrkn", directory: str | Path | None = None) -> dict[str, dict[str, Any]]:
+    """The runtime settings tuned for a shipped model (``{}`` where it has no settings file);
+    see :func:`read_settings`."""
+    return read_settings(settings_path(name, kind, directory))
+
+
+def read_settings(path: str | Path) -> dict[str, dict[str, Any]]:
+    """A settings file ``{"mpc": {...}, "feedforward": {...}}`` (``{}`` where there is none).
+
+    Raises:
+        CheckpointError: the file is not JSON, not an object of objects, or has an entry other
+            than :data:`SETTINGS_KEYS`.
+    """
+    path = Path(path)
+    if not path.is_file():
+        return {}
+    try:
+        settings = json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        raise CheckpointError(f"settings file {path} is not valid JSON: {exc}") from exc
+    if not isinstance(settings, dict) or not all(isinstance(v, dict) for v in settings.values()):
+        raise CheckpointError(f'settings file {path} must hold an object of objects, e.g. {{"mpc": {{...}}}}')
+    unknown = set(settings) - set(SETTINGS_KEYS)
+    if unknown:
+        raise CheckpointError(f"settings file {path} has unknown entries {sorted(unknown)}; known: {SETTINGS_KEYS}")
+    return settings
+
+
+def load_model(checkpoint: str | Path) -> SequenceModel:
+    """A checkpoint and the settings file beside it (``<stem>.settings.json``, if there is one)
+    in its metadata: what ``acrkn-mpc demo --model`` and ``bench --model`` load."""
+    path = Path(checkpoint)
+    model = SequenceModel.load(path)
+    model.metadata.update(read_settings(path.with_name(f"{path.stem}.settings.json")))
+    return model
 
 
 def available(directory: str | Path | None = None) -> list[str]:
@@ -41,7 +89,8 @@ def load_card(name: str, kind: str = "acrkn", directory: str | Path | None = Non
 def load_pretrained(name: str, kind: str = "acrkn", directory: str | Path | None = None) -> SequenceModel:
     """Load a shipped model, e.g. ``load_pretrained("panda")`` (the ac-RKN) or
     ``load_pretrained("panda", "ffnn")``. Its metadata carries the robot's control period, action
-    limits and observation/action names, so ``acrkn_mpc.MPC(model)`` needs nothing else.
+    limits and observation/action names, and the entries of its settings file (:func:`load_settings`:
+    ``"mpc"``, ``"feedforward"``), so ``acrkn_mpc.MPC(model)`` needs nothing else.
 
     Raises:
         CheckpointError: unknown name, or a missing or corrupted file (the message names the file
@@ -61,6 +110,6 @@ def load_pretrained(name: str, kind: str = "acrkn", directory: str | Path | None
             f"no pretrained model {name!r} ({kind}) at {path} (shipped: {', '.join(shipped) or 'none'}); {hint}"
         )
     try:
-        return SequenceModel.load(path)
+        return load_model(path)
     except CheckpointError as exc:
         raise CheckpointError(f"{exc}. Rebuild the file with `{rebuild}`") from exc

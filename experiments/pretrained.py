@@ -1,9 +1,10 @@
 """The shipped pretrained models: what each one is trained on (one :class:`RobotModelSpec` per
 robot), how it is rebuilt from nothing, and its model card.
 
-``scripts/make_pretrained.py`` calls :func:`build_pretrained`; ``learned_models.pretrained``
-loads the files (``load_pretrained``); ``tests/test_pretrained.py`` checks every shipped model
-against its card on freshly collected data (:func:`fresh_rmse`).
+``python -m scripts.make_pretrained`` calls :func:`build_pretrained`; ``learned_models.pretrained``
+loads the files (``load_pretrained``, which also reads the runtime settings tuned for each model
+from ``<robot>_<kind>.settings.json``: data, not constants here); ``tests/test_pretrained.py``
+checks every shipped model against its card on freshly collected data (:func:`fresh_rmse`).
 """
 
 from __future__ import annotations
@@ -19,10 +20,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import torch
 
-from acrkn_mpc.mpc import without_inverse_effort
 from acrkn_mpc.mpc_collect import MPCCollectConfig, mpc_collect_command, mpc_collection_name
-from acrkn_mpc.pipeline import (
+from experiments.pipeline import (
     FineTune,
     InverseHeadStage,
     RobotModelSpec,
@@ -34,7 +35,14 @@ from learned_models.base import SequenceModel
 from learned_models.data import load_episodes, make_windows
 from learned_models.evaluate import k_step_rmse
 from learned_models.inverse_head import InverseHeadFitConfig
-from learned_models.pretrained import PRETRAINED_DIR, REBUILD, pretrained_path
+from learned_models.pretrained import (
+    PRETRAINED_DIR,
+    REBUILD,
+    SETTINGS_KEYS,
+    load_settings,
+    pretrained_path,
+    settings_path,
+)
 from learned_models.registry import ModelSizes
 from learned_models.train import TrainConfig
 from sim import collect_episodes, robot_config
@@ -62,7 +70,7 @@ from sim.collect import CollectConfig
 #   stage on data collected with that model's own MPC in the loop (data aggregation): QP-MPC
 #   0.0059 on references 11-13, below computed torque's 0.0073 (0.0044 with the position
 #   weight retuned on it). Then the PD excitation again from random start poses in the same
-#   second stage: 0.0042 (see PRETRAINED_MPC); docs/learned_models.md, "The panda model".
+#   second stage: 0.0042 (see the MPC settings below); docs/learned_models.md, "The panda model".
 #   Then a second round of data aggregation with that model's MPC at horizon 15 (`aggregate`):
 #   on references 21-50 the model before it lost 4 of 30 with either solver (max error above
 #   0.05 rad; two at 0.2-0.7 rad RMSE), after it iLQR 1 and the QP 3; references 11-20 iLQR /
@@ -77,7 +85,6 @@ PANDA_COLLECT = CollectConfig(speed=(0.15, 0.45), noise_frac=0.15, noise_cutoff_
 # kept as they were so that the shipped model rebuilds bit-identically (on one machine: across
 # machines the training is not, see PRETRAINED_NOTES).
 PANDA_COLLECT_MPC = {"position_weight": 1e5, "terminal_factor": 1.0, "rate_weight": 100.0}
-PANDA_MPC = {"position_weight": 2e5, "terminal_factor": 1.0, "rate_weight": 100.0}  # see PRETRAINED_MPC
 # The MPC of the panda's aggregation round: the settings shipped when it was added, at the demo's
 # horizon then (acrkn_mpc.demo.DEFAULT_HORIZON); written out so that the rebuild stays the same.
 PANDA_AGGREGATE_MPC = {"position_weight": 2e5, "terminal_factor": 1.0, "rate_weight": 100.0, "horizon": 15}
@@ -152,23 +159,25 @@ PRETRAINED_SPECS: dict[str, RobotModelSpec] = {
         ),
     ),
 }
-# MPC settings a shipped model carries (metadata "mpc", read by ``MPC(model)`` unless a config
-# is given), for both kinds so that the FFNN baseline plans with the same cost. Tuned on
-# references 11-13, not on the tables' 1-5.
+# The MPC settings of the shipped models are data: the "mpc" entry of
+# learned_models/pretrained/<robot>_<kind>.settings.json (put into the model's metadata by
+# ``load_pretrained``, read by ``MPC(model)`` unless a config is given), for both kinds so that the
+# FFNN baseline plans with the same cost (without the effort term's pull toward an inverse head it
+# does not have). How they were chosen, on references 11-13, not on the tables' 1-5:
 # - panda: position_weight 2e5 (default 1e4), terminal_factor 1 (5), rate_weight 100 (0.1).
 #   Terminal and rate weights were chosen on the first-stage model (QP on references 11-13,
 #   PD 0.045, computed torque 0.0073: 0.0088 rad, against 0.0153 at rate 10 with the other
 #   defaults); without a heavy rate weight the plan is bang-bang at the torque limits, far
 #   outside the training data (docs/learned_models.md, "The panda model"). The position weight
 #   is tuned on the shipped second-stage model (iLQR, references 11-13, horizon 20,
-#   ``scripts/tune_mpc.py --horizon 20``):
+#   ``python -m scripts.tune_mpc --horizon 20``):
 #   1e5 0.0045, 2e5 0.0042, 3e5 0.0041, 5e5 0.0058 (reference 13 starts to break, 0.0116),
 #   1e6 0.0093 (0.0205). 2e5 keeps a factor 2.5 from that edge. (On the model before the
 #   random-start data: 1e5 0.0059, 3e5 0.0047, 5e5 0.0044, 1e6 0.0043, 2e6 0.0090; at 1e5 a
 #   higher velocity or rate weight was worse, velocity 30 / 100: 0.0072 / 0.0107, rate 300 /
 #   1000: 0.0064 / 0.0074, a lower one a little better, velocity 3 / 1: 0.0052 / 0.0051.)
 #   rate_weight 300, tried and taken back: at the demo's horizon of 15
-#   (acrkn_mpc.demo.DEFAULT_HORIZON), on references 11-20 (``scripts/tune_mpc.py --robot panda
+#   (acrkn_mpc.demo.DEFAULT_HORIZON), on references 11-20 (``python -m scripts.tune_mpc --robot panda
 #   --solver ilqr|qp --seeds 11 ... 20``, RMSE rad, command change RMS of the half range;
 #   computed torque 0.0073, 0.0044): iLQR 100: 0.0032, 0.032 (largest single change 0.91 of the
 #   half range, max error 0.048); 300: 0.0035, 0.012 (0.55, 0.051); 1000: 0.0040, 0.0051; QP 100
@@ -184,7 +193,7 @@ PRETRAINED_SPECS: dict[str, RobotModelSpec] = {
 # - hydraulic and pam: rate_weight (default 0.1). With the default the plans switch between the
 #   actuator limits from one control step to the next (command change RMS 0.33 / 0.41-0.69 of the
 #   half range per step, against 0.003-0.005 for PD and computed torque), which the plant
-#   filters but a real valve or muscle would not take. On references 11-13 (``scripts/tune_mpc.py``,
+#   filters but a real valve or muscle would not take. On references 11-13 (``python -m scripts.tune_mpc``,
 #   RMSE rad, command change RMS): hydraulic iLQR 0.1: 0.0040, 0.33; 1: 0.0045, 0.13; 10: 0.0044,
 #   0.025; 100: 0.0051, 0.0072; QP 0.1: 0.0046, 0.33; 10: 0.0049, 0.034; 30: 0.0049, 0.014. So 10:
 #   7-10 % more tracking error for 10-13x smoother commands. pam QP 0.1: 0.0168, 0.41; 1: 0.0108,
@@ -193,19 +202,14 @@ PRETRAINED_SPECS: dict[str, RobotModelSpec] = {
 #   single RMSE figures there move by about 10 %, docs/mpc.md).
 # - pam: effort_reference "inverse" with effort_weight 30 (default "zero", 0.01): the effort term
 #   pulls the plan toward the inverse head's feed-forward along the reference, which fixes the
-#   co-contraction that the tracking cost leaves free. References 11-13 (``scripts/tune_mpc.py``,
+#   co-contraction that the tracking cost leaves free. References 11-13 (``python -m scripts.tune_mpc``,
 #   rate_weight 100, RMSE rad): iLQR zero 0.0167; inverse 1: 0.0115, 3: 0.0082, 10: 0.0067, 30:
 #   0.0064 (0.0067 / 0.0062 / 0.0064), 100: 0.0077; QP zero 0.0117; inverse 3: 0.0062, 10: 0.0064,
 #   30: 0.0063 (0.0064 / 0.0063 / 0.0063). 30: the most even over the references. The panda and the
 #   hydraulic arm keep "zero" (panda iLQR 0.0041 -> 0.0041 / 0.0043 at 10 / 100; hydraulic 0.0044
 #   -> 0.0045 / 0.0055 at 1 / 10; the same tune_mpc.py runs with --robot panda / hydraulic).
-PRETRAINED_MPC: dict[str, dict[str, Any]] = {
-    "panda": PANDA_MPC,
-    "hydraulic": {"rate_weight": 10.0},
-    "pam": {"rate_weight": 100.0, "effort_reference": "inverse", "effort_weight": 30.0},
-}
-# Feed-forward settings an ac-RKN carries (metadata "feedforward", read by
-# ``InverseFeedForward.for_robot``). Chosen on references 11-13 (PD + inverse head, joint RMSE):
+# The feed-forward settings of the shipped ac-RKNs are data too: the "feedforward" entry of the
+# settings file (read by ``InverseFeedForward.for_robot``). Chosen on references 11-13 (PD + inverse head, joint RMSE):
 # pam 0.024 with the belief driven by the reference against 0.203 driven by the robot (PD 0.040),
 # panda 0.051 against 0.069 (PD 0.045); the hydraulic arm keeps the robot-driven belief (0.0057
 # against 0.036). See ``acrkn_mpc.feedforward.InverseFeedForward``. (Those figures are of the heads
@@ -213,7 +217,7 @@ PRETRAINED_MPC: dict[str, dict[str, Any]] = {
 # change RMS 0.15-0.49 of the half range on references 11-13); a centred mean over 5 steps of the
 # chain, run ahead on the reference, cuts that 7-10x for 2 % more error (0.0162 -> 0.0165 rad; 3
 # steps: 0.0164, 3.5x). pam's term is smooth already (0.013; 5 steps would not change its error).
-CARRIED_KEYS = ("mpc", "feedforward")  # the metadata entries of the settings a model carries
+CARRIED_KEYS = SETTINGS_KEYS  # the settings file's entries (never in the weights file)
 # What a card says about where its weights came from, where a rebuild from nothing does not give
 # them bit for bit (ac-RKN cards; written by a build and by --settings-only).
 PRETRAINED_NOTES: dict[str, str] = {
@@ -222,10 +226,6 @@ PRETRAINED_NOTES: dict[str, str] = {
     "did the round's result (docs/learned_models.md, 'The second round of data aggregation'). With that "
     "stage-3 file in the cache as `.cache/pretrained/panda/panda_acrkn_inverse_seed0_finetuned_head.pt`, "
     "the rebuild made this file's weights bit for bit.",
-}
-PRETRAINED_FEEDFORWARD: dict[str, dict[str, Any]] = {
-    "pam": {"belief": "reference"},
-    "panda": {"belief": "reference", "smoothing_window": 5},
 }
 KINDS = ("acrkn", "ffnn")
 # Fresh data for the cards and the test: a seed the training data never used.
@@ -292,7 +292,8 @@ def build_pretrained(
     robot: str, kind: str, cache: str | Path, out_dir: str | Path = PRETRAINED_DIR, progress: bool = True
 ) -> dict[str, Any]:
     """Collect, train (both cached in ``cache``), score on fresh data and write
-    ``<robot>_<kind>.pt`` with its cards into ``out_dir``. Returns the card."""
+    ``<robot>_<kind>.pt`` with its cards into ``out_dir``, and beside it the shipped settings file
+    (:func:`carried_settings`; the tuned settings are data, a rebuild keeps them). Returns the card."""
     spec = spec_for(robot, kind)
     t0 = time.perf_counter()
     trained = collect_and_train(spec, Path(cache) / robot, progress=progress)
@@ -322,8 +323,7 @@ def build_pretrained(
         )
     shutil.copyfile(trained.checkpoint, target)
     carried = carried_settings(robot, kind)
-    if carried:
-        SequenceModel.load(target).save(target, **carried)
+    write_settings(robot, kind, carried, out_dir)
     card = {
         "name": f"{robot}_{kind}",
         "file": target.name,
@@ -369,31 +369,50 @@ def build_pretrained(
     return card
 
 
-def carried_settings(robot: str, kind: str) -> dict[str, dict[str, Any]]:
-    """The settings a shipped model carries in its metadata: ``"mpc"`` (:data:`PRETRAINED_MPC`;
-    for the FFNN without the effort term's pull toward an inverse head it does not have) and, for
-    an ac-RKN, ``"feedforward"`` (:data:`PRETRAINED_FEEDFORWARD`); empty ones left out."""
-    mpc = PRETRAINED_MPC.get(robot)
-    carried = {
-        "mpc": mpc if kind == "acrkn" or mpc is None else without_inverse_effort(mpc),  # (no head: no pull to it)
-        "feedforward": PRETRAINED_FEEDFORWARD.get(robot) if kind == "acrkn" else None,
-    }
-    return {k: v for k, v in carried.items() if v}
+def carried_settings(robot: str, kind: str, directory: str | Path = PRETRAINED_DIR) -> dict[str, dict[str, Any]]:
+    """The runtime settings tuned for a shipped model: the entries of its settings file in
+    ``directory`` (the shipped ones by default; empty ones left out)."""
+    return {k: v for k, v in load_settings(robot, kind, directory).items() if v}
+
+
+def write_settings(robot: str, kind: str, settings: dict[str, dict[str, Any]], out_dir: str | Path) -> Path | None:
+    """Write ``settings`` as the settings file of ``<robot>_<kind>`` in ``out_dir`` (None and no
+    file where there are none; a stale file is removed)."""
+    path = settings_path(robot, kind, out_dir)
+    if not settings:
+        path.unlink(missing_ok=True)
+        return None
+    unknown = set(settings) - set(SETTINGS_KEYS)
+    if unknown:
+        raise ValueError(f"unknown settings entries {sorted(unknown)}; known: {SETTINGS_KEYS}")
+    path.write_text(json.dumps(settings, indent=1) + "\n")
+    return path
+
+
+def strip_carried_settings(path: Path) -> bool:
+    """Drop the settings entries (:data:`CARRIED_KEYS`) from a checkpoint's metadata, the weights
+    and every other entry untouched (the file rewritten only where it held one). True if it did."""
+    payload = torch.load(path, map_location="cpu", weights_only=True)
+    metadata = payload.get("metadata", {})
+    if not any(key in metadata for key in CARRIED_KEYS):
+        return False
+    payload["metadata"] = {k: v for k, v in metadata.items() if k not in CARRIED_KEYS}
+    torch.save(payload, path)
+    return True
 
 
 def update_carried_settings(robot: str, kind: str, out_dir: Path = PRETRAINED_DIR) -> dict[str, Any]:
-    """Write :func:`carried_settings` into a shipped model's file and card, the weights and every
-    other entry untouched: how a change of the tuned settings reaches the shipped models without a
-    rebuild (``python scripts/make_pretrained.py --settings-only``). Returns the updated card."""
+    """Bring a shipped model's card up to date with its settings file (and drop any settings its
+    weights file still carries from before there were settings files), the weights and every other
+    card entry untouched: how an edit of ``<robot>_<kind>.settings.json`` reaches the card
+    (``python -m scripts.make_pretrained --settings-only``). Returns the updated card."""
     target = Path(out_dir) / f"{robot}_{kind}.pt"
-    carried = carried_settings(robot, kind)
-    model = SequenceModel.load(target)
-    for key in CARRIED_KEYS:
-        model.metadata.pop(key, None)
-    model.save(target, **carried)
+    carried = carried_settings(robot, kind, out_dir)
+    strip_carried_settings(target)
     card = json.loads(target.with_suffix(".json").read_text())
     card.update({key: carried.get(key) for key in CARRIED_KEYS}, size_bytes=target.stat().st_size)
     card["note"] = PRETRAINED_NOTES.get(robot) if kind == "acrkn" else None
+    card["rebuild"] = REBUILD.format(robot=robot)
     target.with_suffix(".json").write_text(json.dumps(card, indent=1) + "\n")
     target.with_suffix(".md").write_text(card_markdown(card))
     return card
@@ -522,6 +541,7 @@ def card_markdown(card: dict[str, Any]) -> str:
     """The model card for people (the ``.json`` beside it holds the same figures)."""
     t, d = card.get("training") or {}, card["data"]
     ks = list(card["test_rmse"])
+    settings_name = f"`{card['name']}.settings.json`"
     lines = [
         f"# {card['name']}: {card['model']} on the simulated `{card['robot']}`",
         "",
@@ -544,12 +564,15 @@ def card_markdown(card: dict[str, Any]) -> str:
         *_inverse_head_lines(card),
         *_aggregate_lines(card),
         *(
-            [f"- Carries MPC settings (used by `MPC(model)` unless a config is given): {_fmt(card['mpc'])}."]
+            [f"- MPC settings ({settings_name}, used by `MPC(model)` unless a config is given): {_fmt(card['mpc'])}."]
             if card.get("mpc")
             else []
         ),
         *(
-            [f"- Carries feed-forward settings (used by `InverseFeedForward.for_robot`): {_fmt(card['feedforward'])}."]
+            [
+                f"- Feed-forward settings ({settings_name}, used by `InverseFeedForward.for_robot`): "
+                f"{_fmt(card['feedforward'])}."
+            ]
             if card.get("feedforward")
             else []
         ),
@@ -613,7 +636,6 @@ def _fmt(d: dict[str, Any]) -> str:
 
 def _versions() -> dict[str, str]:
     import mujoco
-    import torch
 
     return {
         "python": platform.python_version(),

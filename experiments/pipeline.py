@@ -462,16 +462,3 @@ def _inverse_head_stage(spec: RobotModelSpec, base: TrainedModel, out: Path, pro
     )
     model.metadata.update(SequenceModel.load(final).metadata)
     return TrainedModel(model, final, base.data, None, None)
-
-
-def model_for_example(robot: str, checkpoint: str | Path | None, out_dir: str | Path, smoke: bool) -> SequenceModel:
-    """The examples' model: ``checkpoint`` if given, else the shipped pretrained model of
-    ``robot``; with ``smoke`` a tiny one collected and trained in seconds (checks the pipeline)."""
-    if checkpoint:
-        return SequenceModel.load(checkpoint)
-    if not smoke:
-        from learned_models.pretrained import load_pretrained
-
-        return load_pretrained(robot)
-    print("smoke run: a tiny model collected and trained in seconds, so the figures below mean nothing", flush=True)
-    return collect_and_train(RobotModelSpec(robot=robot).smoke(), Path(out_dir) / "smoke").model

@@ -1,0 +1,193 @@
+"""Why does the learned MPC lose a reference? Per-step evidence along a closed loop.
+
+For each reference (``make_reference(robot, n_waypoints, seed)``, the tracking table's) the
+shipped model's plain MPC (``MPC(model, horizon, solver)``, no supervisor) runs as in
+``scripts/tracking.py`` while a recorder reads, at every control step:
+
+- ``rho``: the spectral radius of the learned transition ``A(z_t) = sum_k alpha_k(z_t) A_k`` at
+  the posterior belief (> 1: the latent recursion expands there);
+- ``coverage``: the largest ``|o - mean| / std`` of the observation under the model's own
+  normalisation statistics (the training data's), a cheap proxy for "outside the data";
+- ``cov``: the trace of the belief covariance (the model's own uncertainty);
+- ``plan_error_k1`` / ``plan_error_kH``: the joint-position error of the plan's predicted
+  outputs one and ``H`` steps ahead against what the plant then did (the model's k-step error
+  along the plan actually flown);
+- ``cost_gap``: the cost of the executed window (measured outputs, same weights) minus the plan's
+  predicted cost, relative (a plan the model rates well and the plant does not).
+
+The loss step is the first with joint error above ``--lost-above``; each figure is summarised
+over the 100 steps before it and over the tracked steps of references that were not lost.
+
+    python -m scripts.lost_references --robot panda --seeds 60 61 75 --out docs/results/lost_references
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from acrkn_mpc import MPC, make_reference, make_robot, run_closed_loop
+from acrkn_mpc.demo import DEFAULT_HORIZON
+from learned_models.acrkn_numpy import softmax
+from learned_models.pretrained import load_pretrained
+
+WINDOW = 100  # steps summarised before the loss
+
+
+class Recorder:
+    """A ``Controller`` that runs an :class:`~acrkn_mpc.MPC` and records the belief per step."""
+
+    def __init__(self, mpc: MPC) -> None:
+        self.mpc, self.lookahead = mpc, mpc.lookahead
+        step = mpc.dynamics.numpy_step
+        self._A_k, self._W, self._b = step.A_k, step.coef_W, step.coef_b
+        self._mean = mpc.tracker.filter.obs_mean
+        self._std = mpc.tracker.filter.obs_std
+        self.rows: list[dict[str, Any]] = []
+
+    @property
+    def diagnostics(self) -> dict[str, Any]:
+        return self.mpc.diagnostics
+
+    def reset(self) -> None:
+        self.mpc.reset()
+        self.rows = []
+
+    def act(self, obs: np.ndarray, reference: Any, valid: bool = True) -> np.ndarray:
+        action = self.mpc.act(obs, reference, valid)
+        belief = self.mpc.tracker._belief
+        z = belief.mean
+        A = np.tensordot(softmax(z @ self._W + self._b), self._A_k, axes=1)  # (2m, 2m)
+        self.rows.append(
+            {
+                "rho": float(np.abs(np.linalg.eigvals(A)).max()),
+                "coverage": float(np.max(np.abs((np.asarray(obs) - self._mean) / self._std))),
+                "cov": float(belief.cov[:2].sum()),
+                "plan": self.mpc.diagnostics.get("predicted_outputs"),
+                "plan_cost": self.mpc.diagnostics.get("cost"),
+            }
+        )
+        return action
+
+
+def _plan_errors(rows: list[dict[str, Any]], obs: np.ndarray, n_joints: int, horizon: int) -> np.ndarray:
+    """``(K, 2)``: the plan's joint-position error 1 and H steps ahead (NaN where not defined)."""
+    out = np.full((len(rows), 2), np.nan)
+    for t, row in enumerate(rows):
+        plan = row["plan"]
+        if plan is None:
+            continue
+        for j, k in enumerate((1, horizon)):
+            if t + k < len(obs) and k <= len(plan):
+                out[t, j] = float(np.sqrt(np.mean((plan[k - 1, :n_joints] - obs[t + k, :n_joints]) ** 2)))
+    return out
+
+
+def analyse(robot_name: str, seed: int, horizon: int, solver: str, waypoints: int, lost_above: float) -> dict:
+    robot = make_robot(robot_name)
+    ref = make_reference(robot, n_waypoints=waypoints, seed=seed)
+    recorder = Recorder(MPC(load_pretrained(robot_name), horizon=horizon, solver=solver))
+    result = run_closed_loop(robot, recorder, ref, seed=seed, record_states=False)
+    n = robot.n_joints
+    err = np.abs(result.obs[:, :n] - ref.q[: len(result.obs), :n]).max(axis=1)  # (K + 1,)
+    over = np.flatnonzero(err > lost_above)
+    lost_at = int(over[0]) if over.size else None
+    plan_err = _plan_errors(recorder.rows, result.obs, n, horizon)
+    series = {
+        "error": err[: len(recorder.rows)],
+        "rho": np.array([r["rho"] for r in recorder.rows]),
+        "coverage": np.array([r["coverage"] for r in recorder.rows]),
+        "cov": np.array([r["cov"] for r in recorder.rows]),
+        "plan_error_k1": plan_err[:, 0],
+        "plan_error_kH": plan_err[:, 1],
+    }
+    span = slice(max(0, lost_at - WINDOW), lost_at) if lost_at is not None else slice(0, len(recorder.rows))
+    summary = {k: float(np.nanmedian(v[span])) for k, v in series.items()}
+    summary |= {f"{k}_max": float(np.nanmax(v[span])) for k, v in series.items()}
+    return {
+        "robot": robot_name,
+        "seed": seed,
+        "lost_at_step": lost_at,
+        "steps": len(recorder.rows),
+        "rmse": float(result.metrics["rmse"]),
+        "max_error": float(result.metrics["max_error"]),
+        "summary": summary,
+        "series": {k: [None if not np.isfinite(x) else float(x) for x in v] for k, v in series.items()},
+    }
+
+
+def plot(runs: list[dict], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    keys = ("error", "rho", "coverage", "plan_error_kH")
+    labels = ("joint error (rad)", "spectral radius of A(z)", "max |o - mean| / std", "plan error H ahead (rad)")
+    fig, axes = plt.subplots(len(keys), 1, figsize=(10, 9), sharex=True)
+    for run in runs:
+        t = np.arange(len(run["series"]["error"]))
+        tag = f"seed {run['seed']}" + ("" if run["lost_at_step"] is None else f" (lost at {run['lost_at_step']})")
+        for ax, key in zip(axes, keys, strict=True):
+            ax.plot(t, np.array(run["series"][key], dtype=float), lw=0.8, label=tag)
+    for ax, label in zip(axes, labels, strict=True):
+        ax.set_ylabel(label, fontsize=8)
+        ax.grid(alpha=0.3)
+    axes[0].set_yscale("log")
+    axes[-1].set_xlabel("control step")
+    fig.legend(*axes[0].get_legend_handles_labels(), loc="upper center", ncol=min(4, len(runs)), fontsize=8)
+    fig.tight_layout(rect=(0, 0, 1, 0.96))
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def markdown(runs: list[dict], args: argparse.Namespace) -> str:
+    cols = ("rho", "rho_max", "coverage_max", "cov", "plan_error_k1", "plan_error_kH")
+    lines = [
+        "## Why references are lost (diagnosis)",
+        "",
+        f"`python -m scripts.lost_references --robot {args.robot} --seeds {' '.join(map(str, args.seeds))}"
+        f" --horizon {args.horizon} --solver {args.solver}`: plain MPC on the shipped model, medians (and maxima)"
+        f" over the {WINDOW} steps before the loss (lost references) or over the whole run (tracked ones).",
+        "",
+        "| seed | lost at step | max error (rad) | " + " | ".join(cols) + " |",
+        "|---|---|---|" + "---|" * len(cols),
+    ]
+    for r in runs:
+        s = r["summary"]
+        lost = "-" if r["lost_at_step"] is None else str(r["lost_at_step"])
+        lines.append(
+            f"| {r['seed']} | {lost} | {r['max_error']:.3f} | " + " | ".join(f"{s[c]:.3g}" for c in cols) + " |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--robot", default="panda", help="robot (default: %(default)s)")
+    p.add_argument("--seeds", type=int, nargs="+", required=True, help="reference seeds")
+    p.add_argument("--horizon", type=int, default=DEFAULT_HORIZON, help="MPC horizon (default: %(default)s)")
+    p.add_argument("--solver", default="ilqr", choices=("ilqr", "qp"), help="(default: %(default)s)")
+    p.add_argument("--waypoints", type=int, default=3, help="reference waypoints (default: %(default)s)")
+    p.add_argument("--lost-above", type=float, default=0.05, help="loss threshold, rad (default: %(default)s)")
+    p.add_argument("--out", type=Path, required=True, help="output path without suffix (.json, .md, .png)")
+    args = p.parse_args(argv)
+    runs = []
+    for seed in args.seeds:
+        run = analyse(args.robot, seed, args.horizon, args.solver, args.waypoints, args.lost_above)
+        print(f"seed {seed}: max error {run['max_error']:.3f} rad, lost at {run['lost_at_step']}, {run['summary']}")
+        runs.append(run)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.with_suffix(".json").write_text(json.dumps({"command": vars(args) | {"out": str(args.out)}, "runs": runs}))
+    args.out.with_suffix(".md").write_text(markdown(runs, args))
+    plot(runs, args.out.with_suffix(".png"))
+    print(f"wrote {args.out}.{{json,md,png}}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
