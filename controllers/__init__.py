@@ -6,6 +6,8 @@ torque, the Controller protocol, receding-horizon helpers, and a supervisor that
 control to a fallback controller while the primary has lost the reference. See docs/controllers.md.
 """
 
+from typing import TYPE_CHECKING
+
 from controllers.baselines import PD, ComputedTorque, FeedForwardPD
 from controllers.dynamics import (
     Dynamics,
@@ -89,3 +91,10 @@ __all__ = [
     "Supervisor",
     "SupervisorConfig",
 ]
+
+if TYPE_CHECKING:  # static check: the controllers here implement the Controller protocol
+
+    def _implements_controller(
+        pd: PD, ff: FeedForwardPD, ct: ComputedTorque, mpc: RecedingHorizonMPC, sup: Supervisor
+    ) -> list[Controller]:
+        return [pd, ff, ct, mpc, sup]

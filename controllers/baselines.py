@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from controllers.errors import ProblemError
-from controllers.protocol import ReferenceWindow
+from controllers.protocol import ComputedTorqueRobot, PDRobot, ReferenceWindow
 
 TorqueToAction = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
@@ -31,7 +31,7 @@ def _vector(value: Any, name: str) -> np.ndarray:
 ROBOT_FIELDS = ("pd_kp", "pd_kd", "position_slice", "velocity_slice", "torque_to_action", "action_low", "action_high")
 
 
-def require_robot(robot: Any, fields: tuple[str, ...], who: str) -> None:
+def require_robot(robot: object, fields: tuple[str, ...], who: str) -> None:
     """A ``TypeError`` naming what is missing when ``robot`` is not a robot (e.g. its name)."""
     missing = [f for f in fields if not hasattr(robot, f)]
     if missing:
@@ -80,7 +80,7 @@ class PD:
         self.reset()
 
     @classmethod
-    def for_robot(cls, robot: Any) -> PD:
+    def for_robot(cls, robot: PDRobot) -> PD:
         """Build from a robot's stated gains, slices, actuator map and limits (duck-typed)."""
         require_robot(robot, ROBOT_FIELDS, f"{cls.__name__}.for_robot")
         return cls(
@@ -204,7 +204,7 @@ class ComputedTorque(FeedForwardPD):
         super().__init__(pd, feedforward, action_to_torque)
 
     @classmethod
-    def for_robot(cls, robot: Any) -> ComputedTorque:
+    def for_robot(cls, robot: ComputedTorqueRobot) -> ComputedTorque:
         """PD.for_robot + ``robot.nominal.inverse_dynamics`` (+ ``robot.action_to_torque``)."""
         require_robot(robot, (*ROBOT_FIELDS, "nominal"), f"{cls.__name__}.for_robot")
         return cls(

@@ -2,8 +2,8 @@
 
 ``min_x 0.5 x' H x + g' x  s.t.  lower <= x <= upper``, as needed by the box-DDP backward pass
 for the ``Q_uu`` subproblem. The problems are tiny (n = number of actuators), so the linear
-algebra goes straight to LAPACK (``dpotrf`` / ``dpotrs``): at 7 x 7, ``numpy.linalg.solve``
-spends ten times longer in its wrapper than in the factorisation.
+algebra goes straight to LAPACK (``dpotrf`` / ``dpotrs``): at these sizes ``numpy.linalg.solve``
+spends most of its time in its wrapper, not in the factorisation.
 """
 
 from __future__ import annotations
@@ -58,9 +58,9 @@ def cho_solve(factor: np.ndarray, rhs: np.ndarray) -> np.ndarray:
     return sol
 
 
-def _free_index(x: np.ndarray, grad: np.ndarray, lower: list, upper: list) -> list[int]:
+def _free_index(x: np.ndarray, grad: np.ndarray, lower: list[float], upper: list[float]) -> list[int]:
     """Indices of the components not held at a bound by a gradient that pushes outward. A
-    plain loop: at n = 7 it is four times faster than the same test as numpy masks."""
+    plain loop: at these sizes it is faster than the same test as numpy masks."""
     return [
         i
         for i, (xi, gi, lo, hi) in enumerate(zip(x.tolist(), grad.tolist(), lower, upper, strict=True))
@@ -68,9 +68,9 @@ def _free_index(x: np.ndarray, grad: np.ndarray, lower: list, upper: list) -> li
     ]
 
 
-def _as_list(bound, n: int) -> list[float]:
-    """A bound (array, list or scalar) as n floats (the common (n,) array without broadcast_to,
-    which alone would cost 6 us)."""
+def _as_list(bound: np.ndarray | list[float] | float, n: int) -> list[float]:
+    """A bound (array, list or scalar) as n floats (the common (n,) array without the overhead
+    of broadcast_to)."""
     if type(bound) is np.ndarray and bound.shape == (n,):
         return bound.tolist()
     return np.broadcast_to(np.asarray(bound, dtype=np.float64), (n,)).tolist()
@@ -115,10 +115,26 @@ def box_qp(
     else:
         x = np.asarray(unconstrained, dtype=np.float64)
     x_box = np.minimum(np.maximum(x, lower), upper)
-    if not np.count_nonzero(x_box != x):  # (count_nonzero: a third of the cost of .all())
+    if not np.count_nonzero(x_box != x):  # (count_nonzero: cheaper than .all())
         x = x.copy() if np.may_share_memory(x, unconstrained) else x  # the result must not alias the caller's
         return BoxQPResult(x, np.ones(n, dtype=bool), H, True, list(range(n)))
-    x, lo, hi = x_box, _as_list(lower, n), _as_list(upper, n)
+    return _projected_newton(H, g, lower, upper, x_box, max_iter, grad_tol, armijo, step_decrease)
+
+
+def _projected_newton(
+    H: np.ndarray,
+    g: np.ndarray,
+    lower: np.ndarray,
+    upper: np.ndarray,
+    x: np.ndarray,
+    max_iter: int,
+    grad_tol: float,
+    armijo: float,
+    step_decrease: float,
+) -> BoxQPResult:
+    """:func:`box_qp`'s Newton iterations from the feasible point ``x`` (a bound is active)."""
+    n = g.size
+    lo, hi = _as_list(lower, n), _as_list(upper, n)
     Hx = H @ x
     grad = g + Hx
     value = x @ (g + 0.5 * Hx)
@@ -139,22 +155,41 @@ def box_qp(
             break
         search = np.zeros(n)
         search[idx] = -step_free
-        step = 1.0
-        while step > 1e-12:
-            cand = np.minimum(np.maximum(x + step * search, lower), upper)
-            Hc = H @ cand
-            cand_value = cand @ (g + 0.5 * Hc)
-            if cand_value - value <= armijo * step * slope:
-                break
-            step *= step_decrease
-        else:
+        found = _projected_line_search(H, g, lower, upper, x, search, value, slope, armijo, step_decrease)
+        if found is None:
             break
+        cand, Hc, cand_value = found
         improvement, x, value, grad = value - cand_value, cand, cand_value, g + Hc
         idx = _free_index(x, grad, lo, hi)  # (also the result's free set if the loop ends here)
         if improvement < 1e-14 * max(1.0, abs(value)):
             break
     free = np.zeros(n, dtype=bool)
     free[idx] = True
-    if factor_idx == idx:  # the last Newton system was on the final free set
+    if factor_idx == idx and H_factored is not None:  # the last Newton system was on the final free set
         return BoxQPResult(x, free, H_factored, True, idx, factor)
     return BoxQPResult(x, free, H.take(idx, 0).take(idx, 1), True, idx, None)
+
+
+def _projected_line_search(
+    H: np.ndarray,
+    g: np.ndarray,
+    lower: np.ndarray,
+    upper: np.ndarray,
+    x: np.ndarray,
+    search: np.ndarray,
+    value: float,
+    slope: float,
+    armijo: float,
+    step_decrease: float,
+) -> tuple[np.ndarray, np.ndarray, float] | None:
+    """Backtracking along the projected ``x + step * search`` until the Armijo condition holds:
+    ``(candidate, H @ candidate, its value)``, or None when the step falls below 1e-12."""
+    step = 1.0
+    while step > 1e-12:
+        cand = np.minimum(np.maximum(x + step * search, lower), upper)
+        Hc = H @ cand
+        cand_value = cand @ (g + 0.5 * Hc)
+        if cand_value - value <= armijo * step * slope:
+            return cand, Hc, cand_value
+        step *= step_decrease
+    return None

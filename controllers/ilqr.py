@@ -11,10 +11,11 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
-from controllers.boxqp import box_qp, cho_solve, cholesky
+from controllers.boxqp import BoxQPResult, box_qp, cho_solve, cholesky
 from controllers.dynamics import Dynamics, accumulator_dim, rollout
 from controllers.objective import (
     check_problem,
@@ -64,6 +65,12 @@ class _Policy:
     expected: tuple[float, float]  # linear and quadratic parts of the expected change
 
 
+# stage-cost derivatives of :meth:`ILQR._quadratize`: lx, lxx, lu, lp, luu, lpp
+_Terms = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+# the forward pass's (x_nom, u_nom, u_prev, policy, step sizes)
+_PolicyArgs = tuple[np.ndarray, np.ndarray, np.ndarray, _Policy, np.ndarray]
+
+
 class ILQR:
     """Box-DDP solver on a :class:`~controllers.dynamics.Dynamics`.
 
@@ -99,14 +106,23 @@ class ILQR:
             ProblemError: Malformed or non-finite ``x0`` / cost.
         """
         t0 = time.perf_counter()
-        dyn, cfg, T = self.dynamics, self.config, self.horizon
+        dyn, T = self.dynamics, self.horizon
         x0 = check_problem(x0, cost, self.bounds, dyn.state_dim, dyn.output_dim, T)
         us = initial_guess(cost, self.bounds, warm_start)
-        xs, ys = self._rollout(x0, us[None], None)
+        xs, ys = rollout(dyn, x0, us[None])
         J = float(evaluate_cost(cost, self.bounds, ys, us[None])[0])
         xs, ys = xs[0], ys[0]
         if not np.isfinite(J):
             return self._result(xs, ys, us, J, SolveStatus.FAILED, 0, t0, {"reason": "rollout"})
+        return self._iterate(x0, cost, xs, us, ys, J, t0)
+
+    # ------------------------------------------------------------------ internals
+
+    def _iterate(
+        self, x0: np.ndarray, cost: QuadraticCost, xs: np.ndarray, us: np.ndarray, ys: np.ndarray, J: float, t0: float
+    ) -> MPCSolution:
+        """The DDP iterations from the finite rollout ``(xs, us, ys)`` of cost ``J``."""
+        dyn, cfg = self.dynamics, self.config
         mu, status, it, last_dt, alpha = cfg.mu_init, SolveStatus.MAX_ITERATIONS, 0, 0.0, 0.0
         info_reason = ""
         timing = {"linearize_s": 0.0, "backward_s": 0.0, "forward_s": 0.0}
@@ -151,9 +167,17 @@ class ILQR:
         info = {"regularization": mu, "line_search_step": alpha, "reason": info_reason, **timing}
         return self._result(xs, ys, us, J, status, it, t0, info)
 
-    # ------------------------------------------------------------------ internals
-
-    def _result(self, xs, ys, us, J, status, it, t0, info) -> MPCSolution:
+    def _result(
+        self,
+        xs: np.ndarray,
+        ys: np.ndarray,
+        us: np.ndarray,
+        J: float,
+        status: SolveStatus,
+        it: int,
+        t0: float,
+        info: dict[str, Any],
+    ) -> MPCSolution:
         viol = output_violation(self.bounds, ys) if self.bounds.soft_index.size else np.zeros(1)
         return MPCSolution(
             actions=us,
@@ -167,10 +191,10 @@ class ILQR:
             info=info,
         )
 
-    def _rollout(self, x0, us, policy_args):
-        """Batched rollout; with ``policy_args`` the feedback policy is applied and clamped."""
-        if policy_args is None:
-            return rollout(self.dynamics, x0, us)
+    def _rollout(
+        self, x0: np.ndarray, us: np.ndarray, policy_args: _PolicyArgs
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Batched rollout of the feedback policy (applied and clamped): states, outputs, actions."""
         nb, T, nu = us.shape
         nx = self.dynamics.state_dim
         x_nom, u_nom, u_prev, policy, alphas = policy_args
@@ -190,14 +214,16 @@ class ILQR:
         return xs, self.dynamics.output(xs[:, 1:]), zs[:, 1:, nx:]
 
     def _clip_window(self, u: np.ndarray, prev: np.ndarray) -> np.ndarray:
-        b = self.bounds  # (np.minimum / np.maximum: half the cost of np.clip at these sizes)
+        b = self.bounds  # (np.minimum / np.maximum: cheaper than np.clip at these sizes)
         if b.rate_max is None:
             return np.minimum(np.maximum(u, b.action_low), b.action_high)
         lo = np.minimum(np.maximum(prev - b.rate_max, b.action_low), b.action_high)
         hi = np.minimum(np.maximum(prev + b.rate_max, b.action_low), b.action_high)
         return np.minimum(np.maximum(u, lo), hi)
 
-    def _forward(self, x0, cost, xs, us, policy, J):
+    def _forward(
+        self, x0: np.ndarray, cost: QuadraticCost, xs: np.ndarray, us: np.ndarray, policy: _Policy, J: float
+    ) -> tuple[float, np.ndarray, np.ndarray, np.ndarray, float] | None:
         """Try all step sizes at once; return the best improving candidate or None."""
         alphas = np.asarray(self.config.line_search, dtype=np.float64)
         dummy = np.broadcast_to(us, (alphas.size, *us.shape))
@@ -208,7 +234,15 @@ class ILQR:
             return None
         return float(costs[best]), cx[best], cu[best], cy[best], float(alphas[best])
 
-    def _backward_with_regularization(self, lin, cost, xs, us, ys, mu):
+    def _backward_with_regularization(
+        self,
+        lin: LinearizedDynamics,
+        cost: QuadraticCost,
+        xs: np.ndarray,
+        us: np.ndarray,
+        ys: np.ndarray,
+        mu: float,
+    ) -> tuple[_Policy | None, float]:
         cfg = self.config
         terms = self._quadratize(lin, cost, us, ys)
         while mu < cfg.mu_max:
@@ -218,7 +252,7 @@ class ILQR:
             mu = max(mu * cfg.mu_factor, cfg.mu_min)
         return None, mu
 
-    def _quadratize(self, lin: LinearizedDynamics, cost: QuadraticCost, us, ys):
+    def _quadratize(self, lin: LinearizedDynamics, cost: QuadraticCost, us: np.ndarray, ys: np.ndarray) -> _Terms:
         """Stage-cost derivatives, vectorised over the horizon."""
         gy, hy = output_gradient_hessian(cost, self.bounds, ys)  # (T, ny) each
         lx = np.einsum("tyx,ty->tx", lin.C, gy)  # (T, nx): output term of x_{k+1}
@@ -230,7 +264,9 @@ class ILQR:
         lp = -S2 * du  # (T, nu) w.r.t. u_{k-1}
         return lx, lxx, lu, lp, np.diag(R2 + S2), np.diag(S2)
 
-    def _backward(self, lin, terms, us, u_prev, mu) -> _Policy | None:
+    def _backward(
+        self, lin: LinearizedDynamics, terms: _Terms, us: np.ndarray, u_prev: np.ndarray, mu: float
+    ) -> _Policy | None:
         """Box-constrained Riccati sweep on z = [x ; u_prev]; None if Q_uu is not PD.
 
         With ``A = [W, [0; I]]`` (W = the ``n`` mixed columns, the rest accumulators) and
@@ -239,9 +275,7 @@ class ILQR:
         ``[Vzz | Vz]`` so that each product also carries the gradient, and the value update is
         one product as well: ``[Vzz | Vz] = [Qzz | Qz] + [K ; Quz]' [[Quu K + Quz, Quu k + Qu] ;
         [K, k]]``. ``V`` is not symmetrised after the update: the products keep it symmetric
-        to rounding, and ``Quu``, the only block factorised, is symmetrised (on the benchmark
-        problem of ``scripts/bench_mpc.py`` the symmetrisation changed the gains by 5e-15
-        relative and cost a tenth of the pass).
+        to rounding, and ``Quu``, the only block factorised, is symmetrised.
         """
         T, nx = lin.A.shape[0], lin.A.shape[1]
         nu = us.shape[1]
@@ -254,12 +288,7 @@ class ILQR:
         V[:nx] = l_ext[T - 1]  # terminal output term of x_T
         ks, Ks = np.zeros((T, nu)), np.zeros((T, nu, nz))
         e_lin = e_quad = 0.0
-        prev = np.vstack([u_prev[None], us[:-1]])
-        lo_all, hi_all = self.bounds.first_window(prev)
-        b = self.bounds
-        rate_edge = (lo_all > b.action_low, hi_all < b.action_high)  # window edge set by rate
-        rate_edge = np.stack(rate_edge, axis=1)  # (T, 2, nu)
-        lo_all, hi_all = lo_all - us, hi_all - us  # (T, nu) bounds on du
+        lo_all, hi_all, rate_edge = self._du_windows(us, u_prev)
         Q = np.zeros((nz, nz + 1))  # [Qzz | Qz]; Qzz[:nx, nx:] stays 0
         Q[nx:, nx:nz] = lpp
         Quz = np.zeros((nu, nz))
@@ -267,37 +296,14 @@ class ILQR:
         left, right = np.zeros((2 * nu, nz)), np.zeros((2 * nu, nz + 1))  # [K ; Quz], [[N, g] ; [K, k]]
         reg = mu * np.eye(nu)
         for k in range(T - 1, -1, -1):
-            F = F_all[k]
-            E = F.T @ V[:nx]  # (n + nu, nz + 1) = [W ; B]' [Vxx | Vxp | Vx]
-            FVF = E[:, :nx] @ F  # [[W'Vxx W, W'Vxx B], [B'Vxx W, B'Vxx B]]
-            EW, EB = E[:n], E[n:]
-            Qu = lu[k] + EB[:, nz] + V[nx:, nz]
-            BVp = EB[:, nx:nz]
-            Quu = luu + FVF[n:, n:] + BVp + BVp.T + V[nx:, nx:nz]
-            Quu = 0.5 * (Quu + Quu.T)
-            Quz[:, :n] = FVF[n:, :n] + EW[:, nx:nz].T  # (B'Vxx + Vxp') W
-            Quz[:, n:nx] = EB[:, n:nx] + V[n:nx, nx:nz].T
-            Q[:n, :n] = FVF[:n, :n]
-            Q[:n, n:nx] = EW[:, n:nx]
-            Q[n:nx, :n] = EW[:, n:nx].T
-            Q[n:nx, n:nx] = V[n:nx, n:nx]
-            Q[:n, nz] = EW[:, nz]
-            Q[n:nx, nz] = V[n:nx, nz]
-            Q[nx:, nz] = lp[k]
+            Qu, Quu = self._stage_q(Q, Quz, F_all[k], V, lu[k], luu, lp[k], n, nx, nz)
             if k > 0:
                 Q[:nx] += l_ext[k - 1]
             H = Quu + reg
             K = Ks[k]
-            kk, x_free = self._unconstrained_step(H, Qu, Quz, lo_all[k], hi_all[k], K)
-            if kk is None:  # a bound is active (or H is not PD): the box QP
-                res = box_qp(H, Qu, lo_all[k], hi_all[k], unconstrained=x_free)
-                if not res.ok:
-                    return None
-                if res.free.all():
-                    K[:] = -res.solve_free(Quz)
-                else:
-                    self._clamped_gains(K, res, H, Quz, rate_edge[k], nx)
-                kk = res.x
+            kk = self._stage_step(H, Qu, Quz, lo_all[k], hi_all[k], K, rate_edge[k], nx)
+            if kk is None:
+                return None
             ks[k] = kk
             Quu_k = Quu @ kk
             e_lin += kk @ Qu
@@ -309,8 +315,78 @@ class ILQR:
             V = Q + left.T @ right
         return _Policy(ks, Ks, (e_lin, e_quad))
 
+    def _du_windows(self, us: np.ndarray, u_prev: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Per step, the bounds (T, nu) on ``du`` around ``us`` and which window edges the rate
+        bound sets, (T, 2, nu) (lower, upper)."""
+        prev = np.vstack([u_prev[None], us[:-1]])
+        lo_all, hi_all = self.bounds.first_window(prev)
+        b = self.bounds
+        rate_edge = np.stack((lo_all > b.action_low, hi_all < b.action_high), axis=1)  # window edge set by rate
+        return lo_all - us, hi_all - us, rate_edge
+
     @staticmethod
-    def _unconstrained_step(H, g, Quz, lower, upper, K) -> tuple[np.ndarray | None, np.ndarray | None]:
+    def _stage_q(
+        Q: np.ndarray,
+        Quz: np.ndarray,
+        F: np.ndarray,
+        V: np.ndarray,
+        lu_k: np.ndarray,
+        luu: np.ndarray,
+        lp_k: np.ndarray,
+        n: int,
+        nx: int,
+        nz: int,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """One stage's ``[Qzz | Qz]`` (into ``Q``, without the stage's own output term) and
+        ``Quz`` (into ``Quz``) from the next stage's ``V``; returns ``(Qu, Quu)``."""
+        E = F.T @ V[:nx]  # (n + nu, nz + 1) = [W ; B]' [Vxx | Vxp | Vx]
+        FVF = E[:, :nx] @ F  # [[W'Vxx W, W'Vxx B], [B'Vxx W, B'Vxx B]]
+        EW, EB = E[:n], E[n:]
+        Qu = lu_k + EB[:, nz] + V[nx:, nz]
+        BVp = EB[:, nx:nz]
+        Quu = luu + FVF[n:, n:] + BVp + BVp.T + V[nx:, nx:nz]
+        Quu = 0.5 * (Quu + Quu.T)
+        Quz[:, :n] = FVF[n:, :n] + EW[:, nx:nz].T  # (B'Vxx + Vxp') W
+        Quz[:, n:nx] = EB[:, n:nx] + V[n:nx, nx:nz].T
+        Q[:n, :n] = FVF[:n, :n]
+        Q[:n, n:nx] = EW[:, n:nx]
+        Q[n:nx, :n] = EW[:, n:nx].T
+        Q[n:nx, n:nx] = V[n:nx, n:nx]
+        Q[:n, nz] = EW[:, nz]
+        Q[n:nx, nz] = V[n:nx, nz]
+        Q[nx:, nz] = lp_k
+        return Qu, Quu
+
+    def _stage_step(
+        self,
+        H: np.ndarray,
+        Qu: np.ndarray,
+        Quz: np.ndarray,
+        lower: np.ndarray,
+        upper: np.ndarray,
+        K: np.ndarray,
+        rate_edge: np.ndarray,
+        nx: int,
+    ) -> np.ndarray | None:
+        """One stage's step ``k`` (and its gains, written into ``K``): the unconstrained step
+        when it is inside ``[lower, upper]``, else the box QP's; None if ``H`` is not PD."""
+        kk, x_free = self._unconstrained_step(H, Qu, Quz, lower, upper, K)
+        if kk is not None:
+            return kk
+        # a bound is active (or H is not PD): the box QP
+        res = box_qp(H, Qu, lower, upper, unconstrained=x_free)
+        if not res.ok:
+            return None
+        if res.free.all():
+            K[:] = -res.solve_free(Quz)
+        else:
+            self._clamped_gains(K, res, H, Quz, rate_edge, nx)
+        return res.x
+
+    @staticmethod
+    def _unconstrained_step(
+        H: np.ndarray, g: np.ndarray, Quz: np.ndarray, lower: np.ndarray, upper: np.ndarray, K: np.ndarray
+    ) -> tuple[np.ndarray | None, np.ndarray | None]:
         """The common case in one factorisation: if ``H`` is positive definite and the
         unconstrained step ``x = -H^-1 g`` lies inside ``[lower, upper]`` (then it is the box QP's
         exact minimiser), write the gains ``-H^-1 Quz`` into ``K`` and return ``(x, x)``. If a
@@ -326,7 +402,9 @@ class ILQR:
         return x, x
 
     @staticmethod
-    def _clamped_gains(K, res, H, Quz, rate_edge, nx) -> None:
+    def _clamped_gains(
+        K: np.ndarray, res: BoxQPResult, H: np.ndarray, Quz: np.ndarray, rate_edge: np.ndarray, nx: int
+    ) -> None:
         """Feedback with clamped components: an action held at an actuator bound does not move
         (gain 0); one held at a rate bound follows the previous action (``du_j = dp_j``); the
         free components respond optimally to both."""

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
+from typing import Any
 
 import casadi as ca
 import numpy as np
@@ -88,7 +89,7 @@ class CasadiNLP:
             g += [ca.vec(dU[:, 1:])]
         w = ca.vertcat(ca.vec(U), ca.vec(X), ca.vec(S))
         p = ca.vertcat(x0, uprev, ca.vec(yref), ca.vec(yw), ca.vec(uref), uw, duw)
-        opts = {
+        opts: dict[str, Any] = {
             "ipopt.tol": self.config.tol,
             "ipopt.max_iter": self.config.max_iter,
             "ipopt.print_level": self.config.print_level,
@@ -105,8 +106,9 @@ class CasadiNLP:
         lo, hi = [np.zeros(T * nx)], [np.zeros(T * nx)]
         if ns:
             idx = b.soft_index
-            lo += [np.tile(b.output_low[idx], T), np.full(T * ns, -np.inf)]
-            hi += [np.full(T * ns, np.inf), np.tile(b.output_high[idx], T)]
+            low, high = b.output_range()
+            lo += [np.tile(low[idx], T), np.full(T * ns, -np.inf)]
+            hi += [np.full(T * ns, np.inf), np.tile(high[idx], T)]
         if b.rate_max is not None and T > 1:
             lo.append(np.tile(-b.rate_max, T - 1))
             hi.append(np.tile(b.rate_max, T - 1))

@@ -24,9 +24,10 @@ def output_violation(bounds: Bounds, ys: np.ndarray) -> np.ndarray:
     idx = bounds.soft_index
     if not idx.size:
         return np.zeros((*ys.shape[:-1], 0))
+    low, high = bounds.output_range()
     yb = ys[..., idx]
-    over = yb - bounds.output_high[idx]
-    under = bounds.output_low[idx] - yb
+    over = yb - high[idx]
+    under = low[idx] - yb
     return np.maximum(0.0, np.maximum(over, under))
 
 
@@ -74,9 +75,10 @@ def output_gradient_hessian(cost: QuadraticCost, bounds: Bounds, ys: np.ndarray)
     h = 2.0 * cost.y_weight.copy()
     idx = bounds.soft_index
     if idx.size:
+        low, high = bounds.output_range()
         yb = ys[:, idx]
-        over = yb - bounds.output_high[idx]
-        under = bounds.output_low[idx] - yb
+        over = yb - high[idx]
+        under = low[idx] - yb
         active = (over > 0) | (under > 0)
         sign = np.where(over > 0, 1.0, -1.0)
         v = np.maximum(0.0, np.maximum(over, under))
@@ -109,7 +111,7 @@ def project_actions(bounds: Bounds, us: np.ndarray, u_prev: np.ndarray) -> np.nd
     return us
 
 
-def check_problem(x0: np.ndarray, cost: QuadraticCost, bounds: Bounds, nx: int, ny: int, T: int):
+def check_problem(x0: np.ndarray, cost: QuadraticCost, bounds: Bounds, nx: int, ny: int, T: int) -> np.ndarray:
     """Validate one solve's data against the solver's dimensions.
 
     Returns:

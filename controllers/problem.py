@@ -145,10 +145,20 @@ class Bounds:
     @property
     def soft_index(self) -> np.ndarray:
         """Indices (ns,) of the outputs that have at least one finite soft bound."""
-        if self.output_low is None:
+        if self.output_low is None or self.output_high is None:
             return np.zeros(0, dtype=np.int64)
         finite = np.isfinite(self.output_low) | np.isfinite(self.output_high)
         return np.flatnonzero(finite)
+
+    def output_range(self) -> tuple[np.ndarray, np.ndarray]:
+        """The soft output bounds ``(output_low, output_high)``, (ny,) each.
+
+        Raises:
+            ProblemError: There are none (callers ask only when ``soft_index`` is not empty).
+        """
+        if self.output_low is None or self.output_high is None:
+            raise ProblemError("no soft output bounds (output_low / output_high are None)")
+        return self.output_low, self.output_high
 
     def check_output_dim(self, ny: int) -> None:
         """Raise ProblemError if the soft output bounds do not have ``ny`` entries."""

@@ -16,12 +16,14 @@ from typing import Literal
 
 import numpy as np
 import osqp
+import scipy.sparse as sp
 
 from controllers.dynamics import Dynamics, accumulator_dim, output_selection, rollout
 from controllers.objective import check_problem, evaluate_cost, initial_guess, output_violation, project_actions
-from controllers.problem import Bounds, MPCSolution, QuadraticCost, SolveStatus
+from controllers.problem import Bounds, LinearizedDynamics, MPCSolution, QuadraticCost, SolveStatus
 from controllers.qp_layout import CondensedLayout, SparseLayout
 
+_Candidate = tuple[np.ndarray, np.ndarray, np.ndarray, float]  # a rolled-out plan: xs, us, ys, cost
 _TL = osqp.SolverStatus.OSQP_TIME_LIMIT_REACHED
 _TIME_LIMIT = "time_limit_reached"
 _UNUSABLE = (
@@ -32,7 +34,7 @@ _UNUSABLE = (
 )
 
 
-def _finite(lin) -> bool:
+def _finite(lin: LinearizedDynamics) -> bool:
     return all(np.isfinite(a).all() for a in (lin.A, lin.B, lin.c, lin.C, lin.d))
 
 
@@ -122,9 +124,51 @@ class OSQPMPC:
     def _dims(self) -> tuple[int, int, int]:
         return self.dynamics.state_dim, self.dynamics.output_dim, self.horizon
 
-    def _sqp(self, x0, cost, xs, us, t0) -> MPCSolution:
+    def _sqp(self, x0: np.ndarray, cost: QuadraticCost, xs: np.ndarray, us: np.ndarray, t0: float) -> MPCSolution:
         cfg = self.config
         timing = {"linearize_s": 0.0, "qp_build_s": 0.0, "osqp_s": 0.0, "rollout_s": 0.0}
+        us, best, status, osqp_iters, osqp_status, it = self._iterate(x0, cost, xs, us, t0, timing)
+        if best is None:  # no QP step taken (budget, failed QP): the linearisation point
+            best = self._line_search(x0, cost, us, None)
+            if status is SolveStatus.MAX_ITERATIONS:  # e.g. OSQP hit its time limit at once
+                status = SolveStatus.TIME_BUDGET if osqp_status == _TIME_LIMIT else status
+        if best is None:  # the dynamics gave no finite rollout at all
+            status = SolveStatus.FAILED
+            cx, cy = rollout(self.dynamics, x0, us[None])
+            best = (cx[0], us, cy[0], np.inf)
+        xs, us, ys, J = best
+        return MPCSolution(
+            actions=us,
+            states=xs,
+            outputs=ys,
+            cost=float(J),
+            status=status,
+            iterations=it,
+            solve_time_s=time.perf_counter() - t0,
+            output_violation=float(output_violation(self.bounds, ys).max(initial=0.0))
+            if np.isfinite(ys).all()
+            else np.inf,
+            info={
+                "osqp_iterations": osqp_iters,
+                "osqp_status": osqp_status,
+                "qp_form": cfg.form,
+                **timing,
+            },
+        )
+
+    def _iterate(
+        self,
+        x0: np.ndarray,
+        cost: QuadraticCost,
+        xs: np.ndarray,
+        us: np.ndarray,
+        t0: float,
+        timing: dict[str, float],
+    ) -> tuple[np.ndarray, _Candidate | None, SolveStatus, int, str, int]:
+        """The SQP iterations from the guess ``(xs, us)``: the last accepted actions, the last
+        line search's best candidate (None if it found none or no QP step was tried), the status,
+        OSQP's total iterations, OSQP's last status and the SQP iterations done."""
+        cfg = self.config
         status, osqp_iters, osqp_status, it = SolveStatus.MAX_ITERATIONS, 0, "", 0
         best = None
         for it in range(1, cfg.sqp_iterations + 1):
@@ -159,39 +203,15 @@ class OSQPMPC:
             if step < cfg.step_tolerance:
                 status = SolveStatus.CONVERGED
                 break
-        if best is None:  # no QP step taken (budget, failed QP): the linearisation point
-            best = self._line_search(x0, cost, us, None)
-            if status is SolveStatus.MAX_ITERATIONS:  # e.g. OSQP hit its time limit at once
-                status = SolveStatus.TIME_BUDGET if osqp_status == _TIME_LIMIT else status
-        if best is None:  # the dynamics gave no finite rollout at all
-            status = SolveStatus.FAILED
-            cx, cy = rollout(self.dynamics, x0, us[None])
-            best = (cx[0], us, cy[0], np.inf)
-        xs, us, ys, J = best
-        return MPCSolution(
-            actions=us,
-            states=xs,
-            outputs=ys,
-            cost=float(J),
-            status=status,
-            iterations=it,
-            solve_time_s=time.perf_counter() - t0,
-            output_violation=float(output_violation(self.bounds, ys).max(initial=0.0))
-            if np.isfinite(ys).all()
-            else np.inf,
-            info={
-                "osqp_iterations": osqp_iters,
-                "osqp_status": osqp_status,
-                "qp_form": cfg.form,
-                **timing,
-            },
-        )
+        return us, best, status, osqp_iters, osqp_status, it
 
     def _over_budget(self, t0: float) -> bool:
         budget = self.config.time_budget_s
         return budget is not None and time.perf_counter() - t0 >= budget
 
-    def _line_search(self, x0, cost, us, u_qp):
+    def _line_search(
+        self, x0: np.ndarray, cost: QuadraticCost, us: np.ndarray, u_qp: np.ndarray | None
+    ) -> _Candidate | None:
         """Best of ``us + a (u_qp - us)`` over the step sizes; None if none is finite."""
         if u_qp is None:
             cands = us[None]
@@ -205,7 +225,9 @@ class OSQPMPC:
             return None
         return cx[i], cands[i], cy[i], float(costs[i])
 
-    def _solve_qp(self, lin, cost, x0, t0, timing):
+    def _solve_qp(
+        self, lin: LinearizedDynamics, cost: QuadraticCost, x0: np.ndarray, t0: float, timing: dict[str, float]
+    ) -> tuple[np.ndarray | None, int, str]:
         """Fill, warm-start and solve the QP; return (T, nu) actions or None, iterations, status."""
         t = time.perf_counter()
         L = self.layout
@@ -219,26 +241,27 @@ class OSQPMPC:
             Px, P = None, None
             if weights != self._weights:
                 P = L.P_matrix(cost)
-        rebuild = self._solver is None or (P is not None and isinstance(L, SparseLayout))
-        if rebuild:  # first call, or the sparse form's constant P changed with the weights
+        solver = self._solver
+        if solver is None or (P is not None and isinstance(L, SparseLayout)):
+            # first call, or the sparse form's constant P changed with the weights
             A = L.A_pattern.copy()
             A.data = Ax
-            self._setup(P, q, A, lo, hi)
+            solver = self._setup(P, q, A, lo, hi)
         else:
-            self._solver.update(q=q, l=lo, u=hi, Ax=Ax, **({} if Px is None else {"Px": Px}))
+            solver.update(q=q, l=lo, u=hi, Ax=Ax, **({} if Px is None else {"Px": Px}))
         self._weights = weights
         if self.config.time_budget_s is not None:
             remaining = self.config.time_budget_s - (time.perf_counter() - t0)
-            self._solver.update_settings(time_limit=max(remaining, 1e-6))
+            solver.update_settings(time_limit=max(remaining, 1e-6))
         if self.config.warm_start and self._primal is not None:
-            self._solver.warm_start(x=self._primal, y=self._dual)
+            solver.warm_start(x=self._primal, y=self._dual)
             if self._rho is not None:  # start from the step size OSQP estimated last time
-                # (a second KKT factorisation, 0.38 ms on the benchmark at horizon 20; without it
-                # the Panda's QP lost references 60 and 75 outright: docs/controllers.md)
-                self._solver._solver.update_rho(self._rho)
+                # (costs a second KKT factorisation, but without it the QP can lose a reference
+                # outright; docs/controllers.md)
+                solver._solver.update_rho(self._rho)
         timing["qp_build_s"] += time.perf_counter() - t
         t = time.perf_counter()
-        res = self._solver.solve(raise_error=False)
+        res = solver.solve(raise_error=False)
         timing["osqp_s"] += time.perf_counter() - t
         x = None if res.x is None else np.asarray(res.x)
         status = res.info.status_val
@@ -248,10 +271,13 @@ class OSQPMPC:
         self._rho = float(res.info.rho_estimate)
         return L.actions(x).copy(), int(res.info.iter), _TIME_LIMIT if status == _TL else res.info.status
 
-    def _setup(self, P, q, A, lo, hi) -> None:
+    def _setup(
+        self, P: sp.csc_matrix | None, q: np.ndarray, A: sp.csc_matrix, lo: np.ndarray, hi: np.ndarray
+    ) -> osqp.OSQP:
+        """A new OSQP workspace for this pattern (kept as ``self._solver``)."""
         cfg = self.config
-        self._solver = osqp.OSQP()
-        self._solver.setup(
+        self._solver = solver = osqp.OSQP()
+        solver.setup(
             P,
             q,
             A,
@@ -266,3 +292,4 @@ class OSQPMPC:
             warm_starting=cfg.warm_start,
             verbose=False,
         )
+        return solver

@@ -13,6 +13,8 @@ lower block triangular, so ``P`` is dense in ``u`` and changes every step.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 import scipy.sparse as sp
 
@@ -20,7 +22,7 @@ from controllers.errors import ProblemError
 from controllers.problem import Bounds, LinearizedDynamics, QuadraticCost
 
 INF = np.inf
-_HESSIAN_CHUNK = 4  # time steps per product in CondensedLayout._hessian_upper (measured)
+_HESSIAN_CHUNK = 4  # time steps per product in CondensedLayout._hessian_upper (tuned for speed)
 
 
 class _Coo:
@@ -53,7 +55,7 @@ class _Coo:
         return sp.csc_matrix((np.ones(rows.size), mat.indices, mat.indptr), shape=shape), perm
 
 
-def _block(r0, nr, c0, nc, T, r_step, c_step):
+def _block(r0: int, nr: int, c0: int, nc: int, T: int, r_step: int, c_step: int) -> tuple[np.ndarray, np.ndarray]:
     """Row / column indices of T dense blocks (nr x nc), block k at (r0 + k r_step, c0 + k c_step)."""
     k = np.arange(T)[:, None, None]
     i = np.arange(nr)[None, :, None]
@@ -61,7 +63,7 @@ def _block(r0, nr, c0, nc, T, r_step, c_step):
     return r0 + k * r_step + i + 0 * j, c0 + k * c_step + j + 0 * i
 
 
-def _diag(r0, c0, n):
+def _diag(r0: int, c0: int, n: int) -> tuple[np.ndarray, np.ndarray]:
     return r0 + np.arange(n), c0 + np.arange(n)
 
 
@@ -131,7 +133,7 @@ class _Layout:
         T, ns = self.T, self.ns
         return [(s0 + g * T * ns, T, ns) for g in range(2 if self._split else 1)]
 
-    def _slack_rows(self, A: _Coo, r0: int, yrows, s0: int) -> int:
+    def _slack_rows(self, A: _Coo, r0: int, yrows: Callable[[int], None], s0: int) -> int:
         """Rows ``y_b - s`` (in [low, high]) and, split, ``s+-, >= 0``; ``yrows(r)`` adds y."""
         T, ns = self.T, self.ns
         yrows(r0)
@@ -154,9 +156,10 @@ class _Layout:
         b = self.bounds
         if not self.ns:
             return np.zeros(0)
+        low, high = b.output_range()
         yb = ys[:, self.idx]
-        over = np.maximum(0.0, yb - b.output_high[self.idx])
-        under = np.maximum(0.0, b.output_low[self.idx] - yb)
+        over = np.maximum(0.0, yb - high[self.idx])
+        under = np.maximum(0.0, low[self.idx] - yb)
         if self._split:
             return np.concatenate([over.ravel(), under.ravel()])
         return (over - under).ravel()
@@ -166,16 +169,17 @@ class _Layout:
         lo, hi = np.tile(b.action_low, (T, 1)), np.tile(b.action_high, (T, 1))
         lo[0], hi[0] = b.first_window(cost.u_prev)
         out_lo, out_hi = [lo.ravel()], [hi.ravel()]
-        if self.has_rate:
+        if self.has_rate and b.rate_max is not None:  # (has_rate implies a rate bound)
             out_lo.append(np.tile(-b.rate_max, T - 1))
             out_hi.append(np.tile(b.rate_max, T - 1))
         return np.concatenate(out_lo), np.concatenate(out_hi)
 
     def _slack_bounds(self, y_offset: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Bounds of the slack rows given the constant part ``y_offset`` (T, ns) of y_b."""
-        b, T, ns = self.bounds, self.T, self.ns
-        lo = [(b.output_low[self.idx] - y_offset).ravel()]
-        hi = [(b.output_high[self.idx] - y_offset).ravel()]
+        T, ns = self.T, self.ns
+        low, high = self.bounds.output_range()
+        lo = [(low[self.idx] - y_offset).ravel()]
+        hi = [(high[self.idx] - y_offset).ravel()]
         if self._split:
             lo.append(np.zeros(2 * T * ns))
             hi.append(np.full(2 * T * ns, INF))
@@ -235,7 +239,9 @@ class SparseLayout(_Layout):
         ]
         return sp.triu(sp.block_diag(blocks, format="csc"), format="csc")
 
-    def values(self, lin: LinearizedDynamics, cost: QuadraticCost, x0: np.ndarray):
+    def values(
+        self, lin: LinearizedDynamics, cost: QuadraticCost, x0: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """``(Ax, q, l, u)`` for this step; ``P`` comes from :meth:`P_matrix`."""
         vals = self._valsA
         if self._sA is not None:
@@ -262,7 +268,7 @@ class SparseLayout(_Layout):
             hi.append(s_hi)
         return Ax, q, np.concatenate(lo), np.concatenate(hi)
 
-    def primal_guess(self, us, xs, ys) -> np.ndarray:
+    def primal_guess(self, us: np.ndarray, xs: np.ndarray, ys: np.ndarray) -> np.ndarray:
         """Primal point (n,) of a trajectory: us (T, nu), xs (T+1, nx), ys (T, ny)."""
         return np.concatenate([us.ravel(), xs[1:].ravel(), ys.ravel(), self.slack_guess(ys)])
 
@@ -302,7 +308,7 @@ class CondensedLayout(_Layout):
         self.P_pattern, self._permP = P.build((self.n, self.n))
         A = _Coo()
         r = self._action_rows(A, 0, 0)
-        self._gidx: list[np.ndarray] = []
+        self._gidx: list[slice] = []
         if ns:
             # entry (k, j, m, a) of G_b (T, ns, T, nu), m <= k
             k, j, m, a = np.meshgrid(np.arange(T), np.arange(ns), np.arange(T), np.arange(nu), indexing="ij")
@@ -350,7 +356,9 @@ class CondensedLayout(_Layout):
         y0 = (es[:, sel] if sel is not None else np.einsum("tyx,tx->ty", lin.C, es)) + lin.d
         return G, y0
 
-    def values(self, lin: LinearizedDynamics, cost: QuadraticCost, x0: np.ndarray):
+    def values(
+        self, lin: LinearizedDynamics, cost: QuadraticCost, x0: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """``(Px, Ax, q, l, u)`` for this step."""
         T, ny, ns = self.T, self.ny, self.ns
         G, y0 = self.condense(lin, x0)
@@ -380,8 +388,8 @@ class CondensedLayout(_Layout):
         ``G`` is lower block triangular (``y_k`` depends on ``u_0..u_k``), so with the horizon
         cut into chunks of ``_HESSIAN_CHUNK`` steps, the columns of chunk ``b`` above the
         diagonal are ``2 G[rows >= b, cols <= b]' W G[rows >= b, cols b]``: one product per
-        chunk over the nonzero blocks only (Panda, T = 20: 0.13 ms against 0.27 ms for the
-        full product; one-step chunks are slower, 0.25 ms, the products being too thin)."""
+        chunk over the nonzero blocks only (cheaper than the full product; one-step chunks make
+        the products too thin)."""
         T, nu, ny, c = self.T, self.nu, self.ny, _HESSIAN_CHUNK
         G2 = G.reshape(T * ny, T * nu)
         WG = (2 * cost.y_weight[:, :, None] * G).reshape(T * ny, T * nu)
@@ -391,6 +399,6 @@ class CondensedLayout(_Layout):
             H[: t1 * nu, t0 * nu : t1 * nu] += G2[t0 * ny :, : t1 * nu].T @ WG[t0 * ny :, t0 * nu : t1 * nu]
         return H
 
-    def primal_guess(self, us, xs, ys) -> np.ndarray:
+    def primal_guess(self, us: np.ndarray, xs: np.ndarray, ys: np.ndarray) -> np.ndarray:
         """Primal point (n,) of a trajectory: us (T, nu), xs (T+1, nx), ys (T, ny)."""
         return np.concatenate([us.ravel(), self.slack_guess(ys)])

@@ -249,7 +249,9 @@ class RecedingHorizonMPC:
             if part is not None and hasattr(part, "reset"):
                 part.reset()
         self._last_ref: np.ndarray | None = None
-        self._obs, self._ref, self._valid = None, None, True
+        self._obs: np.ndarray | None = None
+        self._ref: ReferenceWindow | None = None
+        self._valid = True
         self._fallback_cache: np.ndarray | None = None
         self.diagnostics = {}
 
@@ -308,7 +310,7 @@ class RecedingHorizonMPC:
 
     def _fallback_action(self) -> np.ndarray:
         """The fallback controller's action for this step (computed once), or the last action."""
-        if self.fallback is None or self._obs is None:
+        if self.fallback is None or self._obs is None or self._ref is None:  # (set together by _take_in)
             return self.estimator.last_action.copy()
         if self._fallback_cache is None:
             self._fallback_cache = np.asarray(self.fallback.act(self._obs, self._ref, self._valid), dtype=np.float64)

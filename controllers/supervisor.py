@@ -3,7 +3,7 @@
 
 A learned model is only right near its training data. Where the MPC drives the robot away from
 it, the model's predictions, and with them the plans, get worse, and the loop can run away
-(docs/mpc.md, "The supervisor"). The supervisor watches the joint position error
+(docs/notebook/2026-12-supervisor.md). The supervisor watches the joint position error
 ``max_j |q_j - q_ref_j|`` of every usable observation: above ``enter_error`` the fallback's
 action is sent; after ``leave_steps`` steps in a row below ``leave_error`` the primary takes
 over again. The mode is decided on the step's observation before anyone acts. The fallback acts at

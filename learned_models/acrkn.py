@@ -242,12 +242,14 @@ class ACRKN(SequenceModel):
         diff, _ = self.decode_normalized(prior)
         return Belief(prior, belief.mem + self.normalizer.denorm("obs_diff", diff))
 
-    def _action_head(self, latent: LatentBelief, mem: torch.Tensor, desired_next_obs: torch.Tensor) -> torch.Tensor:
-        """The action decoder's normalised output: an action difference or, with
-        ``inverse_target="absolute"``, the action."""
+    def _action_head(
+        self, latent_mean: torch.Tensor, mem: torch.Tensor, desired_next_obs: torch.Tensor
+    ) -> torch.Tensor:
+        """The action decoder's normalised output from the posterior mean ``(B, 2m)``: an action
+        difference or, with ``inverse_target="absolute"``, the action."""
         target = self.normalizer.norm("obs_diff", desired_next_obs - mem)
         w_star = F.normalize(self.target_encoder(target), p=2, dim=-1, eps=1e-8)
-        return self.action_decoder(torch.cat([latent.mean, w_star], dim=-1))
+        return self.action_decoder(torch.cat([latent_mean, w_star], dim=-1))
 
     def action(self, belief: Belief, desired_next_obs: torch.Tensor, last_action: torch.Tensor) -> torch.Tensor:
         """Inverse head: ``a_t = a_{t-1} + denorm(MLP_act([z+_t ; w*_t]))``, ``(B, d_a)``
@@ -261,7 +263,7 @@ class ACRKN(SequenceModel):
         """
         if not self.config.inverse:
             raise ShapeError("this ac-RKN has no inverse head (config.inverse=False)")
-        out = self._action_head(belief.latent, belief.mem, desired_next_obs)
+        out = self._action_head(belief.latent.mean, belief.mem, desired_next_obs)
         if self.config.inverse_target == "absolute":
             return self.normalizer.denorm("act", out)
         return last_action + self.normalizer.denorm("act_diff", out)
@@ -306,7 +308,7 @@ class ACRKN(SequenceModel):
         mem = torch.cat([clean[:, :1], pred_obs[:, :-1]], 1)  # memory after filtering step t
         mem = torch.where(valid[..., None], clean, mem)
         desired = torch.cat([obs[:, 1:], obs[:, -1:]], 1)  # o_{t+1}; the last step has none
-        out = self._action_head(LatentBelief(post_mean, None, None, None), mem, torch.nan_to_num(desired))
+        out = self._action_head(post_mean, mem, torch.nan_to_num(desired))
         last = torch.cat([act[:, :1], act[:, :-1]], dim=1)
         if c.inverse_target == "absolute":
             action = self.normalizer.denorm("act", out)

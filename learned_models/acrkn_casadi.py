@@ -16,7 +16,7 @@ dropped), so the expression graph is O(K m w) and not O(K m^2).
 :func:`acrkn_smoothed_step_function` is the same step with every ReLU replaced by the softplus
 ``log(1 + exp(s h)) / s`` of sharpness ``s`` (an input): a smooth problem that tends to the
 model's as ``s`` grows (at most ``log 2 / s`` from the ReLU per unit), for IPOPT by continuation
-in ``s``, since IPOPT's Newton steps cycle at the ReLU kinks (docs/mpc.md).
+in ``s``, since IPOPT's Newton steps cycle at the ReLU kinks (docs/notebook/2026-12-mpc-optimality.md).
 """
 
 from __future__ import annotations
@@ -52,9 +52,15 @@ def softplus(h: ca.SX, sharpness: ca.SX) -> ca.SX:
     return ca.fmax(h, 0) + ca.log1p(ca.exp(-sharpness * ca.fabs(h))) / sharpness
 
 
-def mlp_expression(net: nn.Sequential, h: ca.SX, sharpness: ca.SX | None = None) -> ca.SX:
+def mlp_expression(net: nn.Module, h: ca.SX, sharpness: ca.SX | None = None) -> ca.SX:
     """A Linear/ReLU ``nn.Sequential`` applied to the column ``h (d_in, 1)`` -> ``(d_out, 1)``;
-    with ``sharpness`` each ReLU is the softplus of that sharpness."""
+    with ``sharpness`` each ReLU is the softplus of that sharpness.
+
+    Raises:
+        TypeError: ``net`` is not an ``nn.Sequential`` or holds another kind of layer.
+    """
+    if not isinstance(net, nn.Sequential):
+        raise TypeError(f"expected a Linear/ReLU nn.Sequential in a CasADi MLP export, got {type(net).__name__}")
     for layer in net:
         if isinstance(layer, nn.Linear):
             h = ca.mtimes(_const(_np(layer.weight)), h)
@@ -74,6 +80,8 @@ def _control_expression(model: ACRKN, z: ca.SX, u_n: ca.SX, sharpness: ca.SX | N
     if ctrl.kind == "nonlinear":
         return mlp_expression(ctrl.net, u_n, sharpness)
     if ctrl.kind == "linear":
+        if not isinstance(ctrl.net, nn.Linear):
+            raise TypeError(f"a linear control model holds an nn.Linear, got {type(ctrl.net).__name__}")
         return ca.mtimes(ca.DM(_np(ctrl.net.weight)), u_n)
     basis = _np(ctrl.basis)  # (K, n, d_a)
     beta = _softmax(ca.mtimes(ca.DM(_np(ctrl.coefficients.weight)), z) + ca.DM(_np(ctrl.coefficients.bias)))

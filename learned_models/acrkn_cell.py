@@ -1,6 +1,6 @@
 """The ac-RKN cell: factorised Kalman update and the locally linear, action-conditioned predict.
 
-Equations: ``../shared/docs/acrkn_model.md``. Notation: latent observation size ``m`` (lod),
+Equations: ``docs/model.md``. Notation: latent observation size ``m`` (lod),
 latent state ``n = 2m``, bandwidth ``w``, ``K`` basis matrices, batch ``B``.
 
 Everything here works on normalised quantities and latent tensors; the model in ``acrkn.py``
@@ -63,6 +63,9 @@ class ControlModel(nn.Module):
     """``b(a)`` of the predict step: ``linear``, ``locally_linear`` or ``nonlinear`` (an MLP)."""
 
     KINDS = ("linear", "locally_linear", "nonlinear")
+    net: nn.Linear | nn.Sequential  # "linear" (no bias) / "nonlinear"
+    basis: nn.Parameter  # "locally_linear": (K, n, d_a)
+    coefficients: nn.Linear  # "locally_linear": z -> K logits
 
     def __init__(self, kind: str, act_dim: int, n: int, num_basis: int, hidden: tuple[int, ...]):
         super().__init__()
@@ -89,6 +92,9 @@ class ControlModel(nn.Module):
 
 class Transition(nn.Module):
     """Locally linear banded transition ``A(z)`` with K basis matrices and learned noise."""
+
+    valid_band: torch.Tensor  # buffer (m, 2w+1): 1 where a band entry lies inside the matrix
+    eye_band: torch.Tensor  # buffer (m, 2w+1): the identity in band layout
 
     def __init__(self, lod: int, num_basis: int, bandwidth: int, noise_init: float = 0.1):
         super().__init__()

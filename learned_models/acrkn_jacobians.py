@@ -11,7 +11,7 @@ All of it is batched over the horizon in numpy on the weights of a
 :class:`~learned_models.acrkn_numpy.NumpyACRKNStep` (no autograd, no loop over time), float64. The MLP
 Jacobians are returned transposed, ``(T, d_in, d_out)``, and each layer is one matrix product
 over the whole horizon. Autograd through :class:`controllers.TorchDynamics` gives the same
-numbers (tested) but, on CPU, an order of magnitude slower.
+numbers (tested) but is much slower on CPU.
 """
 
 from __future__ import annotations
@@ -27,10 +27,9 @@ def mlp_forward_and_jacobian_t(layers, x: np.ndarray) -> tuple[np.ndarray, np.nd
 
     The Jacobian is the product ``W_1 D_1 W_2 D_2 ... W_L`` (``D_i`` the ReLU masks). It is
     accumulated from the narrower end: from the input (``(T, d_in, width)`` carried, the control
-    MLP: 7 actions in) or from the output (the decoder: 14 observations out of 60 latent states,
-    where the input side carried 4x more numbers and took half the linearisation's time; carried
-    untransposed, ``(T, d_out, width)``, so that each layer's product needs no copy, and returned
-    as a transposed view). Either way each layer is one matrix product over the horizon.
+    MLP: few actions in) or from the output (the decoder: fewer observations out than latent
+    states in; carried untransposed, ``(T, d_out, width)``, so that each layer's product needs no
+    copy, and returned as a transposed view). Either way each layer is one matrix product over the horizon.
     """
     T = x.shape[0]
     h, masks = x, []
@@ -45,13 +44,15 @@ def mlp_forward_and_jacobian_t(layers, x: np.ndarray) -> tuple[np.ndarray, np.nd
         J = None
         for (W, _, _), mask in zip(layers[::-1], masks[::-1], strict=True):
             if J is None:
-                Wt = np.ascontiguousarray(W.T)  # (broadcasting the transposed view: 3x slower below)
+                Wt = np.ascontiguousarray(W.T)  # (contiguous: the products below are slower on the transposed view)
                 J = np.broadcast_to(Wt, (T, *Wt.shape))
                 J = J * mask[:, :, None] if mask is not None else J
                 continue
             if mask is not None:
                 J = J * mask[:, None, :]  # D_i acts on the columns of J_{i+1}
             J = (J.reshape(-1, W.shape[1]) @ W.T).reshape(T, d_out, W.shape[0])  # one product, no copies
+        if J is None:
+            raise ValueError("an MLP without layers has no Jacobian")
         return h, J.transpose(0, 2, 1)
     JT = None
     for (W, _, _), mask in zip(layers, masks, strict=True):
@@ -61,6 +62,8 @@ def mlp_forward_and_jacobian_t(layers, x: np.ndarray) -> tuple[np.ndarray, np.nd
             JT = (JT.reshape(-1, W.shape[0]) @ W).reshape(T, -1, W.shape[1])
         if mask is not None:
             JT = JT * mask[:, None, :]
+    if JT is None:
+        raise ValueError("an MLP without layers has no Jacobian")
     return h, JT
 
 

@@ -31,19 +31,26 @@ def softmax(logits: np.ndarray) -> np.ndarray:
     return e / e.sum(axis=-1, keepdims=True)
 
 
-def mlp_layers(net: nn.Sequential) -> list[tuple[np.ndarray, np.ndarray, bool]]:
-    """``(W, b, relu_after)`` per linear layer of a Linear/ReLU MLP, float64."""
-    layers = []
+def mlp_layers(net: nn.Module) -> list[tuple[np.ndarray, np.ndarray, bool]]:
+    """``(W, b, relu_after)`` per linear layer of a Linear/ReLU MLP (an ``nn.Sequential``), float64.
+
+    Raises:
+        TypeError: ``net`` is not an ``nn.Sequential`` or holds another kind of layer.
+    """
+    if not isinstance(net, nn.Sequential):
+        raise TypeError(f"expected a Linear/ReLU nn.Sequential, got {type(net).__name__}")
+    layers: list[tuple[np.ndarray, np.ndarray, bool]] = []
     for layer in net:
         if isinstance(layer, nn.Linear):
             layers.append(
-                [layer.weight.detach().double().numpy().T.copy(), layer.bias.detach().double().numpy(), False]
+                (layer.weight.detach().double().numpy().T.copy(), layer.bias.detach().double().numpy(), False)
             )
         elif isinstance(layer, nn.ReLU):
-            layers[-1][2] = True
+            W, b, _ = layers[-1]
+            layers[-1] = (W, b, True)
         else:
             raise TypeError(f"unsupported layer {type(layer).__name__}")
-    return [tuple(x) for x in layers]
+    return layers
 
 
 def mlp_apply(layers, x: np.ndarray) -> np.ndarray:
@@ -89,7 +96,9 @@ class NumpyACRKNStep:
         self.decoder = mlp_layers(model.decoder)
         ctrl = model.control
         self.control_kind = None if ctrl is None else ctrl.kind
-        if self.control_kind == "nonlinear":
+        if ctrl is None:
+            pass
+        elif self.control_kind == "nonlinear":
             self.control = mlp_layers(ctrl.net)
         elif self.control_kind == "linear":
             self.control_W = f64(ctrl.net.weight).T  # (d_a, n)

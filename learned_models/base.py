@@ -11,7 +11,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 from pathlib import Path
-from typing import Any, ClassVar, NamedTuple
+from typing import Any, ClassVar, NamedTuple, TypeVar
 
 import torch
 from torch import nn
@@ -167,7 +167,10 @@ def _tuples(config: dict[str, Any]) -> dict[str, Any]:
     return {k: tuple(v) if isinstance(v, list) else v for k, v in config.items()}
 
 
-def planning_copy(model: nn.Module) -> nn.Module:
+_ModuleT = TypeVar("_ModuleT", bound=nn.Module)
+
+
+def planning_copy(model: _ModuleT) -> _ModuleT:
     """A frozen float64 eval-mode copy of ``model`` for control (no gradients, no dropout).
 
     Idempotent: a planning copy is returned as it is, so the parts of one controller (dynamics,

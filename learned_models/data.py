@@ -1,7 +1,7 @@
 """Episode data sets: loading (generic episode files and the real PAM recordings), splitting by
 episode, windowing.
 
-The episode file format is documented in ``docs/design.md``: one ``.npz`` with ``obs (N, d_o)``,
+The episode file format is documented in ``docs/architecture.md``: one ``.npz`` with ``obs (N, d_o)``,
 ``action (N, d_a)``, ``episode_offsets (E+1,)`` and a JSON ``metadata`` string.
 """
 
@@ -76,7 +76,7 @@ def _offsets_to_episodes(obs: np.ndarray, act: np.ndarray, offsets: np.ndarray) 
 
 
 def load_episodes(path: str | Path) -> Episodes:
-    """Load an episode file (``docs/design.md``), as written by ``acrkn-mpc collect``."""
+    """Load an episode file (``docs/architecture.md``), as written by ``acrkn-mpc collect``."""
     path = Path(path)
     if not path.is_file():
         raise DataError(f"episode file not found: {path}")
@@ -142,7 +142,8 @@ def split_episodes(episodes: Episodes, seed: int = 0, fractions: tuple[float, fl
     parts = np.split(perm, [n_train, n_train + n_val])
     if any(len(p) == 0 for p in parts):
         raise DataError(f"{n} episodes are too few for a {fractions} split")
-    return Split(*(episodes.subset(np.sort(p)) for p in parts), seed=seed)
+    train, val, test = (episodes.subset(np.sort(p)) for p in parts)
+    return Split(train, val, test, seed=seed)
 
 
 def make_windows(episodes: Episodes, length: int, stride: int | None = None) -> tuple[np.ndarray, np.ndarray]:

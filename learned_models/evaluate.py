@@ -1,6 +1,6 @@
 """Multi-step prediction metrics and plots.
 
-The k-step protocol (the paper's, ``../shared/docs/evaluation.md`` section 1): for every window
+The k-step protocol (the paper's, ``docs/evaluation.md`` section 1): for every window
 and every context length ``c = min_context ... T - k``, observations ``0..c-1`` are valid and
 the rest missing; the prediction of ``o_{c-1+k}`` (rolled forward from ``o_{c-1}`` with the
 predicted differences) is compared with the truth. RMSE over all (window, c) pairs and all

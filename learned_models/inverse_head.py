@@ -5,11 +5,9 @@ and the observation wanted at ``t+1`` to the action ``a_t``. Trained with the pa
 loss on data whose command noise is band-limited (the shipped collections: 10 Hz at 200 Hz
 sampling), the head may predict ``a_t`` from the belief's memory of the previous commands,
 since these data's commands change little from step to step; used as a feed-forward term along a
-reference, that memory would hold the head's own previous outputs. That is a hypothesis. What is
-measured (``scripts/inverse_head_study.py``): refitted on data with white command noise, where
-the previous commands say nothing about the noise of this one, the head's feed-forward has about
-half the error it has when refitted the same way on the band-limited data (docs/mpc.md, "The
-inverse head refitted on white-noise data").
+reference, that memory would hold the head's own previous outputs. Refitting on data with white
+command noise, where the previous commands say nothing about the noise of this one, removes that
+shortcut (measurements: ``python -m scripts.inverse_head_study``, docs/notebook/2026-12-inverse-feedforward.md).
 
 The forward model does not change, so the beliefs the head sees are computed once: each episode
 is filtered from the model's initial belief with the single-step API (``filter`` /

@@ -16,6 +16,16 @@ _STD_FLOOR = 1e-6
 class Normalizer(nn.Module):
     """Holds the four (mean, std) pairs as buffers; identity until :meth:`fit` is called."""
 
+    # the buffers registered in __init__, (d_o,) or (d_a,) each
+    obs_mean: torch.Tensor
+    obs_std: torch.Tensor
+    act_mean: torch.Tensor
+    act_std: torch.Tensor
+    obs_diff_mean: torch.Tensor
+    obs_diff_std: torch.Tensor
+    act_diff_mean: torch.Tensor
+    act_diff_std: torch.Tensor
+
     def __init__(self, obs_dim: int, act_dim: int) -> None:
         super().__init__()
         for name, d in (("obs", obs_dim), ("act", act_dim), ("obs_diff", obs_dim), ("act_diff", act_dim)):

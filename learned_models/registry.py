@@ -4,6 +4,7 @@ encoder and decoder sizes."""
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 from learned_models.acrkn import ACRKN, ACRKNConfig
 from learned_models.base import SequenceModel
@@ -60,7 +61,7 @@ def build_model(
         acrkn_options: extra :class:`ACRKNConfig` fields for the ac-RKN variants.
     """
     common = dict(obs_dim=obs_dim, act_dim=act_dim)
-    rkn = dict(
+    rkn: dict[str, Any] = dict(
         common,
         lod=sizes.lod,
         num_basis=sizes.num_basis,
@@ -68,7 +69,7 @@ def build_model(
         decoder_hidden=sizes.decoder_hidden,
         control_hidden=sizes.control_hidden,
     )
-    variants = {
+    variants: dict[str, dict[str, Any]] = {
         "acrkn": {},
         "acrkn_linear": {"control_model": "linear"},
         "acrkn_locally_linear": {"control_model": "locally_linear"},

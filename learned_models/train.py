@@ -88,6 +88,8 @@ def sequence_loss(
     if out.pred_action_diff is None:
         return fwd
     if getattr(model.config, "inverse_target", "difference") == "absolute":  # steps 1..T-2, as below
+        if out.pred_action is None:
+            raise ValueError("an absolute inverse head must return pred_action")
         residual = model.normalizer.norm("act", out.pred_action[:, 1:-1]) - model.normalizer.norm("act", act[:, 1:-1])
     else:
         residual = out.pred_action_diff[:, 1:-1] - model.normalizer.norm("act_diff", act[:, 1:-1] - act[:, :-2])
@@ -133,7 +135,9 @@ def train_model(
     gen = torch.Generator().manual_seed(config.seed)
     obs, act = (torch.as_tensor(x) for x in train)
     v_obs, v_act = (torch.as_tensor(x) for x in val)
-    v_valid = _valid_for(model, v_obs.shape[:2], config, torch.Generator().manual_seed(10_000 + config.seed))
+    v_valid = _valid_for(
+        model, (v_obs.shape[0], v_obs.shape[1]), config, torch.Generator().manual_seed(10_000 + config.seed)
+    )
     params = [p for p in model.parameters() if p.requires_grad]
     start = time.perf_counter()
     if not params:

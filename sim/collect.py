@@ -126,7 +126,7 @@ def collect_episode(
     return out
 
 
-_ROBOTS: dict[tuple, Any] = {}
+_ROBOTS: dict[tuple, Robot] = {}
 
 
 def _job(args: tuple) -> tuple[int, dict[str, np.ndarray]]:

@@ -1,9 +1,9 @@
-"""Writer (and a plain reader) of the one episode-file format (``docs/design.md``)."""
+"""Writer (and a plain reader) of the one episode-file format (``docs/architecture.md``)."""
 
 from __future__ import annotations
 
 import json
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -16,8 +16,8 @@ def write_episodes(
     path: str | Path,
     obs: Sequence[np.ndarray],
     actions: Sequence[np.ndarray],
-    metadata: dict[str, Any],
-    extras: dict[str, Sequence[np.ndarray]] | None = None,
+    metadata: Mapping[str, Any],
+    extras: Mapping[str, Sequence[np.ndarray]] | None = None,
 ) -> Path:
     """Write episodes to one compressed ``.npz``.
 
@@ -40,7 +40,7 @@ def write_episodes(
             raise ValueError(f"episode {e}: {len(o)} observations but {len(a)} actions")
     meta = {"format": FORMAT, "version": VERSION, **metadata}
     meta["format"], meta["version"] = FORMAT, VERSION
-    arrays: dict[str, np.ndarray] = {
+    arrays: dict[str, Any] = {  # (Any: savez_compressed's stub types **kwds as its keyword flags)
         "obs": np.concatenate(obs).astype(np.float32),
         "action": np.concatenate(actions).astype(np.float32),
         "episode_offsets": np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64),

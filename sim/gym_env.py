@@ -14,7 +14,7 @@ import gymnasium as gym
 import numpy as np
 
 from sim.errors import SimulationError
-from sim.reference import make_reference
+from sim.reference import Reference, make_reference
 from sim.registry import ROBOTS, make_robot
 
 
@@ -33,7 +33,7 @@ class RobotEnv(gym.Env):
 
     def __init__(
         self, robot: str = "panda", n_waypoints: int = 2, speed: float = 0.3, max_steps: int = 1000, **overrides: Any
-    ):
+    ) -> None:
         self.robot = make_robot(robot, **overrides)
         self.n_waypoints, self.speed, self.max_steps = n_waypoints, speed, max_steps
         n, d_o = self.robot.n_joints, self.robot.obs_dim
@@ -41,30 +41,36 @@ class RobotEnv(gym.Env):
         self.action_space = gym.spaces.Box(
             self.robot.action_low.astype(np.float32), self.robot.action_high.astype(np.float32), dtype=np.float32
         )
-        self._ref = None
+        self._ref: Reference | None = None
         self._k = 0
         self._obs = np.zeros(d_o)
 
+    def _reference(self) -> Reference:
+        if self._ref is None:
+            raise RuntimeError("call reset() before step()")
+        return self._ref
+
     def _observe(self) -> np.ndarray:
-        w = self._ref.window(self._k, 0)
+        w = self._reference().window(self._k, 0)
         return np.concatenate([self._obs, w.q[0], w.qd[0]])
 
-    def reset(self, *, seed: int | None = None, options: dict | None = None):
+    def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[np.ndarray, dict[str, Any]]:
         super().reset(seed=seed)
         ref_seed = int(self.np_random.integers(2**31))
-        self._ref = make_reference(self.robot, self.n_waypoints, seed=ref_seed, speed=self.speed)
-        self._obs = self.robot.reset(ref_seed, q0=self._ref.q[0])
+        ref = self._ref = make_reference(self.robot, self.n_waypoints, seed=ref_seed, speed=self.speed)
+        self._obs = self.robot.reset(ref_seed, q0=ref.q[0])
         self._k = 0
         return self._observe(), {}
 
-    def step(self, action: np.ndarray):
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         try:
             self._obs = self.robot.step(np.asarray(action, dtype=np.float64))
         except SimulationError as exc:
             return self._observe(), -1e3, True, False, {"error": str(exc)}
         self._k += 1
-        err = self._obs[self.robot.position_slice] - self._ref.q[min(self._k, len(self._ref) - 1)]
-        truncated = self._k >= min(self.max_steps, len(self._ref) - 1)
+        ref = self._reference()
+        err = self._obs[self.robot.position_slice] - ref.q[min(self._k, len(ref) - 1)]
+        truncated = self._k >= min(self.max_steps, len(ref) - 1)
         return self._observe(), float(-np.sum(err**2)), False, truncated, {"limit_hits": self.robot.limit_hits}
 
 

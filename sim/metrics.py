@@ -1,4 +1,4 @@
-"""Closed-loop tracking metrics (see ``../shared/docs/evaluation.md``, section 2)."""
+"""Closed-loop tracking metrics (see ``docs/evaluation.md``, section 2)."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ from collections.abc import Callable, Sequence
 import numpy as np
 
 # Max joint error (rad) above which a tracking run counts as lost in the result tables
-# (scripts/tracking.py, scripts/tune_mpc.py): computed torque stays under 0.02 on every robot.
+# (scripts/tracking.py, scripts/tune_mpc.py): well above what computed torque reaches.
 LOST_ABOVE = 0.05
 
 

@@ -41,7 +41,7 @@ class NominalModel:
         torque_to_action: StaticMap,
         n_joints: int,
         static_model: mujoco.MjModel | None = None,
-    ):
+    ) -> None:
         self.model = model
         self.static_model = static_model
         self._static_data = None if static_model is None else mujoco.MjData(static_model)
@@ -123,6 +123,8 @@ class NominalModel:
 
     def _predict_static(self, obs: np.ndarray, actions: np.ndarray, out: np.ndarray) -> np.ndarray:
         m, d, n = self.static_model, self._static_data, self.n_joints
+        if m is None or d is None:
+            raise ActionError("_predict_static needs the static model (static_model=None)")
         mujoco.mj_resetData(m, d)
         d.qpos[:], d.qvel[:] = obs[:n], obs[n:]
         for t, a in enumerate(actions):

@@ -18,6 +18,10 @@ class NominalDynamics(Protocol):
         """The action ``(d_a,)`` for joint positions, velocities, accelerations ``(n_joints,)``."""
         ...
 
+    def gravity(self, q: np.ndarray) -> np.ndarray:
+        """Joint torques ``(n_joints,)`` that hold the arm at rest at ``q`` (the collectors' hold)."""
+        ...
+
 
 @runtime_checkable
 class Robot(Protocol):
@@ -48,7 +52,12 @@ class Robot(Protocol):
     pd_kp: np.ndarray
     pd_kd: np.ndarray
     limit_hits: int
-    nominal: NominalDynamics
+    last_torque: np.ndarray  # mean applied joint torque over the last step, (n_joints,)
+
+    @property
+    def nominal(self) -> NominalDynamics:
+        """The nominal model (read-only, so a plant may return a richer one)."""
+        ...
 
     def reset(self, seed: int | None = None, q0: np.ndarray | None = None) -> np.ndarray: ...
 
@@ -78,7 +87,7 @@ class OracleRobot(Robot, Protocol):
 
     def step_sim_state(self, x: np.ndarray, u: np.ndarray) -> np.ndarray: ...
 
-    def linearize(self, x: np.ndarray, u: np.ndarray, smooth: bool = False) -> tuple[np.ndarray, np.ndarray]: ...
+    def linearize(self, x: np.ndarray, u: np.ndarray, *, smooth: bool = False) -> tuple[np.ndarray, np.ndarray]: ...
 
     def state_to_obs(self, x: np.ndarray) -> np.ndarray: ...
 

@@ -1,8 +1,9 @@
-"""The closed-loop runner: a controller (duck-typed, see ``docs/design.md``) on a plant."""
+"""The closed-loop runner: a controller (duck-typed, see ``docs/architecture.md``) on a plant."""
 
 from __future__ import annotations
 
 import time
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -101,6 +102,36 @@ def run_closed_loop(
         record_states: keep the oracle state per step (for ``save_video``).
         progress: show a tqdm bar over the control steps (a string is its label).
     """
+    _check_run_args(robot, reference, drop_rate, obs_noise_std, n_steps)
+    rng = np.random.default_rng(seed)
+    obs = robot.reset(seed, q0=reference.q[0])
+    controller.reset()
+    n_act = len(reference) - 1 if n_steps is None else min(n_steps, len(reference) - 1)
+    log = _Log(robot, n_act, getattr(robot, "sim_state", None) if record_states else None)
+    log.obs[0] = obs
+    steps: Iterable[int] = range(n_act)
+    if progress:
+        from tqdm import tqdm
+
+        steps = tqdm(steps, desc=progress if isinstance(progress, str) else "closed loop", unit="step", leave=False)
+    error, k_done = _loop(robot, controller, reference, rng, drop_rate, obs_noise_std, obs, steps, log)
+    return _result(
+        robot,
+        reference,
+        log.obs[: k_done + 1],
+        log.measured[:k_done],
+        log.actions[:k_done],
+        log.valid[:k_done],
+        log.solve[:k_done],
+        error,
+        log.states,
+    )
+
+
+def _check_run_args(
+    robot: Robot, reference: Reference, drop_rate: float, obs_noise_std: float, n_steps: int | None
+) -> None:
+    """Raise ValueError for arguments :func:`run_closed_loop` cannot run with."""
     if abs(reference.dt - robot.dt) > 1e-12:
         raise ValueError(f"reference dt {reference.dt} s must equal robot dt {robot.dt} s")
     if n_steps is not None and (isinstance(n_steps, bool) or not isinstance(n_steps, (int, np.integer)) or n_steps < 1):
@@ -109,33 +140,44 @@ def run_closed_loop(
         raise ValueError(f"drop_rate is a probability in [0, 1], got {drop_rate}")
     if not obs_noise_std >= 0.0:
         raise ValueError(f"obs_noise_std must be >= 0, got {obs_noise_std}")
-    rng = np.random.default_rng(seed)
-    obs = robot.reset(seed, q0=reference.q[0])
-    controller.reset()
-    lookahead = max(int(getattr(controller, "lookahead", 1)), 1)
-    n_act = len(reference) - 1 if n_steps is None else min(n_steps, len(reference) - 1)
-    obs_log = np.full((n_act + 1, robot.obs_dim), np.nan)
-    measured = np.full((n_act, robot.obs_dim), np.nan)
-    actions = np.full((n_act, robot.act_dim), np.nan)
-    valid = np.zeros(n_act, dtype=bool)
-    solve = np.zeros(n_act)
-    states = [robot.sim_state()] if record_states and hasattr(robot, "sim_state") else None
-    obs_log[0] = obs
-    error, k_done = None, 0
-    steps = range(n_act)
-    if progress:
-        from tqdm import tqdm
 
-        steps = tqdm(steps, desc=progress if isinstance(progress, str) else "closed loop", unit="step", leave=False)
+
+class _Log:
+    """The per-step records of one run (NaN / zero until written)."""
+
+    def __init__(self, robot: Robot, n_act: int, sim_state: Callable[[], np.ndarray] | None) -> None:
+        self.obs = np.full((n_act + 1, robot.obs_dim), np.nan)
+        self.measured = np.full((n_act, robot.obs_dim), np.nan)
+        self.actions = np.full((n_act, robot.act_dim), np.nan)
+        self.valid = np.zeros(n_act, dtype=bool)
+        self.solve = np.zeros(n_act)
+        self.sim_state = sim_state  # the oracle state of an OracleRobot, when recorded
+        self.states: list[np.ndarray] | None = None if sim_state is None else [sim_state()]
+
+
+def _loop(
+    robot: Robot,
+    controller: Any,
+    reference: Reference,
+    rng: np.random.Generator,
+    drop_rate: float,
+    obs_noise_std: float,
+    obs: np.ndarray,
+    steps: Iterable[int],
+    log: _Log,
+) -> tuple[str | None, int]:
+    """The control steps; returns the error message (None if the run finished) and the steps done."""
+    lookahead = max(int(getattr(controller, "lookahead", 1)), 1)
+    error, k_done = None, 0
     for k in steps:
-        valid[k] = rng.random() >= drop_rate
-        meas = obs + obs_noise_std * rng.standard_normal(obs.shape) if valid[k] else (np.full(obs.shape, np.nan))
-        measured[k] = meas
+        log.valid[k] = rng.random() >= drop_rate
+        meas = obs + obs_noise_std * rng.standard_normal(obs.shape) if log.valid[k] else (np.full(obs.shape, np.nan))
+        log.measured[k] = meas
         t0 = time.perf_counter()
-        action = controller.act(meas, reference.window(k, lookahead), valid=bool(valid[k]))
-        solve[k] = _solve_time(controller, time.perf_counter() - t0)
+        action = controller.act(meas, reference.window(k, lookahead), valid=bool(log.valid[k]))
+        log.solve[k] = _solve_time(controller, time.perf_counter() - t0)
         action = np.asarray(action, dtype=np.float64).reshape(-1)
-        actions[k, : action.size] = action[: robot.act_dim]
+        log.actions[k, : action.size] = action[: robot.act_dim]
         if action.shape != (robot.act_dim,) or not np.all(np.isfinite(action)):
             error = (
                 f"controller returned an invalid action at step {k}: expected a finite "
@@ -148,20 +190,10 @@ def run_closed_loop(
             error = str(exc)
             break
         k_done = k + 1
-        obs_log[k_done] = obs
-        if states is not None:
-            states.append(robot.sim_state())
-    return _result(
-        robot,
-        reference,
-        obs_log[: k_done + 1],
-        measured[:k_done],
-        actions[:k_done],
-        valid[:k_done],
-        solve[:k_done],
-        error,
-        states,
-    )
+        log.obs[k_done] = obs
+        if log.states is not None and log.sim_state is not None:
+            log.states.append(log.sim_state())
+    return error, k_done
 
 
 def _result(
@@ -183,7 +215,7 @@ def _result(
     if ee_fn is not None and ee_fn(q_ref[0]) is not None:
         ee = np.array([ee_fn(row) for row in q])
         ee_ref = np.array([ee_fn(row) for row in q_ref])
-    metrics = tracking_metrics(
+    metrics: dict[str, Any] = tracking_metrics(
         q, q_ref, robot.joint_low, robot.joint_high, solve, robot.dt, int(robot.limit_hits), error is None, ee, ee_ref
     )
     metrics.update(action_rate_metrics(actions, robot.action_low, robot.action_high))

@@ -2,7 +2,7 @@
 
 A robot module builds two MJCF models (the true plant and the nominal rigid-body model) and a
 :class:`RobotSpec`; :class:`MujocoRobot` turns them into the plant of the contract in
-``docs/design.md``. The physics state is ``x = [qpos (nq), qvel (nv), act (na)]`` (every joint
+``docs/architecture.md``. The physics state is ``x = [qpos (nq), qvel (nv), act (na)]`` (every joint
 is a hinge, so ``nq == nv`` and the tangent space of ``mjd_transitionFD`` is ``x`` itself). Link
 joint positions are sums of hinge angles (motor angle + deflection), so the observation is
 linear in ``x``: ``obs = C x``.
@@ -11,13 +11,16 @@ linear in ``x``: ``obs = C x``.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import mujoco
 import numpy as np
 
 from sim.errors import ActionError, SimulationError
 from sim.nominal import NominalModel
+
+if TYPE_CHECKING:
+    from sim.protocol import OracleRobot
 
 _UNSTABLE = (mujoco.mjtWarning.mjWARN_BADQACC, mujoco.mjtWarning.mjWARN_BADQVEL, mujoco.mjtWarning.mjWARN_BADQPOS)
 
@@ -62,8 +65,13 @@ class RobotSpec:
     init_noise: float = 0.01
 
 
+def _float_copy(value: np.ndarray) -> np.ndarray:
+    """A float64 copy the robot owns (the spec stays untouched)."""
+    return np.asarray(value, dtype=np.float64).copy()
+
+
 class MujocoRobot:
-    """A simulated robot (the plant). See ``docs/design.md``, "The robot (plant) contract".
+    """A simulated robot (the plant). See ``docs/architecture.md``, "The plant contract".
 
     Subclasses provide the static actuator map (:meth:`action_to_torque`,
     :meth:`torque_to_action`) and optionally a command pre-map (:meth:`_command_to_ctrl`, e.g. a
@@ -71,13 +79,24 @@ class MujocoRobot:
     """
 
     ee_site: str | None = None
+    # set from the spec in __init__ (float64 copies; units as in RobotSpec)
+    action_low: np.ndarray
+    action_high: np.ndarray
+    joint_low: np.ndarray
+    joint_high: np.ndarray
+    home: np.ndarray
+    velocity_limit: np.ndarray
+    acceleration_limit: np.ndarray
+    jerk_limit: np.ndarray
+    pd_kp: np.ndarray
+    pd_kd: np.ndarray
 
     def __init__(
         self,
         spec: RobotSpec,
         model: mujoco.MjModel,
         nominal_model: mujoco.MjModel | tuple[mujoco.MjModel, mujoco.MjModel],
-    ):
+    ) -> None:
         self.spec = spec
         self.name = spec.name
         self.model = model
@@ -94,19 +113,16 @@ class MujocoRobot:
             f"qd{i + 1}" for i in range(self.n_joints)
         )
         self.action_names = spec.action_names
-        for key in (
-            "action_low",
-            "action_high",
-            "joint_low",
-            "joint_high",
-            "velocity_limit",
-            "acceleration_limit",
-            "jerk_limit",
-            "pd_kp",
-            "pd_kd",
-            "home",
-        ):
-            setattr(self, key, np.asarray(getattr(spec, key), dtype=np.float64).copy())
+        self.action_low = _float_copy(spec.action_low)
+        self.action_high = _float_copy(spec.action_high)
+        self.joint_low = _float_copy(spec.joint_low)
+        self.joint_high = _float_copy(spec.joint_high)
+        self.velocity_limit = _float_copy(spec.velocity_limit)
+        self.acceleration_limit = _float_copy(spec.acceleration_limit)
+        self.jerk_limit = _float_copy(spec.jerk_limit)
+        self.pd_kp = _float_copy(spec.pd_kp)
+        self.pd_kd = _float_copy(spec.pd_kd)
+        self.home = _float_copy(spec.home)
         self._S = np.zeros((self.n_joints, model.nq))
         for j, idx in enumerate(spec.link_qpos):
             self._S[j, list(idx)] = 1.0
@@ -351,3 +367,9 @@ class MujocoRobot:
     def obs_jacobian(self) -> np.ndarray:
         """``C`` with ``obs = C x``, (obs_dim, state_dim)."""
         return self._C.copy()
+
+
+if TYPE_CHECKING:  # static check that the generic plant implements the whole contract
+
+    def _implements_contract(robot: MujocoRobot) -> OracleRobot:
+        return robot

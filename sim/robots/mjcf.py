@@ -3,14 +3,15 @@
 from __future__ import annotations
 
 from collections.abc import Iterable
+from typing import cast
 
 import numpy as np
 
 
 def fmt(values: Iterable[float] | float) -> str:
     """Space-separated numbers with full precision."""
-    if np.isscalar(values):
-        return repr(float(values))
+    if np.isscalar(values) or not isinstance(values, Iterable):
+        return repr(float(cast(float, values)))
     return " ".join(repr(float(v)) for v in values)
 
 
