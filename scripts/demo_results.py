@@ -29,9 +29,10 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--robot", default=DemoConfig.robot, help="robot (default: %(default)s)")
     p.add_argument("--out", type=Path, default=ROOT / "docs" / "results" / "demo", help="path without suffix")
+    p.add_argument("--steps", type=int, default=None, help="stop after N control steps (tests; default: all)")
     args = p.parse_args(argv)
     with tempfile.TemporaryDirectory() as tmp:
-        config = DemoConfig(robot=args.robot, out=Path(tmp), video=False)
+        config = DemoConfig(robot=args.robot, out=Path(tmp), video=False, n_steps=args.steps)
         summary = run_demo(config)
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     machine = (
@@ -39,6 +40,7 @@ def main(argv: list[str] | None = None) -> int:
         f"torch {torch.__version__}, numpy {np.__version__}, Python {platform.python_version()}"
     )
     command = "python -m scripts.demo_results" + ("" if args.robot == DemoConfig.robot else f" --robot {args.robot}")
+    command += "" if args.steps is None else f" --steps {args.steps}"
     doc = {"command": command, "machine": machine, **summary}
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.with_suffix(".json").write_text(json.dumps(doc, indent=1, default=str))

@@ -87,11 +87,13 @@ def _plan_errors(rows: list[dict[str, Any]], obs: np.ndarray, n_joints: int, hor
     return out
 
 
-def analyse(robot_name: str, seed: int, horizon: int, solver: str, waypoints: int, lost_above: float) -> dict:
+def analyse(
+    robot_name: str, seed: int, horizon: int, solver: str, waypoints: int, lost_above: float, steps: int | None = None
+) -> dict:
     robot = make_robot(robot_name)
     ref = make_reference(robot, n_waypoints=waypoints, seed=seed)
     recorder = Recorder(MPC(load_pretrained(robot_name), horizon=horizon, solver=solver))
-    result = run_closed_loop(robot, recorder, ref, seed=seed, record_states=False)
+    result = run_closed_loop(robot, recorder, ref, seed=seed, record_states=False, n_steps=steps)
     n = robot.n_joints
     err = np.abs(result.obs[:, :n] - ref.q[: len(result.obs), :n]).max(axis=1)  # (K + 1,)
     over = np.flatnonzero(err > lost_above)
@@ -170,15 +172,17 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--robot", default="panda", help="robot (default: %(default)s)")
     p.add_argument("--seeds", type=int, nargs="+", required=True, help="reference seeds")
-    p.add_argument("--horizon", type=int, default=DEFAULT_HORIZON, help="MPC horizon (default: %(default)s)")
+    p.add_argument("--horizon", type=int, default=None, help="MPC horizon (default: the demo's for the robot)")
     p.add_argument("--solver", default="ilqr", choices=("ilqr", "qp"), help="(default: %(default)s)")
     p.add_argument("--waypoints", type=int, default=3, help="reference waypoints (default: %(default)s)")
     p.add_argument("--lost-above", type=float, default=0.05, help="loss threshold, rad (default: %(default)s)")
     p.add_argument("--out", type=Path, required=True, help="output path without suffix (.json, .md, .png)")
+    p.add_argument("--steps", type=int, default=None, help="stop after N control steps (tests; default: all)")
     args = p.parse_args(argv)
+    args.horizon = args.horizon or DEFAULT_HORIZON[args.robot]
     runs = []
     for seed in args.seeds:
-        run = analyse(args.robot, seed, args.horizon, args.solver, args.waypoints, args.lost_above)
+        run = analyse(args.robot, seed, args.horizon, args.solver, args.waypoints, args.lost_above, args.steps)
         print(f"seed {seed}: max error {run['max_error']:.3f} rad, lost at {run['lost_at_step']}, {run['summary']}")
         runs.append(run)
     args.out.parent.mkdir(parents=True, exist_ok=True)

@@ -3,6 +3,7 @@
 Each results script owns one fragment (and its JSON); this script only orders them, so any one
 table can be regenerated without rerunning the others:
 
+    python -m scripts.demo_results                    # docs/results/demo.{md,json} (the README's demo table)
     python -m scripts.pam_prediction --workers 2      # docs/results/pam_prediction.{md,json}
     python -m scripts.bench_train_throughput          # docs/results/train_throughput.{md,json}
     python -m scripts.sim_baselines                   # docs/results/sim_baselines.{md,json}
@@ -17,6 +18,8 @@ table can be regenerated without rerunning the others:
     python -m scripts.mpc_optimality                  # docs/results/mpc_optimality.{md,json}
     python -m scripts.mpc_optimality --no-ipopt --sample-steps 75 150 ... 1500 \
         --out docs/results/mpc_optimality_grid                        # mpc_optimality_grid.*
+    python -m scripts.lost_references --robot panda --seeds 60 61 65 75 76 \
+        --out docs/results/lost_references                            # lost_references.*
     python -m scripts.make_results                    # docs/RESULTS.md
 """
 
@@ -26,6 +29,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 ORDER = [
+    "demo",
     "pam_prediction",
     "pam_prediction_action_cumsum_partial",
     "train_throughput",

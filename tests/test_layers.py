@@ -53,3 +53,49 @@ def test_the_runtime_never_imports_the_experiments(package):
         if name.split(".")[0] in NOT_RUNTIME
     ]
     assert not bad, "\n".join(bad)
+
+
+PACKAGES = (*RUNTIME, *NOT_RUNTIME, "examples", "tests")
+
+
+def _private_imports(source: str, own: str) -> list[tuple[int, str]]:
+    """``from other_package.module import _name`` or ``import other_package._module`` in
+    ``source`` (a file of the top-level package ``own``): what another package keeps to itself."""
+    found = []
+    for node in ast.walk(ast.parse(source)):
+        if isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+            modules, names = [node.module], [alias.name for alias in node.names]
+        elif isinstance(node, ast.Import):
+            modules, names = [alias.name for alias in node.names], []
+        else:
+            continue
+        for module in modules:
+            parts = module.split(".")
+            if parts[0] == own or parts[0] not in PACKAGES:
+                continue
+            hidden = [p for p in parts[1:] if p.startswith("_") and not p.startswith("__")]
+            found += [(node.lineno, module) for _ in hidden[:1]]
+            found += [(node.lineno, f"{module}.{n}") for n in names if n.startswith("_") and not n.startswith("__")]
+    return found
+
+
+@pytest.mark.parametrize("package", (*RUNTIME, *NOT_RUNTIME, "examples"))
+def test_no_module_imports_a_private_name_of_another_package(package):
+    bad = [
+        f"{path.relative_to(ROOT)}:{line} imports {name}"
+        for path in sorted((ROOT / package).rglob("*.py"))
+        for line, name in _private_imports(path.read_text(), package)
+    ]
+    assert not bad, "\n".join(bad)
+
+
+def test_the_private_import_check_finds_them():
+    """The check itself: private names of other packages are found, the package's own are not."""
+    source = (
+        "from learned_models.acrkn_numpy import _row_band, softmax\n"
+        "from acrkn_mpc.mpc import _limits\n"
+        "import sim._gl\n"
+        "from controllers import __all__\n"
+    )
+    found = [name for _, name in _private_imports(source, "acrkn_mpc")]
+    assert found == ["learned_models.acrkn_numpy._row_band", "sim._gl"]

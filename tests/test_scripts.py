@@ -435,3 +435,43 @@ def test_continuation_stops_after_the_first_stage_that_fails_and_keeps_the_lowes
         Scripted({1.0: (2.0, cap)}), None, None, np.zeros((2, 1)), [1.0, 2.0], np.sum
     )
     assert len(stages) == 1 and stages[0]["chosen"] and us[0, 0] == 2.0
+
+
+def test_demo_results_writes_the_demos_table(tmp_path):
+    from scripts import demo_results
+
+    out = tmp_path / "demo"
+    assert demo_results.main(["--steps", "20", "--out", str(out)]) == 0
+    doc = json.loads(out.with_suffix(".json").read_text())
+    assert set(doc["rows"]) == {"pd", "pd_rbd_ff", "pd_acrkn_ff", "mpc"} and doc["steps"] == 20
+    md = out.with_suffix(".md").read_text()
+    assert "| ac-RKN MPC (ilqr, horizon 15) |" in md and "python -m scripts.demo_results --steps 20" in md
+
+
+def test_lost_references_records_the_belief_along_the_loop(tmp_path):
+    """The recorder's A(z) is the model's transition (its product with z equals the banded step's
+    A(z) z), and a plan that predicted exactly what happened has no plan error."""
+    from scripts import lost_references as lr
+
+    out = tmp_path / "lost"
+    assert lr.main(["--robot", "hydraulic", "--seeds", "1", "--steps", "30", "--out", str(out)]) == 0
+    run = json.loads(out.with_suffix(".json").read_text())["runs"][0]
+    assert run["steps"] == 30 and len(run["series"]["rho"]) == 30
+    assert all(r > 0 for r in run["series"]["rho"]) and out.with_suffix(".png").is_file()
+
+    from acrkn_mpc import MPC, load_pretrained
+
+    mpc = MPC(load_pretrained("hydraulic"), horizon=4)
+    recorder = lr.Recorder(mpc)
+    step = mpc.dynamics.numpy_step
+    z = np.random.default_rng(0).normal(size=(1, step.n))
+    A = np.tensordot(lr.softmax(z[0] @ recorder._W + recorder._b), recorder._A_k, axes=1)
+    banded = np.empty_like(z)
+    step._transition(z, banded)
+    np.testing.assert_allclose(A @ z[0], banded[0], rtol=1e-12, atol=1e-12)
+
+    obs = np.random.default_rng(1).normal(size=(6, 4))
+    rows = [{"plan": obs[t + 1 : t + 3].copy()} for t in range(4)] + [{"plan": None}]
+    errors = lr._plan_errors(rows, obs, n_joints=2, horizon=2)
+    np.testing.assert_array_equal(errors[:4], 0.0)
+    assert np.isnan(errors[4]).all()
