@@ -7,16 +7,19 @@ or non-finite observation leaves the prior (the model predicts through it, as th
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
+from numpy.typing import ArrayLike
 
 from learned_models.acrkn import ACRKN, Belief
 from learned_models.acrkn_filter_numpy import NumpyBelief, NumpyFilter
 from learned_models.acrkn_numpy import NumpyACRKNStep
 from learned_models.base import planning_copy
+
+if TYPE_CHECKING:  # (the adapter module imports this one's users)
+    from acrkn_mpc.dynamics import FFNNDynamics
 
 
 class BeliefTracker:
@@ -33,7 +36,7 @@ class BeliefTracker:
         step: the numpy mean step of that planning copy, when the caller already has it.
     """
 
-    def __init__(self, model: ACRKN, initial_action: Sequence[float], step: NumpyACRKNStep | None = None) -> None:
+    def __init__(self, model: ACRKN, initial_action: ArrayLike, step: NumpyACRKNStep | None = None) -> None:
         self.model = planning_copy(model)
         self.filter = NumpyFilter(self.model, step)
         self.initial_action = np.asarray(initial_action, dtype=np.float64)
@@ -123,7 +126,7 @@ class ObservationTracker:
         initial_action: ``(d_a,)`` the action assumed before the first step.
     """
 
-    def __init__(self, dynamics, initial_action: Sequence[float]) -> None:
+    def __init__(self, dynamics: FFNNDynamics, initial_action: ArrayLike) -> None:
         self.dynamics = dynamics
         self.initial_action = np.asarray(initial_action, dtype=np.float64)
         self.reset()
@@ -157,6 +160,8 @@ class ObservationTracker:
         return {"missing_observations": self.missing_count}
 
     def state(self) -> np.ndarray:
+        if self.x is None:
+            raise RuntimeError("no state before the first update()")
         return self.x
 
     def applied(self, action: np.ndarray) -> None:

@@ -22,7 +22,7 @@ from sim.protocol import Robot
 
 DEMO_CONTROLLERS = ("pd", "pd_rbd_ff", "pd_acrkn_ff", "mpc")
 # On request (--controllers): the MPC under a Supervisor that hands control to computed torque
-# while the joint error is above SUPERVISOR.enter_error (docs/mpc.md, "The supervisor"; the
+# while the joint error is above SUPERVISOR.enter_error (docs/notebook/2026-12-supervisor.md; the
 # Panda's reference 60 is one the plain iLQR MPC loses).
 EXTRA_CONTROLLERS = ("mpc_ct_fallback",)
 LABELS = {
@@ -49,7 +49,7 @@ SUPERVISOR = SupervisorConfig(enter_error=0.03, leave_error=0.02, leave_steps=40
 # 0.045 / 0.043 on references 14-20) and a fifth less time a step (iLQR 4.5 against 5.7-5.9
 # ms p50 on the idle machine, scripts/profile_mpc_step.py --horizon H: under the Panda's 5 ms
 # period), and stays clear of the drop at 10-11. On the table's reference 5 the QP at 15 is
-# worse (docs/mpc.md, "What the tracking results show").
+# worse (docs/notebook/2026-12-tracking.md).
 DEFAULT_HORIZON = {"panda": 15, "pam": 15, "hydraulic": 15}
 
 

@@ -8,7 +8,7 @@ equals the prior and
     mem_{k+1} = mem_k + denorm(dec(z_{k+1}))       (the predicted observation)
     y_k       = mem_k[output_index]
 
-The covariances do not change the mean and are left out of the planning state (docs/design.md).
+The covariances do not change the mean and are left out of the planning state (docs/architecture.md).
 Steps, rollouts and Jacobians run in numpy on the model's float64 weights
 (:mod:`learned_models.acrkn_numpy`, :mod:`learned_models.acrkn_jacobians`); the torch side of a
 planning copy of the model serves the autograd check and the CasADi export.

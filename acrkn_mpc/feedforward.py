@@ -13,6 +13,7 @@ from acrkn_mpc.belief import BeliefTracker
 from acrkn_mpc.inverse_chain import ReferenceInverseChain
 from controllers import PD, FeedForwardPD, reference_outputs
 from learned_models.acrkn import ACRKN
+from learned_models.base import SequenceModel
 from sim.protocol import Robot
 
 BELIEFS = ("robot", "reference")
@@ -62,7 +63,7 @@ class InverseFeedForward:
 
     def __init__(
         self,
-        model: ACRKN,
+        model: SequenceModel,
         pd: PD,
         leak: float = 0.05,
         action_to_torque: Any = None,
@@ -99,7 +100,7 @@ class InverseFeedForward:
         self.lookahead = max(1, pd.lookahead, ahead + 1)
 
     @classmethod
-    def for_robot(cls, robot: Robot, model: ACRKN, **overrides: Any) -> InverseFeedForward:
+    def for_robot(cls, robot: Robot, model: SequenceModel, **overrides: Any) -> InverseFeedForward:
         """With the robot's stated PD gains (``PD.for_robot``), summed in torque space where the
         robot has an actuator map (as ``ComputedTorque.for_robot``), and the settings the model
         carries (metadata ``"feedforward"``, e.g. ``{"belief": "reference"}``), updated by
@@ -127,12 +128,16 @@ class InverseFeedForward:
 
     def _reference_term(self, reference: Any) -> np.ndarray:
         """The chain's centred mean around now (:class:`ReferenceInverseChain`)."""
+        if self.chain is None:
+            raise RuntimeError("the reference term needs belief='reference'")
         outputs = self.chain.advance(reference)
         return outputs[0] if len(outputs) == 1 else np.mean(outputs, axis=0)
 
     @torch.no_grad()
     def _feedforward(self, obs: np.ndarray, reference: Any) -> np.ndarray:
         if self.belief == "reference":
+            if self._ff is None:
+                raise RuntimeError("the reference-driven term is computed in act() before the PD runs")
             return self._ff  # computed in act(), from the reference alone
         b = self.tracker.belief
         desired = reference_outputs(

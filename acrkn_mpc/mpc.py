@@ -20,6 +20,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from acrkn_mpc.belief import BeliefTracker, ObservationTracker
 from acrkn_mpc.dynamics import ACRKNDynamics, FFNNDynamics
@@ -38,6 +39,7 @@ from controllers import (
     WarmStart,
 )
 from learned_models.acrkn import ACRKN
+from learned_models.base import SequenceModel
 from learned_models.baselines import FFNN
 
 WARM_STARTS = ("inverse", "shift", "none")
@@ -158,7 +160,9 @@ def tracking_cost(config: MPCConfig, obs_dim: int, action_low: np.ndarray, actio
     return TrackingCost(w, config.effort_weight / scale2, config.rate_weight / scale2, config.terminal_factor * w)
 
 
-def _limits(model: ACRKN, action_low, action_high) -> tuple[np.ndarray, np.ndarray]:
+def _limits(
+    model: SequenceModel, action_low: ArrayLike | None, action_high: ArrayLike | None
+) -> tuple[np.ndarray, np.ndarray]:
     meta = model.metadata
     low = action_low if action_low is not None else meta.get("action_low")
     high = action_high if action_high is not None else meta.get("action_high")
@@ -234,7 +238,7 @@ class MPC(RecedingHorizonMPC):
 
     def __init__(
         self,
-        model: ACRKN | FFNN,
+        model: SequenceModel,
         horizon: int | None = None,
         solver: str | None = None,
         warm_start: str | None = None,

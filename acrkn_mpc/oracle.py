@@ -101,9 +101,10 @@ class TrueState:
 
     def applied(self, action: np.ndarray) -> None:
         snapshot, self._snapshot = self._snapshot, None
-        self.restored = snapshot is not None and not np.array_equal(self.robot.get_state(), snapshot)
-        if self.restored:
+        self.restored = False
+        if snapshot is not None and not np.array_equal(self.robot.get_state(), snapshot):
             self.robot.set_state(snapshot)
+            self.restored = True
         self.last_action = np.asarray(action, dtype=np.float64).copy()
 
     def report(self) -> dict[str, Any]:

@@ -52,8 +52,9 @@ from sim.collect import CollectConfig
 # inverse feed-forward use. The choices and why:
 # - hydraulic: the pipeline's defaults (60 x 200 steps, lod 16) already plan well. Its inverse
 #   head predicts the absolute action (inverse_target="absolute"), not the paper's action
-#   difference, which has to be summed up into a feed-forward term and drifts (docs/mpc.md,
-#   "The inverse head as a feed-forward term"): PD + feed-forward 0.0053 rad against 0.048 over
+#   difference, which has to be summed up into a feed-forward term and drifts
+#   (docs/notebook/2026-12-inverse-feedforward.md, "The inverse head as a feed-forward term"):
+#   PD + feed-forward 0.0053 rad against 0.048 over
 #   references 1-5, with the same MPC tracking (iLQR 0.0037 against 0.0035).
 # - pam: 60 x 200 steps and lod 16 gave a forward model too poor to plan on (MPC 0.33 rad);
 #   200 x 200 steps, lod 32 and an equally weighted forward loss (lambda 1) are what MPC needs.
@@ -91,8 +92,9 @@ PANDA_AGGREGATE_MPC = {"position_weight": 2e5, "terminal_factor": 1.0, "rate_wei
 # The inverse-head stage of pam and panda: PD (+ gravity) tracking from random start poses, the
 # command noise white (a 1000 Hz cutoff at 100-200 Hz control rates: consecutive noise samples
 # are independent), two collections of the first one's size; the head is refitted on them with
-# the forward model frozen, at the model's training imputation (docs/mpc.md, "The inverse head
-# refitted on white-noise data"). Rebuilt this way, PD + inverse head on references 11-13 with
+# the forward model frozen, at the model's training imputation
+# (docs/notebook/2026-12-inverse-feedforward.md, "The inverse head refitted on white-noise data").
+# Rebuilt this way, PD + inverse head on references 11-13 with
 # the belief on the reference: pam 0.0163, panda 0.0162 rad. The study runs behind the choice
 # (one-off scripts, the same fit on 90 % of each collection's episodes): panda 0.030 -> 0.015-0.017 rad over
 # two fit seeds (PD 0.045; 0.017-0.022 with one collection, 0.018 with four; the noise at 25 %
@@ -187,8 +189,8 @@ PRETRAINED_SPECS: dict[str, RobotModelSpec] = {
 #   cache) 300 did not keep that promise: iLQR 0.0041 against 0.0030 (reference 1 0.0056 against
 #   0.0037; max error, mean over the references, 0.039 against 0.019), command change 0.027
 #   against 0.034 RMS and the largest single change no smaller (0.65 against 0.61 of the half
-#   range; about 1-1.5 on references 1 and 5, around stops in extreme poses, docs/mpc.md
-#   "Command chatter"); QP 0.0040 against 0.0048. So the Panda keeps 100 (a choice made after
+#   range; about 1-1.5 on references 1 and 5, around stops in extreme poses,
+#   docs/notebook/2026-12-command-chatter.md); QP 0.0040 against 0.0048. So the Panda keeps 100 (a choice made after
 #   seeing references 1-5, said here so that nobody reads it as a tuning result).
 # - hydraulic and pam: rate_weight (default 0.1). With the default the plans switch between the
 #   actuator limits from one control step to the next (command change RMS 0.33 / 0.41-0.69 of the
@@ -199,7 +201,7 @@ PRETRAINED_SPECS: dict[str, RobotModelSpec] = {
 #   7-10 % more tracking error for 10-13x smoother commands. pam QP 0.1: 0.0168, 0.41; 1: 0.0108,
 #   0.17; 10: 0.0225, 0.13; 100: 0.0137, 0.025; iLQR 0.1: 0.0251, 0.69; 1: 0.0243, 0.35; 100:
 #   0.0188, 0.040. So 100: better tracking and 16-17x smoother (pam's loop amplifies rounding, so
-#   single RMSE figures there move by about 10 %, docs/mpc.md).
+#   single RMSE figures there move by about 10 %, docs/notebook/2026-12-inverse-feedforward.md).
 # - pam: effort_reference "inverse" with effort_weight 30 (default "zero", 0.01): the effort term
 #   pulls the plan toward the inverse head's feed-forward along the reference, which fixes the
 #   co-contraction that the tracking cost leaves free. References 11-13 (``python -m scripts.tune_mpc``,

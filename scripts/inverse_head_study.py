@@ -137,8 +137,8 @@ def markdown(doc: dict) -> str:
         f"{length}: joint RMSE (rad), mean over the "
         "references (per reference in brackets), and the command change (RMS of the per-step change as a share "
         "of the half range). Every refit uses `learned_models.inverse_head.fit_inverse_head` with the shipped "
-        "stage's settings and the same forward model (docs/mpc.md, \"The inverse head refitted on white-noise "
-        'data").',
+        "stage's settings and the same forward model (docs/notebook/2026-12-inverse-feedforward.md, "
+        '"The inverse head refitted on white-noise data").',
         "",
     ]
     for robot, r in doc["robots"].items():

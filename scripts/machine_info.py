@@ -8,7 +8,7 @@ from pathlib import Path
 def cpu_model() -> str:
     """The CPU's model name (/proc/cpuinfo; "unknown CPU" elsewhere). Step times differ 2-3x
     between the machines these tables come from, and the closed loops that amplify rounding can
-    end differently on another CPU (docs/mpc.md, "The supervisor")."""
+    end differently on another CPU (docs/notebook/2026-12-supervisor.md)."""
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
             if line.startswith("model name"):

@@ -6,7 +6,7 @@ steps; the error of a window is the largest joint position (and velocity) error 
 predicted step. Per reference: the median and 95th percentile over the windows, the windows with
 the largest velocity error, and, for segments given with ``--segments``, their median error and
 where it lies in the reference's distribution (the mean share of the reference's windows below
-the segment's windows). This is the measurement behind docs/mpc.md, "Command chatter":
+the segment's windows). This is the measurement behind docs/notebook/2026-12-command-chatter.md:
 
     python -m scripts.prediction_along_reference --robot panda --seeds 1 5 13 \\
         --segments 1:680-800 5:1580-1640 13:1540-1640

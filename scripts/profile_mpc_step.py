@@ -1,7 +1,7 @@
 """Where one control step of ``acrkn_mpc.MPC`` goes (benchmark, not a test): the belief filter and
 the solver's own time split (``MPC.diagnostics["timing"]``), medians over the steps of the demo's
-closed loop with the shipped model; prints the markdown table of docs/mpc.md, "Where the MPC step
-time goes".
+closed loop with the shipped model; prints the markdown table of docs/notebook/2026-12-mpc-step-time.md,
+"Where the MPC step time goes".
 
     OPENBLAS_NUM_THREADS=1 python -m scripts.profile_mpc_step                 # panda, iLQR and QP
     OPENBLAS_NUM_THREADS=1 python -m scripts.profile_mpc_step --robot hydraulic --solvers ilqr

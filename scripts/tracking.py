@@ -47,11 +47,11 @@ CONTROLLERS = (
 )
 # Not in the table (its JSON has the keys above): the MPC rows under a Supervisor that hands
 # control to computed torque while the joint error is above SUPERVISOR.enter_error (the demo's
-# mpc_ct_fallback; docs/mpc.md, "The supervisor"); ask for them with --controllers.
+# mpc_ct_fallback; docs/notebook/2026-12-supervisor.md); ask for them with --controllers.
 SUPERVISED = ("mpc_ilqr_ct_fallback", "mpc_qp_ct_fallback")
 HORIZON = DEFAULT_HORIZON
 # Closed loops that amplify rounding: on pam (and the hydraulic arm) a relative 1e-15 change of
-# the observations grows into a different trajectory (docs/mpc.md), so one run per reference
+# the observations grows into a different trajectory (docs/notebook/2026-12-tracking.md), so one run per reference
 # says little about the learned-model MPC rows' fourth digit. Those rows also get this many runs
 # with the observations perturbed by a relative 1e-13 (PerturbedObservations); the table reports
 # the spread. The Panda's loop at horizon 20 did not amplify it (three such runs of reference 1
