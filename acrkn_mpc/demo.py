@@ -32,24 +32,11 @@ LABELS = {
     "mpc": "ac-RKN MPC",
     "mpc_ct_fallback": "ac-RKN MPC, computed-torque fallback",
 }
-# Picked on the Panda's references 22, 29 and 43 with the QP (two settings tried, a one-off);
-# judged on references 51-80 (docs/results/tracking_supervised.md). Joint units (rad).
+# Joint units (rad); chosen on tuning references, judged on references 51-80 (docs/notebook/).
 SUPERVISOR = SupervisorConfig(enter_error=0.03, leave_error=0.02, leave_steps=40)
-# The MPC horizon of the demo and of the tracking table (scripts/tracking.py):
-# 15 steps on every robot: 75 ms on the Panda, 0.15 s on pam / the hydraulic arm. The Panda's
-# (it was 20), on tuning references with its shipped settings (`python scripts/tune_mpc.py
-# --robot panda --solver ilqr|qp --horizon H --set - [--seeds 14 15 16 17 18 19 20]`), joint
-# RMSE iLQR / QP in rad:
-#   references 11-13: H 10: 0.0085 (reference 13: 0.0154) / -,  H 11: 0.0043 / 0.0041,
-#     H 12: 0.0039 / 0.0039,  H 13: 0.0040 / -,  H 15: 0.0040 / 0.0040,  H 20: 0.0041 / 0.0042;
-#   references 14-20: H 15: 0.0029 / 0.0029,  H 20: 0.0030 / 0.0031 (per reference
-#     the QP no worse on any, iLQR worse on one by 0.0001);
-# so 15 tracks as well as 20 (a model whose 50-step predictions are poor gains nothing from
-# the longer plan), with smoother commands (command change RMS 0.026 / 0.027 against
-# 0.045 / 0.043 on references 14-20) and a fifth less time a step (iLQR 4.5 against 5.7-5.9
-# ms p50 on the idle machine, scripts/profile_mpc_step.py --horizon H: under the Panda's 5 ms
-# period), and stays clear of the drop at 10-11. On the table's reference 5 the QP at 15 is
-# worse (docs/notebook/2026-12-tracking.md).
+# The MPC horizon of the demo and of the tracking table (scripts/tracking.py): 15 steps on every
+# robot tracked as well as 20 on the tuning references, with smoother commands and less time a
+# step (docs/notebook/2026-12-19-docstring-figures.md has the measurements).
 DEFAULT_HORIZON = {"panda": 15, "pam": 15, "hydraulic": 15}
 
 
@@ -58,7 +45,7 @@ class DemoConfig:
     """What the demo runs; the CLI's flags map one to one."""
 
     # The simulated Panda: its shipped ac-RKN MPC tracks better than PD and computed torque on this
-    # reference (max error still larger; docs/learned_models.md, "The panda model"); on the
+    # reference (max error still larger; docs/notebook/2026-12-panda-model.md); on the
     # hydraulic arm (--robot hydraulic) the rigid-body model itself is wrong.
     robot: str = "panda"
     controllers: tuple[str, ...] = DEMO_CONTROLLERS

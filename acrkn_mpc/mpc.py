@@ -55,7 +55,8 @@ class MPCConfig:
         horizon: planned steps (each one control period).
         solver: "ilqr" or "qp" (OSQP, real-time iteration).
         warm_start: "inverse" (inverse-head rollout on the first step and after a reference
-            jump, else the shifted plan), "shift" (shifted plan; zeros at first) or "none".
+            jump, else the shifted plan), "shift" (shifted plan; the last action held at first) or
+            "none" (the last action held every step).
         position_weight, velocity_weight: output weights (1/rad^2, 1/(rad/s)^2).
         terminal_factor: terminal output weight = factor x stage weight.
         effort_weight, rate_weight: on normalised ``u - u_ref`` and ``u_k - u_{k-1}``.

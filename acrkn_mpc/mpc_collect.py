@@ -2,7 +2,7 @@
 
 A model trained on PD data is asked, under MPC, about states and torque sequences that PD never
 produced; where it is wrong there, the plan exploits the error and the loop can oscillate
-(docs/learned_models.md, "The panda model"). Collecting with the MPC in the loop puts exactly
+(docs/notebook/2026-12-panda-model.md). Collecting with the MPC in the loop puts exactly
 those states into the data, and a fine-tuning stage on them (``experiments.pipeline.FineTune``) corrects
 the model where the controller needs it.
 
@@ -27,7 +27,7 @@ import torch
 from tqdm import tqdm
 
 from acrkn_mpc.mpc import MPC, MPCConfig, model_mpc_config
-from learned_models.base import SequenceModel
+from learned_models.pretrained import load_model
 from sim.collect import band_limited_noise, run_indexed_jobs
 from sim.episodes import write_episodes
 from sim.reference import random_waypoints, reference_from_waypoints
@@ -103,7 +103,7 @@ def _run(args: tuple) -> tuple[int, dict[str, np.ndarray]]:
     robot = make_robot(robot_name)
     waypoints = random_waypoints(robot, 4, rng)
     ref = reference_from_waypoints(robot, waypoints, speed=float(rng.uniform(*cfg.speed)))
-    model = SequenceModel.load(checkpoint)
+    model = load_model(checkpoint)  # with its tuned settings, where a settings file is beside it
     config = MPCConfig(**{**asdict(model_mpc_config(model)), **cfg.mpc, "solver": SOLVERS[index % 2]})
     if config.warm_start == "inverse" and not getattr(model.config, "inverse", False):
         config = replace(config, warm_start="shift")  # a model without an inverse head (FFNN)

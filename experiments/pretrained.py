@@ -71,13 +71,13 @@ from sim.collect import CollectConfig
 #   stage on data collected with that model's own MPC in the loop (data aggregation): QP-MPC
 #   0.0059 on references 11-13, below computed torque's 0.0073 (0.0044 with the position
 #   weight retuned on it). Then the PD excitation again from random start poses in the same
-#   second stage: 0.0042 (see the MPC settings below); docs/learned_models.md, "The panda model".
+#   second stage: 0.0042 (see the MPC settings below); docs/notebook/2026-12-panda-model.md.
 #   Then a second round of data aggregation with that model's MPC at horizon 15 (`aggregate`):
 #   on references 21-50 the model before it lost 4 of 30 with either solver (max error above
 #   0.05 rad; two at 0.2-0.7 rad RMSE), after it iLQR 1 and the QP 3; references 11-20 iLQR /
 #   QP 0.0032 / 0.0033 -> 0.0027 / 0.0026 (computed torque 0.0073). It ran on the weights
 #   shipped before it, which a rebuild from nothing no longer reproduces on this machine
-#   (docs/learned_models.md, "The second round of data aggregation"). The MPC settings were
+#   (docs/notebook/2026-12-panda-model.md, "The second round of data aggregation"). The MPC settings were
 #   not retuned on it.
 # The panda's PD excitation: the first collection, and again from random start poses in the
 # second stage.
@@ -137,7 +137,7 @@ PRETRAINED_SPECS: dict[str, RobotModelSpec] = {
         # references, and the first collection's PD excitation again from random start poses
         # (2 s episodes from home stay within about a radian of it: joint 2 below 0.46 rad in
         # 99 % of the first data, while the references reach 1.1), then 30 more epochs on all
-        # three data sets (docs/learned_models.md, "The panda model")
+        # three data sets (docs/notebook/2026-12-panda-model.md)
         finetune=FineTune(
             collections=(
                 (31, MPCCollectConfig(references=16, steps=1600, mpc=PANDA_COLLECT_MPC)),
@@ -150,7 +150,7 @@ PRETRAINED_SPECS: dict[str, RobotModelSpec] = {
         ),
         # a second round of data aggregation: the model of the stages above (head refitted) with
         # its shipped MPC in the loop on 32 more references, then 30 epochs on the first data, the
-        # random-start PD data and those; the head refitted again (docs/learned_models.md, "The
+        # random-start PD data and those; the head refitted again (docs/notebook/2026-12-panda-model.md, "The
         # second round of data aggregation", for the figures and for which weights it ran on)
         aggregate=FineTune(
             collections=(
@@ -170,7 +170,7 @@ PRETRAINED_SPECS: dict[str, RobotModelSpec] = {
 #   Terminal and rate weights were chosen on the first-stage model (QP on references 11-13,
 #   PD 0.045, computed torque 0.0073: 0.0088 rad, against 0.0153 at rate 10 with the other
 #   defaults); without a heavy rate weight the plan is bang-bang at the torque limits, far
-#   outside the training data (docs/learned_models.md, "The panda model"). The position weight
+#   outside the training data (docs/notebook/2026-12-panda-model.md). The position weight
 #   is tuned on the shipped second-stage model (iLQR, references 11-13, horizon 20,
 #   ``python -m scripts.tune_mpc --horizon 20``):
 #   1e5 0.0045, 2e5 0.0042, 3e5 0.0041, 5e5 0.0058 (reference 13 starts to break, 0.0116),
@@ -225,7 +225,7 @@ CARRIED_KEYS = SETTINGS_KEYS  # the settings file's entries (never in the weight
 PRETRAINED_NOTES: dict[str, str] = {
     "panda": "Stages 1-3 are the weights shipped before the aggregation round was added (trained on an "
     "earlier machine); rebuilt from nothing on the machine of that round they came out different, and so "
-    "did the round's result (docs/learned_models.md, 'The second round of data aggregation'). With that "
+    "did the round's result (docs/notebook/2026-12-panda-model.md, 'The second round of data aggregation'). With that "
     "stage-3 file in the cache as `.cache/pretrained/panda/panda_acrkn_inverse_seed0_finetuned_head.pt`, "
     "the rebuild made this file's weights bit for bit.",
 }
@@ -238,7 +238,7 @@ FRESH_EPISODES = 30
 def spec_for(robot: str, kind: str = "acrkn") -> RobotModelSpec:
     """The spec of a shipped model: ``kind`` ``acrkn`` (ac-RKN + inverse head) or ``ffnn`` (the
     feed-forward baseline on the same data, same layer widths, no imputation; without the
-    aggregation round: run with its own MPC, it made the FFNN's MPC worse, docs/learned_models.md
+    aggregation round: run with its own MPC, it made the FFNN's MPC worse, docs/notebook/2026-12-panda-model.md
     "The FFNN baseline and the second round")."""
     if robot not in PRETRAINED_SPECS:
         raise ValueError(f"no pretrained spec for robot {robot!r}; known: {sorted(PRETRAINED_SPECS)}")

@@ -5,9 +5,8 @@ from learned_models import ACRKN, ACRKNConfig, build_model, load_model
 
 from learned_models.acrkn import ACRKN, ACRKNConfig, Belief
 from learned_models.base import SequenceModel, SequenceOutput
+from learned_models.pretrained import load_model  # a checkpoint with the settings file beside it
 from learned_models.registry import MODEL_NAMES, ModelSizes, build_model
-
-load_model = SequenceModel.load
 
 __all__ = [
     "ACRKN",

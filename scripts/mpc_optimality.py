@@ -2,7 +2,7 @@
 test): the problems the shipped model's MPC solves in the demo's closed loop, re-solved by iLQR run
 longer and by IPOPT.
 
-``scripts/bench_mpc.py`` times the solvers on an untrained model driven 1.2x past its torque
+``python -m scripts.bench_mpc`` times the solvers on an untrained model driven 1.2x past its torque
 bounds. No solver converges on that problem (iLQR is still improving after 300 iterations, IPOPT
 stops at its iteration limit), so "within 1 % of IPOPT" cannot be judged there. This script asks the
 question where the MPC is used: the closed loop of ``acrkn-mpc demo`` (shipped model, its MPC

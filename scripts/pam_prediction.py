@@ -2,7 +2,7 @@
 copy-last, and the control-model ablation; mean and std over seeds.
 
 Writes ``docs/results/pam_prediction.json``, ``docs/results/pam_prediction.md`` (a fragment of
-``docs/RESULTS.md``; run ``scripts/make_results.py`` afterwards) and ``docs/pam_prediction.png``.
+``docs/RESULTS.md``; run ``python -m scripts.make_results`` afterwards) and ``docs/pam_prediction.png``.
 Resumable: every run is cached in ``--cache`` (outside git) and skipped when present.
 
     python -m scripts.pam_prediction --workers 2            # full table (about an hour on 2 cores)

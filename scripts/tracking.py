@@ -264,7 +264,7 @@ def k_step_text(test_rmse: dict | None, horizon: int | None = None) -> str:
     if diverged:
         text += (
             f" (k={', '.join(diverged)}: a mean over the test windows this large means open-loop predictions "
-            "that diverge on some of them; see the model card and docs/learned_models.md"
+            "that diverge on some of them; see the model card and docs/notebook/2026-12-panda-model.md"
             + (f"; the MPC plans {horizon} steps ahead" if horizon else "")
             + ")"
         )

@@ -1,7 +1,7 @@
 """MPC settings on tuning references (not the tables' 1-5): joint RMSE of MPC variants, with PD
 and computed torque for scale. This is how the shipped models' MPC settings were chosen
 (the ``"mpc"`` entry of ``learned_models/pretrained/<robot>_<kind>.settings.json``; numbers in
-docs/learned_models.md, "The panda model").
+docs/notebook/2026-12-panda-model.md).
 
 Each ``--set`` is one variant, ``field=value,field=value`` of ``acrkn_mpc.mpc.MPCConfig`` on
 top of the settings the model loads with (``-`` alone: those settings unchanged):

@@ -1,7 +1,7 @@
 """``acrkn-mpc bench``: MPC step time of a shipped (or given) model on this machine, in closed loop
 on the simulated robot, per horizon and solver (p50 / p99 of linearise + solve, in ms).
 
-The cross-solver benchmark against mpc.pytorch and IPOPT is ``scripts/bench_mpc.py``."""
+The cross-solver benchmark against mpc.pytorch and IPOPT is ``python -m scripts.bench_mpc``."""
 
 from __future__ import annotations
 

@@ -103,7 +103,7 @@ def _run_mpc(args: argparse.Namespace, excitation: dict) -> int:
     from pathlib import Path
 
     from acrkn_mpc.mpc_collect import MPCCollectConfig, collect_mpc_episodes, mpc_collection_name
-    from learned_models.base import SequenceModel
+    from learned_models.pretrained import load_model
 
     if args.override or args.open_loop_share is not None:
         raise SystemExit("--mpc-model collects on the nominal robot in closed loop: no --override, --open-loop-share")
@@ -112,7 +112,7 @@ def _run_mpc(args: argparse.Namespace, excitation: dict) -> int:
     config = MPCCollectConfig(**excitation, **sizes, mpc=_overrides(args.mpc))
     out = Path(args.out)
     if out.suffix != ".npz":
-        kind = SequenceModel.load(args.mpc_model).metadata.get("model_name", "model")
+        kind = load_model(args.mpc_model).metadata.get("model_name", "model")
         out = out / mpc_collection_name(args.robot, kind, args.seed, args.steps, config)
     out.parent.mkdir(parents=True, exist_ok=True)
     progress = not args.no_progress
