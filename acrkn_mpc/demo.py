@@ -101,20 +101,9 @@ def run_demo(config: DemoConfig, log=print) -> dict[str, Any]:
         label = LABELS[name] + (f" ({config.solver}, horizon {horizon})" if name.startswith("mpc") else "")
         t0 = time.perf_counter()
         res = run_closed_loop(robot, controller, ref, seed=config.seed, n_steps=config.n_steps, progress=label)
-        m = res.metrics
-        rows[name] = {
-            "label": label,
-            "rmse": m["rmse"],
-            "max_error": m["max_error"],
-            "solve_ms_p50": m["solve_ms_p50"],
-            "solve_ms_p99": m["solve_ms_p99"],
-            "missed_period_share": m["missed_period_share"],
-            "violations": int(m["joint_limit_violations"]),
-            "diverged": res.error,
-            "wall_s": time.perf_counter() - t0,
-        }
+        rows[name] = _row(label, res, time.perf_counter() - t0)
         results[name] = res
-        log(f"  {label}: RMSE {m['rmse']:.4f} rad ({rows[name]['wall_s']:.0f} s)")
+        log(f"  {label}: RMSE {res.metrics['rmse']:.4f} rad ({rows[name]['wall_s']:.0f} s)")
     out = Path(config.out)
     out.mkdir(parents=True, exist_ok=True)
     title = f"{config.robot}, Ruckig reference seed {config.seed}, {n} control steps of {robot.dt * 1e3:.0f} ms"
@@ -138,6 +127,22 @@ def run_demo(config: DemoConfig, log=print) -> dict[str, Any]:
     }
     (out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
     return summary
+
+
+def _row(label: str, res: Any, wall_s: float) -> dict[str, Any]:
+    """One controller's row of the summary (metrics of :func:`sim.run_closed_loop`)."""
+    m = res.metrics
+    return {
+        "label": label,
+        "rmse": m["rmse"],
+        "max_error": m["max_error"],
+        "solve_ms_p50": m["solve_ms_p50"],
+        "solve_ms_p99": m["solve_ms_p99"],
+        "missed_period_share": m["missed_period_share"],
+        "violations": int(m["joint_limit_violations"]),
+        "diverged": res.error,
+        "wall_s": wall_s,
+    }
 
 
 def format_table(summary: dict[str, Any]) -> str:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import sys
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -139,6 +139,23 @@ def comparison_figure(
     rows = max(n_joints, (n_act + 1) // 2, 1)
     fig = plt.figure(figsize=(14, 1.25 * rows + 3.6), layout="constrained")
     fig.suptitle(title or f"{first.robot}: reference against actual joints")
+    axes = _comparison_axes(fig, rows, n_joints, n_act)
+    medians = [_draw_run(axes, key, res, labels.get(key, key)) for key, res in results.items()]
+    _label_comparison(axes, first, names, floor=max(1e-6, 0.1 * min(medians)))
+    return fig
+
+
+class _ComparisonAxes(NamedTuple):
+    top: Any  # the error panel's subfigure (it holds the legend)
+    left: Any
+    right: Any
+    err: Any
+    q: list[Any]
+    u: list[Any]
+
+
+def _comparison_axes(fig: Any, rows: int, n_joints: int, n_act: int) -> _ComparisonAxes:
+    """The error panel on top; joints (left) and commands (right) below, all sharing time."""
     outer = fig.add_gridspec(2, 1, height_ratios=[2.2, 1.25 * rows])
     top, bottom = fig.add_subfigure(outer[0]), fig.add_subfigure(outer[1])
     ax_err = top.add_subplot(1, 1, 1)
@@ -147,50 +164,50 @@ def comparison_figure(
     left, right = bottom.add_subfigure(inner[0]), bottom.add_subfigure(inner[1])
     ax_q = _shared_x_axes(left, n_joints, ax_err)
     ax_u = _shared_x_axes(right, n_act, ax_err) if n_act else []
+    return _ComparisonAxes(top, left, right, ax_err, ax_q, ax_u)
 
-    medians = []
-    for key, res in results.items():
-        color = controller_color(key)
-        q = res.obs[:, res.position_slice]
-        err = np.abs(q - res.reference.q[: len(q)]).max(axis=1)
-        medians.append(float(np.nanmedian(err)) if len(err) else 0.0)
-        m = res.metrics
-        text = f"{labels.get(key, key)}: RMSE {m['rmse']:.4f}, max {m['max_error']:.4f} rad"
-        ax_err.plot(
-            res.t[: len(err)], err, color=color, lw=1.1, label=text + ("" if res.error is None else ", diverged")
-        )
-        for j, ax in enumerate(ax_q):
-            ax.plot(res.t[: len(q)], q[:, j], color=color, lw=1.0)
-        k = len(res.actions)
-        for i, ax in enumerate(ax_u[: res.actions.shape[1] if k else 0]):
-            ax.plot(res.t[:k], res.actions[:, i], color=color, lw=0.8, drawstyle="steps-post")
-    floor = max(1e-6, 0.1 * min(medians))
-    ax_err.set_yscale("log")
-    ax_err.set_ylim(bottom=floor)
-    ax_err.set_ylabel("largest joint\nerror (rad)")
-    ax_err.set_xlabel("t (s)")
 
+def _draw_run(axes: _ComparisonAxes, key: str, res: Any, label: str) -> float:
+    """One controller's error, joints and commands in its colour; returns its median error."""
+    color = controller_color(key)
+    q = res.obs[:, res.position_slice]
+    err = np.abs(q - res.reference.q[: len(q)]).max(axis=1)
+    m = res.metrics
+    text = f"{label}: RMSE {m['rmse']:.4f}, max {m['max_error']:.4f} rad"
+    axes.err.plot(res.t[: len(err)], err, color=color, lw=1.1, label=text + ("" if res.error is None else ", diverged"))
+    for j, ax in enumerate(axes.q):
+        ax.plot(res.t[: len(q)], q[:, j], color=color, lw=1.0)
+    k = len(res.actions)
+    for i, ax in enumerate(axes.u[: res.actions.shape[1] if k else 0]):
+        ax.plot(res.t[:k], res.actions[:, i], color=color, lw=0.8, drawstyle="steps-post")
+    return float(np.nanmedian(err)) if len(err) else 0.0
+
+
+def _label_comparison(axes: _ComparisonAxes, first: Any, names: list[str], floor: float) -> None:
+    """The reference, axis labels and the one legend (above the error panel, read by rows)."""
+    axes.err.set_yscale("log")
+    axes.err.set_ylim(bottom=floor)
+    axes.err.set_ylabel("largest joint\nerror (rad)")
+    axes.err.set_xlabel("t (s)")
     t_ref = np.arange(len(first.t)) * first.dt
-    for j, ax in enumerate(ax_q):
+    for j, ax in enumerate(axes.q):
         ax.plot(t_ref, first.reference.q[: len(t_ref), j], zorder=3, **REFERENCE_STYLE)
         ax.set_ylabel(f"q{j + 1} (rad)")
-    ax_q[-1].set_xlabel("t (s)")
-    left.suptitle("joint angles (dashed: reference)", fontsize="medium")
-    for i, ax in enumerate(ax_u):
+    axes.q[-1].set_xlabel("t (s)")
+    axes.left.suptitle("joint angles (dashed: reference)", fontsize="medium")
+    for i, ax in enumerate(axes.u):
         ax.set_ylabel(names[i] if i < len(names) else f"u{i + 1}")
-    if ax_u:
-        ax_u[-1].set_xlabel("t (s)")
-        right.suptitle("commands sent", fontsize="medium")
-
-    handles, texts = ax_err.get_legend_handles_labels()
-    (ref_line,) = ax_err.plot([], [], **REFERENCE_STYLE)
+    if axes.u:
+        axes.u[-1].set_xlabel("t (s)")
+        axes.right.suptitle("commands sent", fontsize="medium")
+    handles, texts = axes.err.get_legend_handles_labels()
+    (ref_line,) = axes.err.plot([], [], **REFERENCE_STYLE)
     handles, texts = [ref_line, *handles], ["reference", *texts]
     ncol = min(len(texts), 3)
     order = _row_major(len(texts), ncol)  # matplotlib fills legend columns first; read it by rows
-    top.legend(
+    axes.top.legend(
         [handles[i] for i in order], [texts[i] for i in order], loc="outside upper center", ncol=ncol, fontsize="small"
     )
-    return fig
 
 
 def save_video(result: Any, path: Path, fps: int = 30, width: int = 480, height: int = 360) -> bool:

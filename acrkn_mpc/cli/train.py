@@ -8,6 +8,7 @@ import json
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 from acrkn_mpc.cli.common import MODEL_NAMES, PAM_ACTION_INPUTS, positive_int
 
@@ -69,14 +70,7 @@ def run(args: argparse.Namespace) -> int:
         f"data {args.data}: {len(episodes)} episodes; "
         f"windows train/val/test {len(train[0])}/{len(val[0])}/{len(test[0])}"
     )
-    sizes = ModelSizes(
-        lod=args.lod,
-        num_basis=args.num_basis,
-        encoder_hidden=tuple(args.encoder),
-        decoder_hidden=tuple(args.decoder),
-        control_hidden=tuple(args.control_hidden),
-    )
-    model = build_model(args.model, episodes.obs_dim, episodes.act_dim, sizes)
+    model = build_model(args.model, episodes.obs_dim, episodes.act_dim, _sizes(args, ModelSizes))
     cfg = TrainConfig(
         epochs=args.epochs,
         batch_size=args.batch_size,
@@ -93,7 +87,26 @@ def run(args: argparse.Namespace) -> int:
     )
     score = k_step_rmse(model, *test, ks=tuple(args.ks))
     print("test k-step RMSE: " + ", ".join(f"k={k}: {v:.4f}" for k, v in score.rmse.items()))
-    meta = {
+    meta = _metadata(args, result, score, episodes)
+    path = model.save(args.out, **json.loads(json.dumps(meta)))
+    print(f"wrote {path}")
+    return 0
+
+
+def _sizes(args: argparse.Namespace, sizes: type) -> Any:
+    """The model sizes the flags ask for (``sizes`` is ``learned_models.registry.ModelSizes``)."""
+    return sizes(
+        lod=args.lod,
+        num_basis=args.num_basis,
+        encoder_hidden=tuple(args.encoder),
+        decoder_hidden=tuple(args.decoder),
+        control_hidden=tuple(args.control_hidden),
+    )
+
+
+def _metadata(args: argparse.Namespace, result: Any, score: Any, episodes: Any) -> dict[str, Any]:
+    """What the checkpoint records about its data, training and test score."""
+    return {
         "data": args.data,
         "action_input": args.action_input if args.data == "pam" else None,
         "window": args.window,
@@ -111,6 +124,3 @@ def run(args: argparse.Namespace) -> int:
         "command": "acrkn-mpc train " + " ".join(sys.argv[2:]),
         **{k: v for k, v in episodes.metadata.items() if isinstance(v, (str, int, float, list, dict))},
     }
-    path = model.save(args.out, **json.loads(json.dumps(meta)))
-    print(f"wrote {path}")
-    return 0
