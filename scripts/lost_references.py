@@ -16,7 +16,7 @@ shipped model's plain MPC (``MPC(model, horizon, solver)``, no supervisor) runs 
   predicted cost, relative (a plan the model rates well and the plant does not).
 
 The loss step is the first with joint error above ``--lost-above``; each figure is summarised
-over the 100 steps before it and over the tracked steps of references that were not lost.
+over the tracked part of the run and over the steps just before the loss.
 
     python -m scripts.lost_references --robot panda --seeds 60 61 75 --out docs/results/lost_references
 """
@@ -35,7 +35,8 @@ from acrkn_mpc.demo import DEFAULT_HORIZON
 from learned_models.acrkn_numpy import softmax
 from learned_models.pretrained import load_pretrained
 
-WINDOW = 100  # steps summarised before the loss
+BEFORE = 30  # the steps just before the loss ("late")
+SETTLE = 100  # steps skipped at the start (the first plan settles)
 
 
 class Recorder:
@@ -87,6 +88,13 @@ def _plan_errors(rows: list[dict[str, Any]], obs: np.ndarray, n_joints: int, hor
     return out
 
 
+def _phases(steps: int, lost_at: int | None) -> dict[str, slice]:
+    """``early``: the tracked part (from ``SETTLE`` to ``5 BEFORE`` steps before the loss, or the
+    whole run); ``late``: the ``BEFORE`` steps before the loss (or the run's last ones)."""
+    end = steps if lost_at is None else lost_at
+    return {"early": slice(SETTLE, max(SETTLE, end - 5 * BEFORE)), "late": slice(max(0, end - BEFORE), end)}
+
+
 def analyse(
     robot_name: str, seed: int, horizon: int, solver: str, waypoints: int, lost_above: float, steps: int | None = None
 ) -> dict:
@@ -107,9 +115,9 @@ def analyse(
         "plan_error_k1": plan_err[:, 0],
         "plan_error_kH": plan_err[:, 1],
     }
-    span = slice(max(0, lost_at - WINDOW), lost_at) if lost_at is not None else slice(0, len(recorder.rows))
-    summary = {k: float(np.nanmedian(v[span])) for k, v in series.items()}
-    summary |= {f"{k}_max": float(np.nanmax(v[span])) for k, v in series.items()}
+    summary = {}
+    for phase, part in _phases(len(recorder.rows), lost_at).items():
+        summary |= {f"{k}_{phase}": float(np.nanmedian(v[part])) if v[part].size else None for k, v in series.items()}
     return {
         "robot": robot_name,
         "seed": seed,
@@ -148,13 +156,17 @@ def plot(runs: list[dict], path: Path) -> None:
 
 
 def markdown(runs: list[dict], args: argparse.Namespace) -> str:
-    cols = ("rho", "rho_max", "coverage_max", "cov", "plan_error_k1", "plan_error_kH")
+    cols = ("rho", "plan_error_k1", "plan_error_kH", "cov", "coverage")
     lines = [
         "## Why references are lost (diagnosis)",
         "",
         f"`python -m scripts.lost_references --robot {args.robot} --seeds {' '.join(map(str, args.seeds))}"
-        f" --horizon {args.horizon} --solver {args.solver}`: plain MPC on the shipped model, medians (and maxima)"
-        f" over the {WINDOW} steps before the loss (lost references) or over the whole run (tracked ones).",
+        f" --horizon {args.horizon} --solver {args.solver}`: the plain MPC on the shipped model. Medians"
+        f" over the tracked part (early: step {SETTLE} to {5 * BEFORE} steps before the loss) -> over the"
+        f" {BEFORE} steps before the loss (the run's last {BEFORE} steps where nothing was lost). rho: spectral"
+        " radius of the learned transition A(z) at the belief; plan error: the plan's joint-position error 1"
+        f" and H = {args.horizon} steps ahead against what the plant did (rad); cov: trace of the belief"
+        " covariance; coverage: largest |o - mean| / std under the model's normalisation.",
         "",
         "| seed | lost at step | max error (rad) | " + " | ".join(cols) + " |",
         "|---|---|---|" + "---|" * len(cols),
@@ -162,10 +174,13 @@ def markdown(runs: list[dict], args: argparse.Namespace) -> str:
     for r in runs:
         s = r["summary"]
         lost = "-" if r["lost_at_step"] is None else str(r["lost_at_step"])
-        lines.append(
-            f"| {r['seed']} | {lost} | {r['max_error']:.3f} | " + " | ".join(f"{s[c]:.3g}" for c in cols) + " |"
-        )
+        cells = [f"{_g(s[f'{c}_early'])} -> {_g(s[f'{c}_late'])}" for c in cols]
+        lines.append(f"| {r['seed']} | {lost} | {r['max_error']:.3f} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
+
+
+def _g(value: float | None) -> str:
+    return "n/a" if value is None else f"{value:.3g}"
 
 
 def main(argv: list[str] | None = None) -> int:

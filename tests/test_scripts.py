@@ -475,3 +475,22 @@ def test_lost_references_records_the_belief_along_the_loop(tmp_path):
     errors = lr._plan_errors(rows, obs, n_joints=2, horizon=2)
     np.testing.assert_array_equal(errors[:4], 0.0)
     assert np.isnan(errors[4]).all()
+
+
+def test_compare_runs_finds_a_moved_figure(tmp_path):
+    from scripts import compare_runs
+
+    tracking = {
+        "scenarios": [{"robot": "pam", "seed": 3}, {"robot": "pam", "seed": 4}],
+        "robots": {"pam": {"mpc_qp": {"rmse_per_seed": [0.1, 0.2], "max_error_per_seed": [0.3, 0.4]}}},
+    }
+    for name, rmse in (("old", [0.1, 0.2]), ("new", [0.1, 0.2 * (1 + 1e-9)])):
+        (tmp_path / name / "results").mkdir(parents=True)
+        doc = json.loads(json.dumps(tracking))
+        doc["robots"]["pam"]["mpc_qp"]["rmse_per_seed"] = rmse
+        (tmp_path / name / "results" / "tracking.json").write_text(json.dumps(doc))
+    rows = {key: rel for key, _, _, rel in compare_runs.compare(tmp_path / "old", tmp_path / "new")}
+    assert rows["tracking pam mpc_qp rmse ref 3"] == 0.0
+    assert 0 < rows["tracking pam mpc_qp rmse ref 4"] < 2e-9 and len(rows) == 4
+    assert compare_runs.main([str(tmp_path / "old"), str(tmp_path / "new")]) == 1
+    assert compare_runs.main([str(tmp_path / "old"), str(tmp_path / "new"), "--tolerance", "1e-6"]) == 0
