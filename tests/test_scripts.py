@@ -494,3 +494,16 @@ def test_compare_runs_finds_a_moved_figure(tmp_path):
     assert 0 < rows["tracking pam mpc_qp rmse ref 4"] < 2e-9 and len(rows) == 4
     assert compare_runs.main([str(tmp_path / "old"), str(tmp_path / "new")]) == 1
     assert compare_runs.main([str(tmp_path / "old"), str(tmp_path / "new"), "--tolerance", "1e-6"]) == 0
+
+
+def test_code_metrics_counts_figures_in_docstrings_and_comments(tmp_path):
+    from scripts import code_metrics
+
+    pkg = tmp_path / "controllers"
+    pkg.mkdir()
+    (pkg / "m.py").write_text(
+        '"""A solver; it took 3.2 ms here."""\n\n\ndef f(x):\n'
+        '    """Scale by 2."""\n    return 2.5 * x  # 40 % faster\n'
+    )
+    assert code_metrics.figures(tmp_path) == {"controllers/m.py": 2}  # 3.2 ms and 40 %, not the code's 2.5
+    assert code_metrics.longest_functions(tmp_path) == [(3, "controllers/m.py:f")]
