@@ -148,6 +148,7 @@ def plot(runs: list[dict], path: Path) -> None:
         ax.set_ylabel(label, fontsize=8)
         ax.grid(alpha=0.3)
     axes[0].set_yscale("log")
+    axes[-1].set_yscale("log")  # the plan's error grows by orders of magnitude before a loss
     axes[-1].set_xlabel("control step")
     fig.legend(*axes[0].get_legend_handles_labels(), loc="upper center", ncol=min(4, len(runs)), fontsize=8)
     fig.tight_layout(rect=(0, 0, 1, 0.96))
