@@ -13,6 +13,7 @@ command line's parser import neither torch nor mujoco.
 from __future__ import annotations
 
 import importlib
+import importlib.util
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
@@ -88,6 +89,8 @@ def __getattr__(name: str) -> Any:
         value: Any = _version()
     elif name in _EXPORTS:
         value = getattr(importlib.import_module(_EXPORTS[name]), name)
+    elif importlib.util.find_spec(f"{__name__}.{name}") is not None:  # a submodule, e.g. acrkn_mpc.mpc
+        value = importlib.import_module(f"{__name__}.{name}")
     else:
         raise AttributeError(f"module 'acrkn_mpc' has no attribute {name!r}")
     globals()[name] = value  # resolved once

@@ -132,8 +132,8 @@ def action_bounds(config: MPCConfig, low: np.ndarray, high: np.ndarray) -> Bound
 
 def model_mpc_config(model: Any) -> MPCConfig:
     """The :class:`MPCConfig` a model carries: the defaults, overridden by the fields in its
-    metadata's ``"mpc"`` entry (a shipped model stores the weights tuned for it there, see
-    ``acrkn_mpc.pretrained.PRETRAINED_MPC``); an unknown field is an error, not ignored."""
+    metadata's ``"mpc"`` entry (filled by ``learned_models.pretrained.load_model`` from the
+    ``<stem>.settings.json`` beside a checkpoint); an unknown field is an error, not ignored."""
     fields = dict(getattr(model, "metadata", {}).get("mpc") or {})
     unknown = set(fields) - set(MPCConfig.__dataclass_fields__)
     if unknown:
@@ -210,9 +210,14 @@ def planning_parts(model: Any, initial_action: np.ndarray) -> tuple[Any, Any]:
     Raises:
         TypeError: a model of a kind the MPC cannot plan on.
     """
+    return _parts_of(model)(model, initial_action)
+
+
+def _parts_of(model: Any) -> Any:
+    """The :data:`PLANNING_MODELS` factory of ``model``'s kind, or a ``TypeError``."""
     for kind, parts in PLANNING_MODELS:
         if isinstance(model, kind):
-            return parts(model, initial_action)
+            return parts
     raise TypeError(_not_a_model(model))
 
 
@@ -248,15 +253,14 @@ class MPC(RecedingHorizonMPC):
         action_high: Any = None,
         fallback: Controller | None = None,
     ) -> None:
-        if not any(isinstance(model, kind) for kind, _ in PLANNING_MODELS):  # before reading its config
-            raise TypeError(_not_a_model(model))
+        parts = _parts_of(model)  # (a TypeError before its config or metadata is read)
         base = config or model_mpc_config(model)
         self.config = c = config_with(base, horizon=horizon, solver=solver, warm_start=warm_start)
         for field in ("warm_start", "effort_reference"):
             if getattr(c, field) == "inverse" and not getattr(model.config, "inverse", False):
                 raise ValueError(f"{field}='inverse' needs a model with an inverse head (config.inverse=True)")
         self.low, self.high = _limits(model, action_low, action_high)
-        self.dynamics, self.tracker = planning_parts(model, (self.low + self.high) / 2)
+        self.dynamics, self.tracker = parts(model, (self.low + self.high) / 2)
         bounds = action_bounds(c, self.low, self.high)
         H = c.horizon  # the chain's last row asks for the window's last row
         chain = None

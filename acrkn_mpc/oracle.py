@@ -20,14 +20,14 @@ from typing import Any
 import numpy as np
 
 from acrkn_mpc.mpc import MPCConfig, action_bounds, config_with, make_solver, tracking_cost
-from controllers import PD, Controller, NumpyDynamics, RecedingHorizonMPC, WarmStart
+from controllers import PD, Controller, NumpyDynamics, RecedingHorizonMPC, ReferenceWindow, WarmStart
 from sim.protocol import OracleRobot
 
 
 class SimulatorDynamics(NumpyDynamics):
     """A MuJoCo plant as :class:`controllers.Dynamics` on its oracle state (numpy throughout).
 
-    ``step_numpy`` steps each row with ``robot.step_sim_state`` (stateless: a scratch
+    ``step`` steps each row with ``robot.step_sim_state`` (stateless: a scratch
     ``MjData``; the real plant's data are not touched), ``linearize`` uses ``robot.linearize``
     per horizon step, the output map is the linear ``obs = C x``.
 
@@ -100,12 +100,16 @@ class TrueState:
         return np.asarray(self.robot.sim_state(), dtype=np.float64)
 
     def applied(self, action: np.ndarray) -> None:
+        self.restore()
+        self.last_action = np.asarray(action, dtype=np.float64).copy()
+
+    def restore(self) -> None:
+        """Put the plant back to the snapshot of :meth:`state` if planning changed it (once)."""
         snapshot, self._snapshot = self._snapshot, None
         self.restored = False
         if snapshot is not None and not np.array_equal(self.robot.get_state(), snapshot):
             self.robot.set_state(snapshot)
             self.restored = True
-        self.last_action = np.asarray(action, dtype=np.float64).copy()
 
     def report(self) -> dict[str, Any]:
         return {"plant_state_restored": self.restored}
@@ -154,8 +158,9 @@ class OracleMPC(RecedingHorizonMPC):
         self.high = np.asarray(robot.action_high, dtype=np.float64).copy()
         self.dynamics = SimulatorDynamics(robot)
         bounds = action_bounds(c, self.low, self.high)
+        self.true_state = TrueState(robot, (self.low + self.high) / 2)
         super().__init__(
-            TrueState(robot, (self.low + self.high) / 2),
+            self.true_state,
             make_solver(c, self.dynamics, bounds),
             tracking_cost(c, self.dynamics.output_dim, self.low, self.high),
             bounds,
@@ -164,6 +169,14 @@ class OracleMPC(RecedingHorizonMPC):
             WarmStart(self.held_fallback, shift=c.warm_start != "none"),
             fallback=fallback if fallback is not None else PD.for_robot(robot),
         )
+
+    def act(self, obs: np.ndarray, reference: ReferenceWindow, valid: bool = True) -> np.ndarray:
+        """As :meth:`controllers.RecedingHorizonMPC.act`; the plant is restored even when the
+        solve raises."""
+        try:
+            return super().act(obs, reference, valid)
+        finally:
+            self.true_state.restore()  # (a no-op once the step has applied its action)
 
     @classmethod
     def for_robot(cls, robot: OracleRobot, **kwargs: Any) -> OracleMPC:

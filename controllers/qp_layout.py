@@ -96,25 +96,21 @@ def effort_gradient(cost: QuadraticCost) -> np.ndarray:
 
 
 class _Layout:
-    """What both forms share: dims, action / rate / slack rows, shifting."""
+    """What both forms share: dims, action / rate / slack rows."""
 
     def __init__(self, T: int, nx: int, nu: int, ny: int, bounds: Bounds) -> None:
         self.T, self.nx, self.nu, self.ny, self.bounds = T, nx, nu, ny, bounds
         self.idx = bounds.soft_index
         self.ns = self.idx.size
         self.has_rate = bounds.rate_max is not None and T > 1
-        self.primal_groups: list[tuple[int, int, int]] = []  # (offset, blocks, block size)
-        self.dual_groups: list[tuple[int, int, int]] = []
 
     def _action_rows(self, A: _Coo, r0: int, u0: int) -> int:
         T, nu = self.T, self.nu
         A.add(*_diag(r0, u0, T * nu))
-        self.dual_groups.append((r0, T, nu))
         r = r0 + T * nu
         if self.has_rate:
             A.add(*_diag(r, u0 + nu, (T - 1) * nu))
             A.add(*_diag(r, u0, (T - 1) * nu), value=-1.0)
-            self.dual_groups.append((r, T - 1, nu))
             r += (T - 1) * nu
         return r
 
@@ -129,21 +125,15 @@ class _Layout:
     def nslack(self) -> int:
         return (2 if self._split else 1) * self.T * self.ns
 
-    def _slack_groups(self, s0: int) -> list[tuple[int, int, int]]:
-        T, ns = self.T, self.ns
-        return [(s0 + g * T * ns, T, ns) for g in range(2 if self._split else 1)]
-
     def _slack_rows(self, A: _Coo, r0: int, yrows: Callable[[int], None], s0: int) -> int:
         """Rows ``y_b - s`` (in [low, high]) and, split, ``s+-, >= 0``; ``yrows(r)`` adds y."""
         T, ns = self.T, self.ns
         yrows(r0)
         A.add(*_diag(r0, s0, T * ns), value=-1.0)
-        self.dual_groups.append((r0, T, ns))
         if not self._split:
             return r0 + T * ns
         A.add(*_diag(r0, s0 + T * ns, T * ns), value=1.0)
         A.add(*_diag(r0 + T * ns, s0, 2 * T * ns))
-        self.dual_groups += [(r0 + T * ns, T, ns), (r0 + 2 * T * ns, T, ns)]
         return r0 + 3 * T * ns
 
     def _slack_cost(self) -> tuple[np.ndarray, np.ndarray]:
@@ -185,14 +175,6 @@ class _Layout:
             hi.append(np.full(2 * T * ns, INF))
         return np.concatenate(lo), np.concatenate(hi)
 
-    def shift(self, vec: np.ndarray, groups: list[tuple[int, int, int]]) -> np.ndarray:
-        """Shift every time-blocked group of ``vec`` by one block, repeating the last."""
-        out = vec.copy()
-        for off, nb, bs in groups:
-            seg = vec[off : off + nb * bs]
-            out[off : off + (nb - 1) * bs] = seg[bs:]
-        return out
-
     def actions(self, w: np.ndarray) -> np.ndarray:
         return w[: self.T * self.nu].reshape(self.T, self.nu)
 
@@ -207,8 +189,6 @@ class SparseLayout(_Layout):
         self.y0 = self.x0 + T * nx
         self.s0 = self.y0 + T * ny
         self.n = self.s0 + self.nslack
-        self.primal_groups = [(0, T, nu), (self.x0, T, nx), (self.y0, T, ny)]
-        self.primal_groups += self._slack_groups(self.s0)
         A = _Coo()
         A.add(*_diag(0, self.x0, T * nx))  # x_{k+1}
         self._sA = A.add(*_block(nx, nx, self.x0, nx, T - 1, nx, nx)) if T > 1 else None
@@ -216,7 +196,6 @@ class SparseLayout(_Layout):
         r = T * nx
         A.add(*_diag(r, self.y0, T * ny))
         self._sC = A.add(*_block(r, ny, self.x0, nx, T, ny, nx))
-        self.dual_groups = [(0, T, nx), (r, T, ny)]
         r = self._action_rows(A, r + T * ny, self.u0)
         self._r_soft = r
 
@@ -299,7 +278,6 @@ class CondensedLayout(_Layout):
             self._selection = np.zeros((ny, nx))
             self._selection[np.arange(ny), self.output_index] = 1.0
         self.s0, self.n = nU, nU + self.nslack
-        self.primal_groups = [(0, T, nu), *self._slack_groups(self.s0)]
         iu, ju = np.triu_indices(nU)
         P = _Coo()
         P.add(iu, ju)

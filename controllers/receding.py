@@ -37,7 +37,7 @@ class RecedingHorizon:
     the previous plan shifted by one step ("fallback_shifted_plan"); else the fallback
     controller's action ("failed_fallback"). A :class:`ControllerError` raised by the solve
     (e.g. a NaN state) is caught and treated as a failed solve; its message lands in
-    ``info["error"]``. The action sent is always finite and inside ``bounds``.
+    ``info["reason"]``. The action sent is always finite and inside ``bounds``.
 
     Args:
         bounds: Actuator bounds (the final guard).
@@ -61,7 +61,7 @@ class RecedingHorizon:
         """Run ``solve`` and pick the action to send.
 
         Args:
-            solve: ``() -> MPCSolution`` for the current step (e.g. ``lambda: mpc.step(x, c)``).
+            solve: ``() -> MPCSolution`` for the current step (e.g. ``lambda: solver.solve(x0, cost, guess)``).
 
         Returns:
             ``(action (nu,), solution)``; the solution's status says which source was used.
@@ -246,7 +246,7 @@ class RecedingHorizonMPC:
         self.solver.reset()
         self.receding.reset()
         for part in (self.effort_reference, self.fallback):
-            if part is not None and hasattr(part, "reset"):
+            if part is not None:
                 part.reset()
         self._last_ref: np.ndarray | None = None
         self._obs: np.ndarray | None = None

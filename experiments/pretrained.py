@@ -24,17 +24,15 @@ import torch
 
 from acrkn_mpc.mpc_collect import MPCCollectConfig, mpc_collect_command, mpc_collection_name
 from experiments.pipeline import (
-    FineTune,
-    InverseHeadStage,
     RobotModelSpec,
     collect_and_train,
     collect_command,
     collection_name,
 )
+from experiments.spec_files import read_spec, shipped_robots
 from learned_models.base import SequenceModel
 from learned_models.data import load_episodes, make_windows
 from learned_models.evaluate import k_step_rmse
-from learned_models.inverse_head import InverseHeadFitConfig
 from learned_models.pretrained import (
     PRETRAINED_DIR,
     REBUILD,
@@ -43,182 +41,22 @@ from learned_models.pretrained import (
     pretrained_path,
     settings_path,
 )
-from learned_models.registry import ModelSizes
-from learned_models.train import TrainConfig
 from sim import collect_episodes, robot_config
 from sim.collect import CollectConfig
 
-# Per robot, the ac-RKN (forward + inverse head) that the demo, the tracking table and the
-# inverse feed-forward use. The choices and why:
-# - hydraulic: the pipeline's defaults (60 x 200 steps, lod 16) already plan well. Its inverse
-#   head predicts the absolute action (inverse_target="absolute"), not the paper's action
-#   difference, which has to be summed up into a feed-forward term and drifts
-#   (docs/notebook/2026-12-inverse-feedforward.md, "The inverse head as a feed-forward term"):
-#   PD + feed-forward 0.0053 rad against 0.048 over
-#   references 1-5, with the same MPC tracking (iLQR 0.0037 against 0.0035).
-# - pam: 60 x 200 steps and lod 16 gave a forward model too poor to plan on (MPC 0.33 rad);
-#   200 x 200 steps, lod 32 and an equally weighted forward loss (lambda 1) are what MPC needs.
-#   An absolute inverse head on the same spec gave a better feed-forward (0.062 against 0.207
-#   rad, PD 0.040) but a forward model that plans worse (MPC QP 0.046 / iLQR 0.076 against
-#   0.014 / 0.024), so pam keeps the paper's difference head.
-# - panda: one stage on data collected like the tracking it is used for: PD + gravity on
-#   references at 15-45 % of the limits with 15 % / 10 Hz command noise and no open-loop
-#   segments (which let the arm fall at 4-8 rad/s, far from any tracking task), and an absolute
-#   inverse head. On references 11-13 (full length) against the earlier two-stage model
-#   (default excitation, then 15 % / 10 Hz noise with open loop; difference head), each with
-#   its own MPC settings: QP-MPC 0.0088 against 0.0215 rad (0.0153-0.0162 with rate 10-100 alone),
-#   PD + inverse head 0.063 against 0.21 (PD 0.045, computed torque 0.007). Then a second
-#   stage on data collected with that model's own MPC in the loop (data aggregation): QP-MPC
-#   0.0059 on references 11-13, below computed torque's 0.0073 (0.0044 with the position
-#   weight retuned on it). Then the PD excitation again from random start poses in the same
-#   second stage: 0.0042 (see the MPC settings below); docs/notebook/2026-12-panda-model.md.
-#   Then a second round of data aggregation with that model's MPC at horizon 15 (`aggregate`):
-#   on references 21-50 the model before it lost 4 of 30 with either solver (max error above
-#   0.05 rad; two at 0.2-0.7 rad RMSE), after it iLQR 1 and the QP 3; references 11-20 iLQR /
-#   QP 0.0032 / 0.0033 -> 0.0027 / 0.0026 (computed torque 0.0073). It ran on the weights
-#   shipped before it, which a rebuild from nothing no longer reproduces on this machine
-#   (docs/notebook/2026-12-panda-model.md, "The second round of data aggregation"). The MPC settings were
-#   not retuned on it.
-# The panda's PD excitation: the first collection, and again from random start poses in the
-# second stage.
-PANDA_COLLECT = CollectConfig(speed=(0.15, 0.45), noise_frac=0.15, noise_cutoff_hz=10.0, open_loop_share=0.0)
-# The MPC settings the panda second-stage data was collected with (the shipped settings then);
-# kept as they were so that the shipped model rebuilds bit-identically (on one machine: across
-# machines the training is not, see PRETRAINED_NOTES).
-PANDA_COLLECT_MPC = {"position_weight": 1e5, "terminal_factor": 1.0, "rate_weight": 100.0}
-# The MPC of the panda's aggregation round: the settings shipped when it was added, at the demo's
-# horizon then (acrkn_mpc.demo.DEFAULT_HORIZON); written out so that the rebuild stays the same.
-PANDA_AGGREGATE_MPC = {"position_weight": 2e5, "terminal_factor": 1.0, "rate_weight": 100.0, "horizon": 15}
-# The inverse-head stage of pam and panda: PD (+ gravity) tracking from random start poses, the
-# command noise white (a 1000 Hz cutoff at 100-200 Hz control rates: consecutive noise samples
-# are independent), two collections of the first one's size; the head is refitted on them with
-# the forward model frozen, at the model's training imputation
-# (docs/notebook/2026-12-inverse-feedforward.md, "The inverse head refitted on white-noise data").
-# Rebuilt this way, PD + inverse head on references 11-13 with
-# the belief on the reference: pam 0.0163, panda 0.0162 rad. The study runs behind the choice
-# (one-off scripts, the same fit on 90 % of each collection's episodes): panda 0.030 -> 0.015-0.017 rad over
-# two fit seeds (PD 0.045; 0.017-0.022 with one collection, 0.018 with four; the noise at 25 %
-# instead of 15 %: 0.020; the beliefs without dropped observations: 0.029), pam 0.024 ->
-# 0.016 (PD 0.040; one collection 0.018-0.019; 5 % noise 0.024, 25 % 0.025). Refitted the same
-# way on the first collection (band-limited noise) instead: panda 0.0345 / pam 0.0218, with no
-# observation dropped 0.0328 / 0.0175 (scripts/inverse_head_study.py). The panda MPC on
-# references 11-13 with the refitted head (which gives its warm start): iLQR 0.0041 against 0.0042.
-WHITE_NOISE_HZ = 1000.0
-PANDA_WHITE = replace(PANDA_COLLECT, noise_cutoff_hz=WHITE_NOISE_HZ, start="random")
-PAM_WHITE = CollectConfig(noise_frac=0.15, noise_cutoff_hz=WHITE_NOISE_HZ, start="random")
-PRETRAINED_SPECS: dict[str, RobotModelSpec] = {
-    "hydraulic": RobotModelSpec(robot="hydraulic", inverse_target="absolute"),
-    "pam": RobotModelSpec(
-        robot="pam",
-        episodes=200,
-        steps=200,
-        inverse_weight=1.0,
-        sizes=ModelSizes(lod=32, num_basis=15, encoder_hidden=(128,), decoder_hidden=(128,), control_hidden=(128, 128)),
-        train=TrainConfig(epochs=40, batch_size=32, lr=2e-3, imputation=0.5, max_minutes=14),
-        inverse_head=InverseHeadStage(
-            collections=((51, PAM_WHITE), (52, PAM_WHITE)), fit=InverseHeadFitConfig(epochs=30, imputation=0.5)
-        ),
-    ),
-    "panda": RobotModelSpec(
-        robot="panda",
-        episodes=240,
-        steps=400,
-        data_seed=21,
-        collect=PANDA_COLLECT,
-        window=60,
-        stride=30,
-        ks=(1, 10, 50),
-        inverse_weight=1.0,
-        inverse_target="absolute",
-        sizes=ModelSizes(lod=32, num_basis=15, encoder_hidden=(128,), decoder_hidden=(128,), control_hidden=(128, 128)),
-        # all 80 epochs ran in 21 min here, inside the 25 min cap (a slower machine may hit it)
-        train=TrainConfig(epochs=80, batch_size=32, lr=2e-3, imputation=0.75, max_minutes=25),
-        # data aggregation: the first stage's own MPC (PANDA_COLLECT_MPC) in the loop on 16
-        # references, and the first collection's PD excitation again from random start poses
-        # (2 s episodes from home stay within about a radian of it: joint 2 below 0.46 rad in
-        # 99 % of the first data, while the references reach 1.1), then 30 more epochs on all
-        # three data sets (docs/notebook/2026-12-panda-model.md)
-        finetune=FineTune(
-            collections=(
-                (31, MPCCollectConfig(references=16, steps=1600, mpc=PANDA_COLLECT_MPC)),
-                (41, replace(PANDA_COLLECT, start="random")),
-            ),
-            train=TrainConfig(epochs=30, batch_size=32, lr=1e-3, imputation=0.75, max_minutes=40, patience=30),
-        ),
-        inverse_head=InverseHeadStage(
-            collections=((51, PANDA_WHITE), (52, PANDA_WHITE)), fit=InverseHeadFitConfig(epochs=30, imputation=0.75)
-        ),
-        # a second round of data aggregation: the model of the stages above (head refitted) with
-        # its shipped MPC in the loop on 32 more references, then 30 epochs on the first data, the
-        # random-start PD data and those; the head refitted again (docs/notebook/2026-12-panda-model.md, "The
-        # second round of data aggregation", for the figures and for which weights it ran on)
-        aggregate=FineTune(
-            collections=(
-                (41, replace(PANDA_COLLECT, start="random")),
-                (61, MPCCollectConfig(references=32, steps=1600, mpc=PANDA_AGGREGATE_MPC)),
-            ),
-            train=TrainConfig(epochs=30, batch_size=32, lr=1e-3, imputation=0.75, max_minutes=40, patience=30),
-        ),
-    ),
-}
-# The MPC settings of the shipped models are data: the "mpc" entry of
-# learned_models/pretrained/<robot>_<kind>.settings.json (put into the model's metadata by
-# ``load_pretrained``, read by ``MPC(model)`` unless a config is given), for both kinds so that the
-# FFNN baseline plans with the same cost (without the effort term's pull toward an inverse head it
-# does not have). How they were chosen, on references 11-13, not on the tables' 1-5:
-# - panda: position_weight 2e5 (default 1e4), terminal_factor 1 (5), rate_weight 100 (0.1).
-#   Terminal and rate weights were chosen on the first-stage model (QP on references 11-13,
-#   PD 0.045, computed torque 0.0073: 0.0088 rad, against 0.0153 at rate 10 with the other
-#   defaults); without a heavy rate weight the plan is bang-bang at the torque limits, far
-#   outside the training data (docs/notebook/2026-12-panda-model.md). The position weight
-#   is tuned on the shipped second-stage model (iLQR, references 11-13, horizon 20,
-#   ``python -m scripts.tune_mpc --horizon 20``):
-#   1e5 0.0045, 2e5 0.0042, 3e5 0.0041, 5e5 0.0058 (reference 13 starts to break, 0.0116),
-#   1e6 0.0093 (0.0205). 2e5 keeps a factor 2.5 from that edge. (On the model before the
-#   random-start data: 1e5 0.0059, 3e5 0.0047, 5e5 0.0044, 1e6 0.0043, 2e6 0.0090; at 1e5 a
-#   higher velocity or rate weight was worse, velocity 30 / 100: 0.0072 / 0.0107, rate 300 /
-#   1000: 0.0064 / 0.0074, a lower one a little better, velocity 3 / 1: 0.0052 / 0.0051.)
-#   rate_weight 300, tried and taken back: at the demo's horizon of 15
-#   (acrkn_mpc.demo.DEFAULT_HORIZON), on references 11-20 (``python -m scripts.tune_mpc --robot panda
-#   --solver ilqr|qp --seeds 11 ... 20``, RMSE rad, command change RMS of the half range;
-#   computed torque 0.0073, 0.0044): iLQR 100: 0.0032, 0.032 (largest single change 0.91 of the
-#   half range, max error 0.048); 300: 0.0035, 0.012 (0.55, 0.051); 1000: 0.0040, 0.0051; QP 100
-#   (the runs of references 11-13 and 14-20 behind acrkn_mpc.demo.DEFAULT_HORIZON, taken
-#   together): 0.0033, 0.032; 300: 0.0035, 0.013; 1000: 0.0040, 0.0058. On the tracking
-#   table's references 1-5 (scripts/tracking.py at 3e0bc27, settings hash e248751f3f in the run
-#   cache) 300 did not keep that promise: iLQR 0.0041 against 0.0030 (reference 1 0.0056 against
-#   0.0037; max error, mean over the references, 0.039 against 0.019), command change 0.027
-#   against 0.034 RMS and the largest single change no smaller (0.65 against 0.61 of the half
-#   range; about 1-1.5 on references 1 and 5, around stops in extreme poses,
-#   docs/notebook/2026-12-command-chatter.md); QP 0.0040 against 0.0048. So the Panda keeps 100 (a choice made after
-#   seeing references 1-5, said here so that nobody reads it as a tuning result).
-# - hydraulic and pam: rate_weight (default 0.1). With the default the plans switch between the
-#   actuator limits from one control step to the next (command change RMS 0.33 / 0.41-0.69 of the
-#   half range per step, against 0.003-0.005 for PD and computed torque), which the plant
-#   filters but a real valve or muscle would not take. On references 11-13 (``python -m scripts.tune_mpc``,
-#   RMSE rad, command change RMS): hydraulic iLQR 0.1: 0.0040, 0.33; 1: 0.0045, 0.13; 10: 0.0044,
-#   0.025; 100: 0.0051, 0.0072; QP 0.1: 0.0046, 0.33; 10: 0.0049, 0.034; 30: 0.0049, 0.014. So 10:
-#   7-10 % more tracking error for 10-13x smoother commands. pam QP 0.1: 0.0168, 0.41; 1: 0.0108,
-#   0.17; 10: 0.0225, 0.13; 100: 0.0137, 0.025; iLQR 0.1: 0.0251, 0.69; 1: 0.0243, 0.35; 100:
-#   0.0188, 0.040. So 100: better tracking and 16-17x smoother (pam's loop amplifies rounding, so
-#   single RMSE figures there move by about 10 %, docs/notebook/2026-12-inverse-feedforward.md).
-# - pam: effort_reference "inverse" with effort_weight 30 (default "zero", 0.01): the effort term
-#   pulls the plan toward the inverse head's feed-forward along the reference, which fixes the
-#   co-contraction that the tracking cost leaves free. References 11-13 (``python -m scripts.tune_mpc``,
-#   rate_weight 100, RMSE rad): iLQR zero 0.0167; inverse 1: 0.0115, 3: 0.0082, 10: 0.0067, 30:
-#   0.0064 (0.0067 / 0.0062 / 0.0064), 100: 0.0077; QP zero 0.0117; inverse 3: 0.0062, 10: 0.0064,
-#   30: 0.0063 (0.0064 / 0.0063 / 0.0063). 30: the most even over the references. The panda and the
-#   hydraulic arm keep "zero" (panda iLQR 0.0041 -> 0.0041 / 0.0043 at 10 / 100; hydraulic 0.0044
-#   -> 0.0045 / 0.0055 at 1 / 10; the same tune_mpc.py runs with --robot panda / hydraulic).
-# The feed-forward settings of the shipped ac-RKNs are data too: the "feedforward" entry of the
-# settings file (read by ``InverseFeedForward.for_robot``). Chosen on references 11-13 (PD + inverse head, joint RMSE):
-# pam 0.024 with the belief driven by the reference against 0.203 driven by the robot (PD 0.040),
-# panda 0.051 against 0.069 (PD 0.045); the hydraulic arm keeps the robot-driven belief (0.0057
-# against 0.036). See ``acrkn_mpc.feedforward.InverseFeedForward``. (Those figures are of the heads
-# before the inverse-head stage.) The panda's refitted head alternates from step to step (command
-# change RMS 0.15-0.49 of the half range on references 11-13); a centred mean over 5 steps of the
-# chain, run ahead on the reference, cuts that 7-10x for 2 % more error (0.0162 -> 0.0165 rad; 3
-# steps: 0.0164, 3.5x). pam's term is smooth already (0.013; 5 steps would not change its error).
+# Per robot, the ac-RKN (forward + inverse head) that the demo, the tracking table and the inverse
+# feed-forward use: hydraulic the pipeline's defaults with an absolute inverse head; pam more data,
+# lod 32 and an equal forward weight (what MPC needed); panda data collected like its task, two
+# stages with data aggregation, a refitted head and a second aggregation round. Why, with the
+# figures: docs/notebook/2026-12-19-pretrained-spec-notes.md.
+# The recipe of each shipped ac-RKN is data: learned_models/pretrained/<robot>_acrkn.spec.json
+# (experiments.spec_files), its FFNN baseline derived from it (spec_for).
+PRETRAINED_SPECS: dict[str, RobotModelSpec] = {robot: read_spec(robot) for robot in shipped_robots()}
+# The MPC and feed-forward settings of the shipped models are data: the "mpc" and "feedforward"
+# entries of learned_models/pretrained/<robot>_<kind>.settings.json (into the model's metadata by
+# ``load_pretrained``; read by ``MPC(model)`` and ``InverseFeedForward.for_robot``), for both kinds
+# so that the FFNN baseline plans with the same cost. How they were chosen, on references 11-13
+# and not on the tables' 1-5: docs/notebook/2026-12-19-pretrained-spec-notes.md.
 CARRIED_KEYS = SETTINGS_KEYS  # the settings file's entries (never in the weights file)
 # What a card says about where its weights came from, where a rebuild from nothing does not give
 # them bit for bit (ac-RKN cards; written by a build and by --settings-only).

@@ -57,7 +57,7 @@ class NumpyFilter:
         with torch.no_grad():
             self.basis = f64(tr.masked_basis())  # (K, 4, m, 2w+1)
             self.noise = f64(tr.noise())  # (2m,)
-        self.coef_W, self.coef_b = f64(tr.coefficients.weight).T, f64(tr.coefficients.bias)
+        self.coef_W, self.coef_b = self.step.coef_W, self.step.coef_b  # the step's weights, shared
         norm = model.normalizer
         self.obs_mean, self.obs_std = f64(norm.obs_mean), f64(norm.obs_std)
         self.encoder = mlp_layers(model.encoder) if c.encoder_hidden else []

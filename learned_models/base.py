@@ -176,7 +176,8 @@ def planning_copy(model: _ModuleT) -> _ModuleT:
     Idempotent: a planning copy is returned as it is, so the parts of one controller (dynamics,
     filter, inverse chain) can share the one copy their constructor made.
     """
-    if getattr(model, _PLANNING_COPY, False):
+    frozen_already = getattr(model, _PLANNING_COPY, False) and not model.training
+    if frozen_already and all(p.dtype == torch.float64 and not p.requires_grad for p in model.parameters()):
         return model
     frozen = copy.deepcopy(model).double().eval()
     for p in frozen.parameters():

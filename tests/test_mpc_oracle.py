@@ -133,3 +133,19 @@ def test_oracle_actions_are_bounded_and_it_falls_back_on_a_broken_plant(monkeypa
     assert oracle.diagnostics["status"] == "failed_fallback"
     expected = PD.for_robot(robot).act(robot.observation(), ref)
     np.testing.assert_allclose(action, np.clip(expected, robot.action_low, robot.action_high))
+
+
+def test_a_planner_that_moves_the_plant_and_then_raises_is_still_undone(monkeypatch):
+    """Not only a ControllerError: any exception out of the solve leaves the plant as it was."""
+    robot = _moving_robot("pam")
+    oracle = OracleMPC(robot, horizon=3, config=MPCConfig(max_iterations=1))
+
+    def broken(*args, **kwargs):
+        mujoco.mj_step(robot.model, robot.data)
+        raise RuntimeError("simulator crashed mid-plan")
+
+    monkeypatch.setattr(oracle.solver, "solve", broken)
+    before = robot.get_state()
+    with pytest.raises(RuntimeError, match="mid-plan"):
+        oracle.act(robot.observation(), make_reference(robot, n_waypoints=1, seed=0).window(0, 3))
+    assert np.array_equal(robot.get_state(), before)

@@ -11,7 +11,7 @@ import torch
 
 from acrkn_mpc import MPC, PD, InverseFeedForward, MPCConfig
 from acrkn_mpc.dynamics import ACRKNDynamics
-from controllers import finite_difference_linearize
+from controllers import ProblemError, finite_difference_linearize
 from learned_models.registry import ModelSizes, build_model
 
 SIZES = ModelSizes(lod=8, num_basis=4, encoder_hidden=(24,), decoder_hidden=(24,), control_hidden=(24, 24))
@@ -422,3 +422,75 @@ def test_mpc_follow_keeps_the_inverse_effort_chain_in_step_with_the_reference():
     chain_f, chain_a = followed.effort_reference, acted.effort_reference
     assert chain_f._step == chain_a._step == 3
     np.testing.assert_allclose(np.stack(chain_f.outputs), np.stack(chain_a.outputs), rtol=0, atol=1e-12)
+
+
+def test_an_mpc_holds_one_planning_copy_shared_by_its_parts():
+    """Dynamics, belief filter and the inverse-effort chain share one float64 copy and one weight
+    extraction; a planning copy that someone turned back into float32 training mode is copied anew."""
+    from learned_models.base import planning_copy
+
+    model = _model()
+    mpc = MPC(model, config=MPCConfig(horizon=4, effort_reference="inverse", effort_weight=1.0))
+    frozen = mpc.dynamics.model
+    assert frozen is not model and next(frozen.parameters()).dtype == torch.float64 and not frozen.training
+    assert mpc.tracker.model is frozen and mpc.effort_reference.tracker.model is frozen
+    assert mpc.tracker.filter.step is mpc.dynamics.numpy_step
+    assert mpc.effort_reference.tracker.filter.step is mpc.dynamics.numpy_step
+    assert planning_copy(frozen) is frozen
+    thawed = frozen.float().train()
+    again = planning_copy(thawed)
+    assert again is not thawed and next(again.parameters()).dtype == torch.float64 and not again.training
+
+
+@pytest.mark.parametrize("warm_start", ["inverse", "shift", "none"])
+def test_the_loop_guesses_as_its_warm_start_says(warm_start):
+    """inverse: the head's rollout first and after a jump, else the shifted plan; shift: the last
+    action held first, then the shifted plan (a jump changes nothing); none: the last action held."""
+    from controllers import shift_plan
+
+    mpc = MPC(_model(), horizon=4, warm_start=warm_start)
+    guesses, solve = [], mpc.solver.solve
+    mpc.solver.solve = lambda x0, cost, warm_start=None: (
+        guesses.append(warm_start.copy()) or solve(x0, cost, warm_start)
+    )
+    rollouts, inverse = [], mpc.tracker.inverse_rollout
+    mpc.tracker.inverse_rollout = lambda *a: rollouts.append(1) or inverse(*a)
+    obs = np.zeros(2 * N_J)
+    plans = []
+    for value in (0.3, 0.3, 0.9):  # the last reference jumps by 0.6 > jump_threshold
+        held = mpc.tracker.last_action.copy()
+        mpc.act(obs, _reference(4, value))
+        plans.append((held, mpc.receding.previous.actions.copy()))
+    if warm_start == "inverse":
+        assert len(rollouts) == 2  # the first step and the jump
+        np.testing.assert_array_equal(guesses[1], shift_plan(plans[0][1]))
+    else:
+        assert not rollouts
+        np.testing.assert_array_equal(guesses[0], np.broadcast_to(plans[0][0], (4, N_J)))
+        for k in (1, 2):
+            want = shift_plan(plans[k - 1][1]) if warm_start == "shift" else np.broadcast_to(plans[k][0], (4, N_J))
+            np.testing.assert_array_equal(guesses[k], want)
+
+
+def test_the_fallback_controller_acts_once_per_failed_step():
+    """A failing solve with no plan to shift asks the fallback controller once per control step."""
+    calls = []
+
+    class Fallback:
+        lookahead, diagnostics = 1, {}
+
+        def reset(self):
+            calls.append("reset")
+
+        def act(self, obs, reference, valid=True):
+            calls.append("act")
+            return np.full(N_J, 0.25)
+
+    mpc = MPC(_model(), horizon=4, fallback=Fallback())
+    assert calls == ["reset"]  # the MPC's reset resets its fallback too
+    mpc.solver.solve = lambda *a, **k: (_ for _ in ()).throw(ProblemError("broken"))
+    for _ in range(3):
+        mpc.receding.previous = None  # no shifted plan: the fallback acts
+        np.testing.assert_array_equal(mpc.act(np.zeros(2 * N_J), _reference(4)), np.full(N_J, 0.25))
+        assert mpc.diagnostics["status"] == "failed_fallback"
+    assert calls == ["reset", "act", "act", "act"]

@@ -244,3 +244,21 @@ def test_shipped_acrkn_cards_carry_the_current_provenance_note(robot):
     assert load_card(robot, "acrkn").get("note") == note
     md = (PRETRAINED_DIR / f"{robot}_acrkn.md").read_text()
     assert (f"- Note: {note}" in md) if note else ("- Note:" not in md)
+
+
+def test_the_shipped_recipes_are_data_that_round_trip():
+    """Each shipped ac-RKN has its recipe beside it, and reading and writing it gives the same spec."""
+    import json
+
+    from experiments import spec_files
+    from experiments.pipeline import RobotModelSpec
+    from learned_models.pretrained import available
+
+    robots = spec_files.shipped_robots()
+    assert robots == sorted(name.removesuffix("_acrkn") for name in available() if name.endswith("_acrkn"))
+    for robot in robots:
+        spec = spec_files.read_spec(robot)
+        assert isinstance(spec, RobotModelSpec) and spec.robot == robot
+        assert spec_files.from_data(json.loads(json.dumps(spec_files.to_data(spec)))) == spec
+    with pytest.raises(ValueError, match="unknown spec type"):
+        spec_files.from_data({"__type__": "os.system"})
