@@ -9,6 +9,9 @@ shipped model's plain MPC (``MPC(model, horizon, solver)``, no supervisor) runs 
 - ``coverage``: the largest ``|o - mean| / std`` of the observation under the model's own
   normalisation statistics (the training data's), a cheap proxy for "outside the data";
 - ``cov``: the trace of the belief covariance (the model's own uncertainty);
+- ``plan_cov``: the trace of the latent covariance after the plan's ``H`` predict steps (the
+  belief propagated along the planned actions with no observation: what an uncertainty-aware
+  cost would see);
 - ``plan_error_k1`` / ``plan_error_kH``: the joint-position error of the plan's predicted
   outputs one and ``H`` steps ahead against what the plant then did (the model's k-step error
   along the plan actually flown);
@@ -60,14 +63,20 @@ class Recorder:
 
     def act(self, obs: np.ndarray, reference: Any, valid: bool = True) -> np.ndarray:
         action = self.mpc.act(obs, reference, valid)
-        belief = self.mpc.tracker._belief
+        tracker = self.mpc.tracker
+        belief = tracker._belief
         z = belief.mean
+        plan = self.mpc.receding.previous
+        ahead = belief
+        for u in [] if plan is None else plan.actions:  # the prior along the plan (no observations)
+            ahead = tracker.filter.predict(ahead, u)
         A = np.tensordot(softmax(z @ self._W + self._b), self._A_k, axes=1)  # (2m, 2m)
         self.rows.append(
             {
                 "rho": float(np.abs(np.linalg.eigvals(A)).max()),
                 "coverage": float(np.max(np.abs((np.asarray(obs) - self._mean) / self._std))),
                 "cov": float(belief.cov[:2].sum()),
+                "plan_cov": float(ahead.cov[:2].sum()) if plan is not None else float("nan"),
                 "plan": self.mpc.diagnostics.get("predicted_outputs"),
                 "plan_cost": self.mpc.diagnostics.get("cost"),
             }
@@ -112,6 +121,7 @@ def analyse(
         "rho": np.array([r["rho"] for r in recorder.rows]),
         "coverage": np.array([r["coverage"] for r in recorder.rows]),
         "cov": np.array([r["cov"] for r in recorder.rows]),
+        "plan_cov": np.array([r["plan_cov"] for r in recorder.rows]),
         "plan_error_k1": plan_err[:, 0],
         "plan_error_kH": plan_err[:, 1],
     }
@@ -136,9 +146,15 @@ def plot(runs: list[dict], path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    keys = ("error", "rho", "coverage", "plan_error_kH")
-    labels = ("joint error (rad)", "spectral radius of A(z)", "max |o - mean| / std", "plan error H ahead (rad)")
-    fig, axes = plt.subplots(len(keys), 1, figsize=(10, 9), sharex=True)
+    keys = ("error", "rho", "plan_cov", "coverage", "plan_error_kH")
+    labels = (
+        "joint error (rad)",
+        "spectral radius of A(z)",
+        "covariance trace\nafter the plan",
+        "max |o - mean| / std",
+        "plan error H ahead (rad)",
+    )
+    fig, axes = plt.subplots(len(keys), 1, figsize=(10, 11), sharex=True)
     for run in runs:
         t = np.arange(len(run["series"]["error"]))
         tag = f"seed {run['seed']}" + ("" if run["lost_at_step"] is None else f" (lost at {run['lost_at_step']})")
@@ -147,8 +163,8 @@ def plot(runs: list[dict], path: Path) -> None:
     for ax, label in zip(axes, labels, strict=True):
         ax.set_ylabel(label, fontsize=8)
         ax.grid(alpha=0.3)
-    axes[0].set_yscale("log")
-    axes[-1].set_yscale("log")  # the plan's error grows by orders of magnitude before a loss
+    for i in (0, 2, len(keys) - 1):  # these grow by orders of magnitude before a loss
+        axes[i].set_yscale("log")
     axes[-1].set_xlabel("control step")
     fig.legend(*axes[0].get_legend_handles_labels(), loc="upper center", ncol=min(4, len(runs)), fontsize=8)
     fig.tight_layout(rect=(0, 0, 1, 0.96))
@@ -157,7 +173,7 @@ def plot(runs: list[dict], path: Path) -> None:
 
 
 def markdown(runs: list[dict], args: argparse.Namespace) -> str:
-    cols = ("rho", "plan_error_k1", "plan_error_kH", "cov", "coverage")
+    cols = ("rho", "plan_error_k1", "plan_error_kH", "cov", "plan_cov", "coverage")
     lines = [
         "## Why references are lost (diagnosis)",
         "",
@@ -167,7 +183,8 @@ def markdown(runs: list[dict], args: argparse.Namespace) -> str:
         f" {BEFORE} steps before the loss (the run's last {BEFORE} steps where nothing was lost). rho: spectral"
         " radius of the learned transition A(z) at the belief; plan error: the plan's joint-position error 1"
         f" and H = {args.horizon} steps ahead against what the plant did (rad); cov: trace of the belief"
-        " covariance; coverage: largest |o - mean| / std under the model's normalisation.",
+        " covariance; plan_cov: its trace after the plan's H predict steps; coverage: largest"
+        " |o - mean| / std under the model's normalisation.",
         "",
         "| seed | lost at step | max error (rad) | " + " | ".join(cols) + " |",
         "|---|---|---|" + "---|" * len(cols),
