@@ -26,7 +26,7 @@ import torch
 
 from acrkn_mpc import MPC, make_reference, make_robot, run_closed_loop
 from acrkn_mpc.demo import DEFAULT_HORIZON, SUPERVISOR, make_demo_controller
-from acrkn_mpc.mpc import MPCConfig, without_inverse_effort
+from acrkn_mpc.mpc import MPCConfig, model_mpc_config, without_inverse_effort
 from experiments.pipeline import collect_and_train
 from experiments.pretrained import PRETRAINED_SPECS, spec_for
 from learned_models.pretrained import load_card, load_pretrained
@@ -49,6 +49,10 @@ CONTROLLERS = (
 # control to computed torque while the joint error is above SUPERVISOR.enter_error (the demo's
 # mpc_ct_fallback; docs/notebook/2026-12-supervisor.md); ask for them with --controllers.
 SUPERVISED = ("mpc_ilqr_ct_fallback", "mpc_qp_ct_fallback")
+# Not in the table either: the iLQR MPC with its effort term pulled toward the inverse head's
+# feed-forward along the reference (a trust region toward it; issue 29), at this weight.
+INVERSE_EFFORT = ("mpc_ilqr_inverse_effort",)
+INVERSE_EFFORT_WEIGHT = 30.0
 HORIZON = DEFAULT_HORIZON
 # Closed loops that amplify rounding: on pam (and the hydraulic arm) a relative 1e-15 change of
 # the observations grows into a different trajectory (docs/notebook/2026-12-tracking.md), so one run per reference
@@ -136,6 +140,9 @@ def make_controller(name: str, robot, models: dict, horizon: int):
         return make_demo_controller("mpc", robot, acrkn, horizon, name.removeprefix("mpc_"))
     if name in SUPERVISED:  # the demo's mpc_ct_fallback with this row's solver
         return make_demo_controller("mpc_ct_fallback", robot, acrkn, horizon, name.split("_")[1])
+    if name in INVERSE_EFFORT:  # the model's settings, the effort term toward the inverse head
+        config = replace(model_mpc_config(acrkn), horizon=horizon, solver="ilqr")
+        return MPC(acrkn, config=replace(config, effort_reference="inverse", effort_weight=INVERSE_EFFORT_WEIGHT))
     if name == "mpc_ilqr_no_inverse_warm_start":
         return MPC(acrkn, horizon=horizon, solver="ilqr", warm_start="shift")
     if name == "mpc_ffnn":
@@ -153,10 +160,12 @@ def make_controller(name: str, robot, models: dict, horizon: int):
 # rebuilt model is never scored with the runs of the one before.
 MODEL_OF = {"pd_acrkn_ff": "acrkn", "mpc_ilqr": "acrkn", "mpc_qp": "acrkn", "mpc_ilqr_no_inverse_warm_start": "acrkn"}
 MODEL_OF["mpc_ffnn"] = "ffnn"
-MODEL_OF.update(dict.fromkeys(SUPERVISED, "acrkn"))
+MODEL_OF.update(dict.fromkeys(SUPERVISED + INVERSE_EFFORT, "acrkn"))
 # Which settings the model carries for a controller (metadata key); the oracle plans with the
 # ac-RKN's MPC settings.
-SETTINGS_OF = {name: "mpc" for name in CONTROLLERS + SUPERVISED if name.startswith("mpc") or name == "oracle"}
+SETTINGS_OF = {
+    name: "mpc" for name in CONTROLLERS + SUPERVISED + INVERSE_EFFORT if name.startswith("mpc") or name == "oracle"
+}
 SETTINGS_OF["pd_acrkn_ff"] = "feedforward"
 
 
@@ -183,6 +192,8 @@ def cache_tag(name: str, models: dict, horizon: int | None = None) -> str:
             tag += "_" + hashlib.sha256(json.dumps(settings, sort_keys=True).encode()).hexdigest()[:10]
     if horizon is not None and SETTINGS_OF.get(name) == "mpc":
         tag += f"_h{horizon}"
+    if name in INVERSE_EFFORT:
+        tag += f"_ie{INVERSE_EFFORT_WEIGHT:g}"
     if name in SUPERVISED:
         tag += "_sup" + hashlib.sha256(json.dumps(SUPERVISOR.__dict__, sort_keys=True).encode()).hexdigest()[:8]
     return tag
@@ -315,7 +326,9 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--robots", nargs="+", default=["hydraulic", "pam", "panda"], choices=list(PRETRAINED_SPECS))
     p.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3, 4, 5])
-    p.add_argument("--controllers", nargs="+", default=list(CONTROLLERS), choices=CONTROLLERS + SUPERVISED)
+    p.add_argument(
+        "--controllers", nargs="+", default=list(CONTROLLERS), choices=CONTROLLERS + SUPERVISED + INVERSE_EFFORT
+    )
     p.add_argument("--waypoints", type=int, default=3)
     p.add_argument("--cache", type=Path, default=ROOT / ".cache" / "tracking")
     p.add_argument("--out", type=Path, default=ROOT / "docs")

@@ -507,3 +507,17 @@ def test_code_metrics_counts_figures_in_docstrings_and_comments(tmp_path):
     )
     assert code_metrics.figures(tmp_path) == {"controllers/m.py": 2}  # 3.2 ms and 40 %, not the code's 2.5
     assert code_metrics.longest_functions(tmp_path) == [(3, "controllers/m.py:f")]
+
+
+def test_tracking_inverse_effort_row_keeps_the_models_settings_and_pulls_toward_the_head():
+    from acrkn_mpc import load_pretrained, make_robot
+    from acrkn_mpc.mpc import model_mpc_config
+    from scripts import tracking
+
+    models = {kind: load_pretrained("hydraulic", kind) for kind in ("acrkn", "ffnn")}
+    mpc = tracking.make_controller("mpc_ilqr_inverse_effort", make_robot("hydraulic"), models, 4)
+    shipped = model_mpc_config(models["acrkn"])
+    assert (mpc.config.effort_reference, mpc.config.effort_weight) == ("inverse", tracking.INVERSE_EFFORT_WEIGHT)
+    assert (mpc.config.rate_weight, mpc.config.horizon, mpc.config.solver) == (shipped.rate_weight, 4, "ilqr")
+    tag = tracking.cache_tag("mpc_ilqr_inverse_effort", models, 4)
+    assert tag != tracking.cache_tag("mpc_ilqr", models, 4) and tag.endswith("_ie30")
