@@ -22,7 +22,23 @@ if TYPE_CHECKING:  # (the adapter module imports this one's users)
     from acrkn_mpc.dynamics import FFNNDynamics
 
 
-class BeliefTracker:
+class _Tracked:
+    """What both trackers report to :class:`controllers.RecedingHorizonMPC` as its estimator."""
+
+    observed: bool
+    missing_count: int
+
+    @property
+    def ready(self) -> bool:
+        """Whether there is a state to plan from (a usable observation came in)."""
+        return self.observed
+
+    def report(self) -> dict[str, Any]:
+        """What the controller adds to its diagnostics each step."""
+        return {"missing_observations": self.missing_count}
+
+
+class BeliefTracker(_Tracked):
     """The filtering side of a learned-model controller (float64, eval mode, no gradients).
 
     The per-step filter runs in numpy (:class:`~learned_models.acrkn_filter_numpy.NumpyFilter`,
@@ -66,15 +82,6 @@ class BeliefTracker:
         self._belief = self.filter.filter(self._belief, obs, usable)
         self._started = True
 
-    @property
-    def ready(self) -> bool:
-        """Whether there is a state to plan from (a usable observation came in)."""
-        return self.observed
-
-    def report(self) -> dict[str, Any]:
-        """What the controller adds to its diagnostics each step."""
-        return {"missing_observations": self.missing_count}
-
     def state(self) -> np.ndarray:
         """The planning state ``[z ; mem]`` ``(2m + d_o,)`` of the current belief."""
         return np.concatenate([self._belief.mean, self._belief.mem])
@@ -117,7 +124,7 @@ def checked_observation(obs: np.ndarray, model) -> np.ndarray:
     return obs.reshape(-1)
 
 
-class ObservationTracker:
+class ObservationTracker(_Tracked):
     """The state estimate of a Markov model (FFNN): the last observation, or the model's own
     prediction from the previous state and action when the observation is missing.
 
@@ -149,15 +156,6 @@ class ObservationTracker:
         else:
             self.x = np.zeros(self.dynamics.state_dim)
         return self.x
-
-    @property
-    def ready(self) -> bool:
-        """Whether there is a state to plan from (a usable observation came in)."""
-        return self.observed
-
-    def report(self) -> dict[str, Any]:
-        """What the controller adds to its diagnostics each step."""
-        return {"missing_observations": self.missing_count}
 
     def state(self) -> np.ndarray:
         if self.x is None:

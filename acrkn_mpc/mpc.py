@@ -204,17 +204,9 @@ def _ffnn_parts(model: FFNN, initial_action: np.ndarray) -> tuple[FFNNDynamics, 
 PLANNING_MODELS: tuple[tuple[type, Any], ...] = ((ACRKN, _acrkn_parts), (FFNN, _ffnn_parts))
 
 
-def planning_parts(model: Any, initial_action: np.ndarray) -> tuple[Any, Any]:
-    """``(dynamics, estimator)`` of a trained model (:data:`PLANNING_MODELS`).
-
-    Raises:
-        TypeError: a model of a kind the MPC cannot plan on.
-    """
-    return _parts_of(model)(model, initial_action)
-
-
 def _parts_of(model: Any) -> Any:
-    """The :data:`PLANNING_MODELS` factory of ``model``'s kind, or a ``TypeError``."""
+    """The :data:`PLANNING_MODELS` factory ``(model, initial_action) -> (dynamics, estimator)`` of
+    ``model``'s kind, or a ``TypeError`` that names the kinds the MPC plans on."""
     for kind, parts in PLANNING_MODELS:
         if isinstance(model, kind):
             return parts
