@@ -63,6 +63,9 @@ class ACRKNConfig:
             a feed-forward term that does not have to be summed up over time.
         initial_cov: initial ``s_u = s_l``.
         noise_init: initial transition noise.
+        transition_norm_bound: None (the paper's unconstrained transition) or the bound on the
+            spectral norm of every ``A(z)`` (see :class:`~learned_models.acrkn_cell.Transition`);
+            1.0 makes open-loop predictions unable to blow up.
     """
 
     obs_dim: int
@@ -82,6 +85,7 @@ class ACRKNConfig:
     inverse_target: str = "difference"
     initial_cov: float = 10.0
     noise_init: float = 0.1
+    transition_norm_bound: float | None = None
 
     def __post_init__(self) -> None:
         if self.control_model not in ControlModel.KINDS + ("none",):
@@ -120,7 +124,7 @@ class ACRKN(SequenceModel):
         h = c.encoder_hidden[-1] if c.encoder_hidden else enc_in
         self.enc_w = nn.Linear(h, m)
         self.enc_r = nn.Linear(h, m)
-        self.transition = Transition(m, c.num_basis, c.bandwidth, c.noise_init)
+        self.transition = Transition(m, c.num_basis, c.bandwidth, c.noise_init, c.transition_norm_bound)
         self.control = (
             None
             if c.control_model == "none"

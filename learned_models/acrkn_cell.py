@@ -14,7 +14,7 @@ from typing import NamedTuple
 import torch
 from torch import nn
 
-from learned_models.banded import band_identity, band_validity, shifted
+from learned_models.banded import band_identity, band_to_dense, band_validity, shifted
 from learned_models.nets import elup1, elup1_inverse, mlp
 
 
@@ -90,16 +90,37 @@ class ControlModel(nn.Module):
         return (b_mat @ a[..., None])[..., 0]
 
 
+def holder_norm_bound(basis: torch.Tensor) -> torch.Tensor:
+    """Upper bound ``sqrt(||A||_1 ||A||_inf) >= ||A||_2 >= rho(A)`` of each full transition matrix
+    ``A = [[F11, F12], [F21, F22]]`` given in band storage ``(K, 4, m, 2w+1)`` -> ``(K,)``."""
+    a = basis.abs()
+    rows = torch.cat([(a[:, 0] + a[:, 1]).sum(-1), (a[:, 2] + a[:, 3]).sum(-1)], dim=-1)  # (K, 2m)
+    w = (basis.shape[-1] - 1) // 2
+    dense = band_to_dense(a, w)  # (K, 4, m, m), |entries|
+    cols = torch.cat([(dense[:, 0] + dense[:, 2]).sum(-2), (dense[:, 1] + dense[:, 3]).sum(-2)], dim=-1)
+    return torch.sqrt(rows.amax(-1) * cols.amax(-1))
+
+
 class Transition(nn.Module):
-    """Locally linear banded transition ``A(z)`` with K basis matrices and learned noise."""
+    """Locally linear banded transition ``A(z)`` with K basis matrices and learned noise.
+
+    With ``norm_bound`` set, each basis matrix is scaled down (never up) so that its Hoelder
+    bound ``sqrt(||A_k||_1 ||A_k||_inf)`` is at most ``norm_bound``. The spectral norm is convex
+    and ``A(z)`` is a convex blend of the ``A_k``, so ``||A(z)||_2 <= norm_bound`` for every ``z``:
+    with a bound of 1 an open-loop rollout cannot grow faster than its inputs add up.
+    """
 
     valid_band: torch.Tensor  # buffer (m, 2w+1): 1 where a band entry lies inside the matrix
     eye_band: torch.Tensor  # buffer (m, 2w+1): the identity in band layout
 
-    def __init__(self, lod: int, num_basis: int, bandwidth: int, noise_init: float = 0.1):
+    def __init__(
+        self, lod: int, num_basis: int, bandwidth: int, noise_init: float = 0.1, norm_bound: float | None = None
+    ):
         super().__init__()
+        if norm_bound is not None and not norm_bound > 0:
+            raise ValueError(f"norm_bound must be positive or None, got {norm_bound!r}")
         m, width = lod, 2 * bandwidth + 1
-        self.lod, self.bandwidth = lod, bandwidth
+        self.lod, self.bandwidth, self.norm_bound = lod, bandwidth, norm_bound
         basis = torch.zeros(num_basis, 4, m, width)  # blocks 11, 12, 21, 22 (without I)
         basis[:, 1, :, bandwidth] = 0.2
         basis[:, 2, :, bandwidth] = -0.2
@@ -114,7 +135,11 @@ class Transition(nn.Module):
         the diagonal blocks; compute once per sequence and pass to :meth:`blocks`."""
         eye = self.eye_band
         eye4 = torch.stack([eye, torch.zeros_like(eye), torch.zeros_like(eye), eye])
-        return self.basis * self.valid_band + eye4  # softmax weights sum to 1: I passes through
+        basis = self.basis * self.valid_band + eye4  # softmax weights sum to 1: I passes through
+        if self.norm_bound is None:
+            return basis
+        scale = torch.clamp(self.norm_bound / holder_norm_bound(basis), max=1.0)
+        return basis * scale[:, None, None, None]
 
     def blocks(self, z: torch.Tensor, basis: torch.Tensor | None = None) -> torch.Tensor:
         """The four full blocks ``(I + A11, A12, A21, I + A22)`` for ``z (B, 2m)`` -> ``(B, 4, m, 2w+1)``."""

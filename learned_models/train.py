@@ -32,6 +32,10 @@ class TrainConfig:
         progress: show a progress bar.
         variance_weight: weight of the Gaussian NLL that trains the variance decoder (on the
             detached residual, so the mean is trained by the paper's RMSE alone).
+        rollout_steps: H > 0 hides the last H observations of every window (training and
+            validation) and adds the RMSE of the open-loop predictions over them, in normalised
+            observation units: a loss over rollouts as long as a planning horizon.
+        rollout_weight: weight of that rollout term.
     """
 
     epochs: int = 60
@@ -45,6 +49,12 @@ class TrainConfig:
     seed: int = 0
     progress: bool = True
     variance_weight: float = 0.1
+    rollout_steps: int = 0
+    rollout_weight: float = 1.0
+
+    def __post_init__(self) -> None:
+        if self.rollout_steps < 0 or not self.rollout_weight >= 0:
+            raise ValueError(f"rollout_steps and rollout_weight must be >= 0, got {self.rollout_steps}, {self.rollout_weight}")
 
 
 @dataclass
@@ -97,23 +107,53 @@ def sequence_loss(
     return inv + getattr(model.config, "inverse_weight", 0.0) * fwd  # inverse-only baselines: no forward term
 
 
+def rollout_loss(model: SequenceModel, out: SequenceOutput, obs: torch.Tensor, steps: int) -> torch.Tensor:
+    """RMSE of the open-loop predictions of the last ``steps`` observations (hidden from the
+    model), in normalised observation units: ``out.pred_obs[:, t]`` predicts ``obs[:, t + 1]``."""
+    T = obs.shape[1]
+    pred = model.normalizer.norm("obs", out.pred_obs[:, T - steps - 1 : T - 1])
+    return torch.sqrt(torch.mean((pred - model.normalizer.norm("obs", obs[:, T - steps :])) ** 2))
+
+
+def training_loss(
+    model: SequenceModel, out: SequenceOutput, obs: torch.Tensor, act: torch.Tensor, config: TrainConfig, variance: bool
+) -> torch.Tensor:
+    """:func:`sequence_loss` plus, with ``config.rollout_steps``, the weighted :func:`rollout_loss`."""
+    loss = sequence_loss(model, out, obs, act, config.variance_weight if variance else 0.0)
+    if config.rollout_steps:
+        loss = loss + config.rollout_weight * rollout_loss(model, out, obs, config.rollout_steps)
+    return loss
+
+
 def _valid_for(model: SequenceModel, shape: tuple[int, int], config: TrainConfig, gen: torch.Generator) -> torch.Tensor:
     if not model.uses_imputation or config.imputation <= 0:
-        return torch.ones(shape, dtype=torch.bool)
-    return imputation_mask(shape, config.imputation, config.keep_first, gen)
+        valid = torch.ones(shape, dtype=torch.bool)
+    else:
+        valid = imputation_mask(shape, config.imputation, config.keep_first, gen)
+    if config.rollout_steps:
+        if config.rollout_steps + config.keep_first >= shape[1]:
+            raise ValueError(f"rollout_steps {config.rollout_steps} leave no context in windows of {shape[1]} steps")
+        valid[:, shape[1] - config.rollout_steps :] = False
+    return valid
 
 
 @torch.no_grad()
 def evaluate_loss(
-    model: SequenceModel, obs: torch.Tensor, act: torch.Tensor, valid: torch.Tensor, batch: int = 512
+    model: SequenceModel,
+    obs: torch.Tensor,
+    act: torch.Tensor,
+    valid: torch.Tensor,
+    batch: int = 512,
+    config: TrainConfig | None = None,
 ) -> float:
-    """Mean of :func:`sequence_loss` (without the variance term) over batches, in eval mode:
-    early stopping watches the prediction error."""
+    """Mean of :func:`training_loss` (without the variance term) over batches, in eval mode:
+    early stopping watches the prediction error (the rollout term included when ``config`` has one)."""
     model.eval()
+    config = config or TrainConfig(rollout_steps=0)
     losses, weights = [], []
     for s in range(0, len(obs), batch):
         o, a, v = obs[s : s + batch], act[s : s + batch], valid[s : s + batch]
-        losses.append(float(sequence_loss(model, model(o, a, v), o, a)))
+        losses.append(float(training_loss(model, model(o, a, v), o, a, config, variance=False)))
         weights.append(len(o))
     return float(np.average(losses, weights=weights))
 
@@ -141,7 +181,7 @@ def train_model(
     params = [p for p in model.parameters() if p.requires_grad]
     start = time.perf_counter()
     if not params:
-        val_loss = evaluate_loss(model, v_obs, v_act, v_valid)
+        val_loss = evaluate_loss(model, v_obs, v_act, v_valid, config=config)
         return TrainResult(0, val_loss, 0, time.perf_counter() - start, "no_parameters", [(0, math.nan, val_loss)])
     opt = torch.optim.Adam(params, lr=config.lr)
     best = (math.inf, -1, copy.deepcopy(model.state_dict()))
@@ -150,7 +190,7 @@ def train_model(
     bar = tqdm(range(config.epochs), desc=f"train {model.model_type}", disable=not config.progress, leave=False)
     for epoch in bar:
         train_loss = _train_epoch(model, opt, obs, act, config, gen)
-        val_loss = evaluate_loss(model, v_obs, v_act, v_valid)
+        val_loss = evaluate_loss(model, v_obs, v_act, v_valid, config=config)
         history.append((epoch, train_loss, val_loss))
         if val_loss < best[0]:
             best = (val_loss, epoch, copy.deepcopy(model.state_dict()))
@@ -175,7 +215,7 @@ def _train_epoch(model, opt, obs, act, config: TrainConfig, gen: torch.Generator
         idx = perm[s : s + config.batch_size]
         o, a = obs[idx], act[idx]
         valid = _valid_for(model, o.shape[:2], config, gen)
-        loss = sequence_loss(model, model(o, a, valid), o, a, config.variance_weight)
+        loss = training_loss(model, model(o, a, valid), o, a, config, variance=True)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), config.grad_clip)

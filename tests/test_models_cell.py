@@ -93,3 +93,63 @@ def test_initialisation_matches_paper():
     torch.testing.assert_close(dense[2], -0.2 * torch.eye(5))
     torch.testing.assert_close(dense[3], torch.eye(5))
     torch.testing.assert_close(trans.noise(), torch.full((10,), 0.1))
+
+
+def _dense_full(blocks: torch.Tensor, bandwidth: int) -> torch.Tensor:
+    """``(..., 4, m, W)`` band blocks -> ``(..., 2m, 2m)`` dense matrices."""
+    d = band_to_dense(blocks, bandwidth)
+    return torch.cat([torch.cat([d[..., 0, :, :], d[..., 1, :, :]], -1), torch.cat([d[..., 2, :, :], d[..., 3, :, :]], -1)], -2)
+
+
+def test_holder_bound_is_above_the_spectral_norm():
+    from learned_models.acrkn_cell import holder_norm_bound
+
+    gen = torch.Generator().manual_seed(3)
+    basis = torch.randn(20, 4, 7, 5, generator=gen) * torch.rand(20, 1, 1, 1, generator=gen) * 2
+    basis = basis * band_validity_for(7, 2)
+    bound = holder_norm_bound(basis)
+    spectral = torch.linalg.matrix_norm(_dense_full(basis, 2), ord=2)  # LAPACK SVD, independent
+    assert torch.all(bound >= spectral - 1e-12)
+    diagonal = torch.zeros(1, 4, 7, 5)
+    diagonal[0, 0, :, 2] = torch.linspace(-1.5, 0.5, 7)
+    diagonal[0, 3, :, 2] = 0.9
+    assert holder_norm_bound(diagonal).item() == pytest.approx(1.5)  # tight where it can be
+
+
+def band_validity_for(m: int, w: int) -> torch.Tensor:
+    from learned_models.banded import band_validity
+
+    return band_validity(m, w).to(torch.float64)
+
+
+@pytest.mark.parametrize("bound", [1.0, 0.8])
+def test_norm_bound_holds_for_every_blend(bound):
+    torch.manual_seed(0)
+    m, w = 8, 2
+    free = Transition(m, 6, w)
+    tr = Transition(m, 6, w, norm_bound=bound)
+    with torch.no_grad():
+        free.basis.normal_(0.0, 0.6)  # far outside the bound: unconstrained spectral radii > 1
+        tr.basis.copy_(free.basis)
+        for t in (free, tr):
+            t.coefficients.weight.normal_(0.0, 3.0)
+    z = torch.randn(200, 2 * m) * 5
+    dense = _dense_full(tr.blocks(z), w)
+    radius = torch.linalg.eigvals(dense).abs().amax(-1)
+    assert torch.all(torch.linalg.matrix_norm(dense, ord=2) <= bound + 1e-12)
+    assert torch.all(radius <= bound + 1e-12)
+    assert torch.linalg.eigvals(_dense_full(free.blocks(z), w)).abs().amax(-1).max() > 1.5  # the test can fail
+    # An open-loop rollout of the mean without inputs cannot grow.
+    x = z[:5]
+    start = x.norm(dim=-1)
+    for _ in range(500):
+        x = tr.mean(tr.blocks(x), x)
+    assert torch.all(x.norm(dim=-1) <= start * bound + 1e-9)
+
+
+def test_norm_bound_leaves_small_matrices_alone():
+    tr = Transition(6, 3, 1, norm_bound=10.0)
+    free = Transition(6, 3, 1)
+    assert torch.equal(tr.masked_basis(), free.masked_basis())
+    with pytest.raises(ValueError, match="norm_bound"):
+        Transition(6, 3, 1, norm_bound=0.0)

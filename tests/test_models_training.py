@@ -165,3 +165,42 @@ def test_inverse_models_recover_the_action_of_a_known_system(name):
     out = model(*(torch.as_tensor(x) for x in val))
     err = (out.pred_action[:, 1:-1] - torch.as_tensor(val[1])[:, 1:-1]).detach().numpy()
     assert np.sqrt(np.mean(err**2)) < 0.25 * val[1].std(), np.sqrt(np.mean(err**2))
+
+
+def test_rollout_loss_is_the_open_loop_error_of_the_step_api():
+    from learned_models.train import _valid_for, rollout_loss, training_loss
+
+    torch.manual_seed(0)
+    obs_np, act_np = oscillator_windows(3, 20, seed=8)
+    model = build_model("acrkn", 2, 1, SMALL).double()
+    model.normalizer.fit(obs_np, act_np)
+    model.eval()
+    obs, act = torch.as_tensor(obs_np).double(), torch.as_tensor(act_np).double()
+    H = 6
+    cfg = TrainConfig(rollout_steps=H, imputation=0.0, keep_first=5)
+    valid = _valid_for(model, (3, 20), cfg, torch.Generator().manual_seed(0))
+    assert valid[:, :-H].all() and not valid[:, -H:].any()
+    with torch.no_grad():
+        got = rollout_loss(model, model(obs, act, valid), obs, H)
+        # The same predictions from the single-step API: filter 14 steps, then predict blind.
+        belief = model.initial_belief(3, torch.float64)
+        preds = []
+        for t in range(19):
+            if t < 20 - H:
+                belief = model.filter(belief, obs[:, t])
+            belief = model.predict(belief, act[:, t])
+            if t >= 20 - H - 1:
+                preds.append(belief.mem)
+        pred = torch.stack(preds, 1)
+        std = model.normalizer.obs_std
+        expected = torch.sqrt(torch.mean(((pred - obs[:, 20 - H :]) / std) ** 2))
+        assert float(got) == pytest.approx(float(expected), rel=1e-9)
+        out = model(obs, act, valid)
+        plain = TrainConfig(imputation=0.0)
+        assert float(training_loss(model, out, obs, act, cfg, variance=False)) == pytest.approx(
+            float(training_loss(model, out, obs, act, plain, variance=False)) + float(expected), rel=1e-9
+        )
+    with pytest.raises(ValueError, match="no context"):
+        _valid_for(model, (3, 20), TrainConfig(rollout_steps=15, keep_first=5), torch.Generator())
+    with pytest.raises(ValueError, match="rollout"):
+        TrainConfig(rollout_steps=-1)
