@@ -90,24 +90,21 @@ class ControlModel(nn.Module):
         return (b_mat @ a[..., None])[..., 0]
 
 
-def holder_norm_bound(basis: torch.Tensor) -> torch.Tensor:
-    """Upper bound ``sqrt(||A||_1 ||A||_inf) >= ||A||_2 >= rho(A)`` of each full transition matrix
-    ``A = [[F11, F12], [F21, F22]]`` given in band storage ``(K, 4, m, 2w+1)`` -> ``(K,)``."""
-    a = basis.abs()
-    rows = torch.cat([(a[:, 0] + a[:, 1]).sum(-1), (a[:, 2] + a[:, 3]).sum(-1)], dim=-1)  # (K, 2m)
-    w = (basis.shape[-1] - 1) // 2
-    dense = band_to_dense(a, w)  # (K, 4, m, m), |entries|
-    cols = torch.cat([(dense[:, 0] + dense[:, 2]).sum(-2), (dense[:, 1] + dense[:, 3]).sum(-2)], dim=-1)
-    return torch.sqrt(rows.amax(-1) * cols.amax(-1))
+def spectral_norms(basis: torch.Tensor) -> torch.Tensor:
+    """Spectral norm ``||A_k||_2`` of each full transition matrix ``A = [[F11, F12], [F21, F22]]``
+    given in band storage ``(K, 4, m, 2w+1)`` -> ``(K,)`` (an SVD of K dense ``2m x 2m`` matrices)."""
+    d = band_to_dense(basis, (basis.shape[-1] - 1) // 2)
+    full = torch.cat([torch.cat([d[:, 0], d[:, 1]], -1), torch.cat([d[:, 2], d[:, 3]], -1)], -2)
+    return torch.linalg.matrix_norm(full, ord=2)
 
 
 class Transition(nn.Module):
     """Locally linear banded transition ``A(z)`` with K basis matrices and learned noise.
 
-    With ``norm_bound`` set, each basis matrix is scaled down (never up) so that its Hoelder
-    bound ``sqrt(||A_k||_1 ||A_k||_inf)`` is at most ``norm_bound``. The spectral norm is convex
-    and ``A(z)`` is a convex blend of the ``A_k``, so ``||A(z)||_2 <= norm_bound`` for every ``z``:
-    with a bound of 1 an open-loop rollout cannot grow faster than its inputs add up.
+    With ``norm_bound`` set, each basis matrix is scaled down (never up) so that its spectral
+    norm is at most ``norm_bound``. A norm is convex and ``A(z)`` is a convex blend of the
+    ``A_k``, so ``rho(A(z)) <= ||A(z)||_2 <= norm_bound`` for every ``z``: with a bound of 1 an
+    open-loop rollout cannot grow faster than its inputs add up.
     """
 
     valid_band: torch.Tensor  # buffer (m, 2w+1): 1 where a band entry lies inside the matrix
@@ -138,7 +135,7 @@ class Transition(nn.Module):
         basis = self.basis * self.valid_band + eye4  # softmax weights sum to 1: I passes through
         if self.norm_bound is None:
             return basis
-        scale = torch.clamp(self.norm_bound / holder_norm_bound(basis), max=1.0)
+        scale = torch.clamp(self.norm_bound / spectral_norms(basis), max=1.0)
         return basis * scale[:, None, None, None]
 
     def blocks(self, z: torch.Tensor, basis: torch.Tensor | None = None) -> torch.Tensor:

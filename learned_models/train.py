@@ -54,7 +54,9 @@ class TrainConfig:
 
     def __post_init__(self) -> None:
         if self.rollout_steps < 0 or not self.rollout_weight >= 0:
-            raise ValueError(f"rollout_steps and rollout_weight must be >= 0, got {self.rollout_steps}, {self.rollout_weight}")
+            raise ValueError(
+                f"rollout_steps and rollout_weight must be >= 0, got {self.rollout_steps}, {self.rollout_weight}"
+            )
 
 
 @dataclass

@@ -29,7 +29,7 @@ from acrkn_mpc.demo import DEFAULT_HORIZON, SUPERVISOR, make_demo_controller
 from acrkn_mpc.mpc import MPCConfig, model_mpc_config, without_inverse_effort
 from experiments.pipeline import collect_and_train
 from experiments.pretrained import PRETRAINED_SPECS, spec_for
-from learned_models.pretrained import load_card, load_pretrained
+from learned_models.pretrained import load_card, load_model, load_pretrained
 from scripts.machine_info import cpu_text
 from sim.metrics import LOST_ABOVE
 
@@ -109,6 +109,13 @@ def robot_models(robot: str, args) -> tuple[dict, dict]:
     ones trained here on their specs' smoke variants."""
     if not args.smoke:
         models = {k: load_pretrained(robot, k) for k in ("acrkn", "ffnn")}
+        if robot in args.model:  # another ac-RKN checkpoint (its settings file beside it)
+            path = args.model[robot]
+            models["acrkn"] = load_model(path)
+            info = {"acrkn": {"checkpoint": str(path), "mpc": models["acrkn"].metadata.get("mpc")}}
+            info["acrkn"]["test_rmse"] = models["acrkn"].metadata.get("test_rmse")
+            info["ffnn"] = {"checkpoint": f"learned_models/pretrained/{robot}_ffnn.pt", **_card_figures(robot, "ffnn")}
+            return models, info
         info = {
             k: {
                 "checkpoint": f"learned_models/pretrained/{robot}_{k}.pt",
@@ -345,11 +352,25 @@ def main(argv=None) -> int:
         help=f"extra runs of the MPC rows with perturbed observations (default per robot: {PERTURBED_RUNS})",
     )
     p.add_argument(
+        "--model",
+        nargs="+",
+        default=[],
+        metavar="ROBOT=CHECKPOINT",
+        help="run the ac-RKN rows of ROBOT on another checkpoint (its <stem>.settings.json beside it)",
+    )
+    p.add_argument(
         "--markdown-only",
         action="store_true",
         help="only rewrite docs/results/NAME.md from its JSON (no runs; after a change of the page's text)",
     )
     args = p.parse_args(argv)
+    try:
+        args.model = {r: Path(c) for r, c in (item.split("=", 1) for item in args.model)}
+    except ValueError:
+        p.error(f"--model takes ROBOT=CHECKPOINT, got {args.model}")
+    for robot, path in args.model.items():
+        if robot not in PRETRAINED_SPECS or not path.is_file():
+            p.error(f"--model {robot}={path}: unknown robot or no such file")
     if args.markdown_only:  # the page's name as a run would give it
         source = args.out / "results" / (f"{args.name}_smoke.json" if args.smoke else f"{args.name}.json")
         source.with_suffix(".md").write_text(markdown(json.loads(source.read_text())))

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 import torch
 
@@ -98,28 +99,20 @@ def test_initialisation_matches_paper():
 def _dense_full(blocks: torch.Tensor, bandwidth: int) -> torch.Tensor:
     """``(..., 4, m, W)`` band blocks -> ``(..., 2m, 2m)`` dense matrices."""
     d = band_to_dense(blocks, bandwidth)
-    return torch.cat([torch.cat([d[..., 0, :, :], d[..., 1, :, :]], -1), torch.cat([d[..., 2, :, :], d[..., 3, :, :]], -1)], -2)
+    return torch.cat(
+        [torch.cat([d[..., 0, :, :], d[..., 1, :, :]], -1), torch.cat([d[..., 2, :, :], d[..., 3, :, :]], -1)], -2
+    )
 
 
-def test_holder_bound_is_above_the_spectral_norm():
-    from learned_models.acrkn_cell import holder_norm_bound
-
-    gen = torch.Generator().manual_seed(3)
-    basis = torch.randn(20, 4, 7, 5, generator=gen) * torch.rand(20, 1, 1, 1, generator=gen) * 2
-    basis = basis * band_validity_for(7, 2)
-    bound = holder_norm_bound(basis)
-    spectral = torch.linalg.matrix_norm(_dense_full(basis, 2), ord=2)  # LAPACK SVD, independent
-    assert torch.all(bound >= spectral - 1e-12)
-    diagonal = torch.zeros(1, 4, 7, 5)
-    diagonal[0, 0, :, 2] = torch.linspace(-1.5, 0.5, 7)
-    diagonal[0, 3, :, 2] = 0.9
-    assert holder_norm_bound(diagonal).item() == pytest.approx(1.5)  # tight where it can be
-
-
-def band_validity_for(m: int, w: int) -> torch.Tensor:
+def test_spectral_norms_of_band_storage():
+    from learned_models.acrkn_cell import spectral_norms
     from learned_models.banded import band_validity
 
-    return band_validity(m, w).to(torch.float64)
+    gen = torch.Generator().manual_seed(3)
+    basis = torch.randn(5, 4, 7, 5, generator=gen) * band_validity(7, 2)
+    dense = _dense_full(basis, 2).numpy()
+    expected = [np.linalg.svd(a, compute_uv=False)[0] for a in dense]  # numpy's SVD, independent
+    assert spectral_norms(basis).numpy() == pytest.approx(expected, rel=1e-12)
 
 
 @pytest.mark.parametrize("bound", [1.0, 0.8])

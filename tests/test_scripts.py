@@ -521,3 +521,62 @@ def test_tracking_inverse_effort_row_keeps_the_models_settings_and_pulls_toward_
     assert (mpc.config.rate_weight, mpc.config.horizon, mpc.config.solver) == (shipped.rate_weight, 4, "ilqr")
     tag = tracking.cache_tag("mpc_ilqr_inverse_effort", models, 4)
     assert tag != tracking.cache_tag("mpc_ilqr", models, 4) and tag.endswith("_ie30")
+
+
+def test_tracking_fresh_counts_lost_references_and_the_worst_case(tmp_path):
+    def fragment(name, rmse, max_error, lost):
+        rows = {"rmse_per_seed": rmse, "max_error_per_seed": max_error, "lost_seeds": lost}
+        return {
+            "name": name,
+            "command": f"python -m scripts.tracking --name {name}",
+            "machine": "test machine",
+            "scenarios": [{"robot": "panda", "seed": s} for s in (7, 8, 9)],
+            "models": {"panda": {"acrkn": {"checkpoint": f"{name}.pt"}}},
+            "robots": {"panda": {"mpc_ilqr": rows, "pd_rbd_ff": {**rows, "lost_seeds": []}}},
+        }
+
+    results = tmp_path / "results"
+    results.mkdir()
+    (results / "old.json").write_text(json.dumps(fragment("old", [0.002, 0.004, 0.6], [0.01, 0.02, 3.0], [9])))
+    (results / "new.json").write_text(json.dumps(fragment("new", [0.003, 0.003, 0.003], [0.01, 0.04, 0.02], [])))
+    _run("tracking_fresh", ["--sources", "old", "new=_stable", "--results", results])
+    doc = json.loads((results / "tracking_fresh.json").read_text())
+    old, new = doc["robots"]["panda"]["mpc_ilqr"], doc["robots"]["panda"]["mpc_ilqr_stable"]
+    assert old["rmse"] == pytest.approx(0.202) and old["max_error"] == 3.0 and old["lost"] == 1
+    assert old["references"] == 3 and old["worst_seed"] == 9 and old["model"] == "old.pt"
+    assert new["lost"] == 0 and new["max_error"] == 0.04 and new["worst_seed"] == 8
+    md = (results / "tracking_fresh.md").read_text()
+    assert "| mpc_ilqr | `old.pt` | 3 | 1 (9) | 0.2020 | 1.00 | 3.000 |" in md
+
+
+def test_tracking_runs_the_acrkn_rows_on_the_checkpoint_it_is_given(tmp_path):
+    import argparse
+    import importlib
+    import shutil
+
+    import torch
+
+    from learned_models.pretrained import load_pretrained, pretrained_path, settings_path
+
+    mod = importlib.import_module("scripts.tracking")
+    model = load_pretrained("hydraulic")
+    with torch.no_grad():
+        next(model.parameters()).add_(0.01)
+    path = tmp_path / "hydraulic_acrkn.pt"
+    model.save(path)
+    shutil.copyfile(settings_path("hydraulic"), tmp_path / settings_path("hydraulic").name)
+    args = argparse.Namespace(smoke=False, model={"hydraulic": path})
+    models, info = mod.robot_models("hydraulic", args)
+    assert mod.model_tag(models["acrkn"]) == mod.model_tag(model) != mod.model_tag(load_pretrained("hydraulic"))
+    assert models["acrkn"].metadata["mpc"] == load_pretrained("hydraulic").metadata["mpc"]  # its settings file
+    assert (
+        info["acrkn"]["checkpoint"] == str(path)
+        and pretrained_path("hydraulic", "ffnn").name in info["ffnn"]["checkpoint"]
+    )
+    out = subprocess.run(
+        _module("tracking") + ["--model", "hydraulic=/no/such.pt", "--robots", "hydraulic"],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+    )
+    assert out.returncode == 2 and "no such file" in out.stderr

@@ -1,0 +1,110 @@
+"""Make a trained ac-RKN's transition stable and train it over open-loop rollouts.
+
+The stage takes any trained ac-RKN checkpoint (a shipped model, or a pipeline's last stage),
+bounds the spectral norm of its transition (``ACRKNConfig.transition_norm_bound``: every basis
+matrix is scaled down to the bound, so every blend ``A(z)`` obeys it), and continues training on
+the robot's first data set plus the stage's collections with the rollout loss
+(``TrainConfig.rollout_steps``): the last H observations of each window hidden and the open-loop
+error over them added to the loss. The inverse head trains along (its loss is part of the
+objective) and is then refitted as in the pipeline's inverse-head stage when the spec has one.
+
+Why: the unconstrained transition of the shipped Panda model expands (spectral radius of
+``A(z)`` 1.4-1.5 while tracking), so its open-loop predictions diverge and its MPC loses
+references; see ``docs/learned_models.md``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+from acrkn_mpc.mpc_collect import MPCCollectConfig
+from experiments.pipeline import (
+    RobotModelSpec,
+    TrainedModel,
+    _collect,
+    _inverse_head_stage,
+    _joined_split,
+    _rmse,
+    _stage_collections,
+    _train_stage,
+)
+from learned_models.acrkn import ACRKN
+from learned_models.base import SequenceModel
+from learned_models.data import load_episodes, make_windows
+from learned_models.evaluate import k_step_rmse
+from learned_models.train import TrainConfig
+from sim.collect import CollectConfig
+
+
+@dataclass(frozen=True)
+class StabiliseStage:
+    """The stage's settings.
+
+    Attributes:
+        collections: ``(seed, CollectConfig | MPCCollectConfig)`` data sets beside the first data
+            (MPC collections run the base model's own MPC: the states its planner visits).
+        train: training settings; ``rollout_steps`` should be the planning horizon.
+        norm_bound: the bound on ``||A(z)||_2``.
+    """
+
+    collections: tuple[tuple[int, CollectConfig | MPCCollectConfig], ...]
+    train: TrainConfig
+    norm_bound: float = 1.0
+
+
+def bounded_copy(model: SequenceModel, norm_bound: float) -> ACRKN:
+    """The same ac-RKN (weights, normaliser, metadata) with its transition bounded."""
+    if not isinstance(model, ACRKN):
+        raise TypeError(f"only an ac-RKN has a transition to bound, got {type(model).__name__}")
+    bounded = ACRKN(replace(model.config, transition_norm_bound=norm_bound))
+    bounded.load_state_dict(model.state_dict())
+    bounded.metadata = dict(model.metadata)
+    return bounded
+
+
+def stabilise(
+    spec: RobotModelSpec, base: Path, stage: StabiliseStage, out_dir: str | Path, progress: bool = True
+) -> TrainedModel:
+    """Run the stage on the checkpoint ``base``; files (data, ``<base>_stable.pt``) in ``out_dir``.
+
+    The checkpoint's ``stabilise`` entry records the base, the data, the k-step scores of the
+    joined test split before (the base unchanged and the base merely bounded) and after."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    data, _ = _collect(spec, out, spec.data_seed, spec.collect, progress)
+    extra, collect_s, untimed = _stage_collections(spec, stage, out, base, progress)
+    original = SequenceModel.load(base)
+    model = bounded_copy(original, stage.norm_bound)
+    episodes = load_episodes(data)
+    test = _joined_split([episodes] + [load_episodes(p) for p in extra]).test
+    unbounded_score = k_step_rmse(original, *make_windows(test, spec.window, spec.stride), ks=spec.ks)
+    before: dict[str, float] = {}
+    result, score, base_score = _train_stage(spec, model, episodes, extra, stage.train, progress, before)
+    record = {
+        "base": base.name,
+        "norm_bound": stage.norm_bound,
+        "data": [data.name] + [p.name for p in extra],
+        "test_rmse_base": _rmse(unbounded_score),
+        "test_rmse_bounded_before_training": before,
+        "test_rmse_first_data": _rmse(base_score),
+        "train_config": dataclasses.asdict(stage.train),
+        "train": {
+            "best_val": result.best_val,
+            "best_epoch": result.best_epoch,
+            "epochs_run": result.epochs_run,
+            "stopped_by": result.stopped_by,
+            "seconds": result.seconds,
+            "collect_seconds": collect_s,
+            "collections_untimed": untimed,
+        },
+    }
+    final = out / f"{base.stem}_stable.pt"
+    model.metadata.pop("inverse_head", None)  # trained on with the rest: no longer that fit's head
+    model.save(final, stabilise=record, test_rmse=_rmse(score))
+    model.metadata.update(SequenceModel.load(final).metadata)
+    trained = TrainedModel(model, final, data, result, score)
+    if spec.inverse_head is None:
+        return trained
+    return _inverse_head_stage(spec, trained, out, progress)

@@ -1,0 +1,77 @@
+"""Bound a shipped ac-RKN's transition and retrain it over open-loop rollouts (issue 29's stage).
+
+    python -m scripts.stabilise_model --robot panda --out /tmp/stable
+
+Data and checkpoints are cached in --cache (delete a file there to redo that step); the result
+is ``<out>/<robot>_acrkn.pt`` with the shipped settings file copied beside it, so that
+``learned_models.pretrained.load_model`` and ``scripts.tracking --model`` take it as it is.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+from pathlib import Path
+
+import torch
+
+from acrkn_mpc.mpc_collect import MPCCollectConfig
+from experiments.pretrained import PRETRAINED_SPECS
+from experiments.stabilise import StabiliseStage, stabilise
+from learned_models.pretrained import pretrained_path, settings_path
+from learned_models.train import TrainConfig
+from sim.collect import CollectConfig
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def default_stage(robot: str, epochs: int, horizon: int) -> StabiliseStage:
+    """PD tracking from random starts (as the shipped recipe's second data set) and the shipped
+    model's own MPC on 16 references (the states its planner visits, its losses included)."""
+    spec = PRETRAINED_SPECS[robot]
+    mpc = dict((spec.aggregate.collections[-1][1].mpc if spec.aggregate else {}) or {})
+    mpc["horizon"] = horizon
+    collections = (
+        (41, CollectConfig(speed=(0.15, 0.45), noise_frac=0.15, noise_cutoff_hz=10.0, start="random")),
+        (71, MPCCollectConfig(references=16, steps=1600, mpc=mpc)),
+    )
+    train = TrainConfig(
+        epochs=epochs,
+        batch_size=32,
+        lr=1e-3,
+        patience=epochs,
+        max_minutes=60,
+        rollout_steps=horizon,
+        rollout_weight=1.0,
+    )
+    return StabiliseStage(collections, train, norm_bound=1.0)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--robot", default="panda", choices=list(PRETRAINED_SPECS))
+    p.add_argument("--epochs", type=int, default=20, help="training epochs of the stage (default 20)")
+    p.add_argument("--horizon", type=int, default=15, help="rollout length of the loss = planning horizon (15)")
+    p.add_argument("--cache", type=Path, default=ROOT / ".cache" / "stabilise")
+    p.add_argument("--out", type=Path, required=True, help="folder for <robot>_acrkn.pt and its settings file")
+    args = p.parse_args(argv)
+    if args.epochs < 1 or args.horizon < 1:
+        p.error("--epochs and --horizon must be >= 1")
+    torch.set_num_threads(1)
+    spec = PRETRAINED_SPECS[args.robot]
+    base = pretrained_path(args.robot, "acrkn")
+    trained = stabilise(spec, base, default_stage(args.robot, args.epochs, args.horizon), args.cache / args.robot)
+    args.out.mkdir(parents=True, exist_ok=True)
+    target = args.out / base.name
+    shutil.copyfile(trained.checkpoint, target)
+    shutil.copyfile(settings_path(args.robot, "acrkn"), args.out / settings_path(args.robot, "acrkn").name)
+    record = trained.model.metadata["stabilise"]
+    print(json.dumps({k: record[k] for k in ("test_rmse_base", "test_rmse_bounded_before_training")}, indent=1))
+    print("after:", json.dumps(trained.model.metadata["test_rmse"]))
+    print(f"wrote {target}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
