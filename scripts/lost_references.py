@@ -36,7 +36,7 @@ import numpy as np
 from acrkn_mpc import MPC, make_reference, make_robot, run_closed_loop
 from acrkn_mpc.demo import DEFAULT_HORIZON
 from learned_models.acrkn_numpy import softmax
-from learned_models.pretrained import load_pretrained
+from learned_models.pretrained import load_model, load_pretrained
 
 BEFORE = 30  # the steps just before the loss ("late")
 SETTLE = 100  # steps skipped at the start (the first plan settles)
@@ -105,11 +105,20 @@ def _phases(steps: int, lost_at: int | None) -> dict[str, slice]:
 
 
 def analyse(
-    robot_name: str, seed: int, horizon: int, solver: str, waypoints: int, lost_above: float, steps: int | None = None
+    robot_name: str,
+    seed: int,
+    horizon: int,
+    solver: str,
+    waypoints: int,
+    lost_above: float,
+    steps: int | None = None,
+    checkpoint: Path | None = None,
 ) -> dict:
+    """One closed loop of the plain MPC on the shipped model (or ``checkpoint``), recorded."""
     robot = make_robot(robot_name)
     ref = make_reference(robot, n_waypoints=waypoints, seed=seed)
-    recorder = Recorder(MPC(load_pretrained(robot_name), horizon=horizon, solver=solver))
+    model = load_model(checkpoint) if checkpoint else load_pretrained(robot_name)
+    recorder = Recorder(MPC(model, horizon=horizon, solver=solver))
     result = run_closed_loop(robot, recorder, ref, seed=seed, record_states=False, n_steps=steps)
     n = robot.n_joints
     err = np.abs(result.obs[:, :n] - ref.q[: len(result.obs), :n]).max(axis=1)  # (K + 1,)
@@ -178,7 +187,13 @@ def markdown(runs: list[dict], args: argparse.Namespace) -> str:
         "## Why references are lost (diagnosis)",
         "",
         f"`python -m scripts.lost_references --robot {args.robot} --seeds {' '.join(map(str, args.seeds))}"
-        f" --horizon {args.horizon} --solver {args.solver}`: the plain MPC on the shipped model. Medians"
+        f" --horizon {args.horizon} --solver {args.solver}"
+        + (
+            f" --model {args.model}`: the plain MPC on the model `{args.model}`."
+            if args.model
+            else "`: the plain MPC on the shipped model."
+        )
+        + " Medians"
         f" over the tracked part (early: step {SETTLE} to {5 * BEFORE} steps before the loss) -> over the"
         f" {BEFORE} steps before the loss (the run's last {BEFORE} steps where nothing was lost). rho: spectral"
         " radius of the learned transition A(z) at the belief; plan error: the plan's joint-position error 1"
@@ -209,17 +224,22 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--solver", default="ilqr", choices=("ilqr", "qp"), help="(default: %(default)s)")
     p.add_argument("--waypoints", type=int, default=3, help="reference waypoints (default: %(default)s)")
     p.add_argument("--lost-above", type=float, default=0.05, help="loss threshold, rad (default: %(default)s)")
+    p.add_argument("--model", type=Path, default=None, help="ac-RKN checkpoint (default: the shipped one)")
     p.add_argument("--out", type=Path, required=True, help="output path without suffix (.json, .md, .png)")
     p.add_argument("--steps", type=int, default=None, help="stop after N control steps (tests; default: all)")
     args = p.parse_args(argv)
     args.horizon = args.horizon or DEFAULT_HORIZON[args.robot]
     runs = []
     for seed in args.seeds:
-        run = analyse(args.robot, seed, args.horizon, args.solver, args.waypoints, args.lost_above, args.steps)
+        run = analyse(
+            args.robot, seed, args.horizon, args.solver, args.waypoints, args.lost_above, args.steps, args.model
+        )
         print(f"seed {seed}: max error {run['max_error']:.3f} rad, lost at {run['lost_at_step']}, {run['summary']}")
         runs.append(run)
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.with_suffix(".json").write_text(json.dumps({"command": vars(args) | {"out": str(args.out)}, "runs": runs}))
+    args.out.with_suffix(".json").write_text(
+        json.dumps({"command": vars(args) | {"out": str(args.out), "model": str(args.model)}, "runs": runs})
+    )
     args.out.with_suffix(".md").write_text(markdown(runs, args))
     plot(runs, args.out.with_suffix(".png"))
     print(f"wrote {args.out}.{{json,md,png}}")

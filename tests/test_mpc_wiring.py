@@ -494,3 +494,34 @@ def test_the_fallback_controller_acts_once_per_failed_step():
         np.testing.assert_array_equal(mpc.act(np.zeros(2 * N_J), _reference(4)), np.full(N_J, 0.25))
         assert mpc.diagnostics["status"] == "failed_fallback"
     assert calls == ["reset", "act", "act", "act"]
+
+
+def test_a_bounded_transition_reaches_every_numeric_mirror():
+    """The numpy planning step, its analytic Jacobians and the numpy filter read the bounded
+    basis (``masked_basis``), not the raw parameters: all equal the torch model's."""
+    from experiments.stabilise import bounded_copy
+    from learned_models.acrkn_filter_numpy import NumpyFilter
+
+    free = _model("acrkn_inverse")
+    with torch.no_grad():
+        free.transition.basis.normal_(0.0, 0.5)  # spectral norms well above the bound
+    model = bounded_copy(free, 0.9).double().eval()
+    dyn, free_dyn = ACRKNDynamics(model, output_index=[0, 1]), ACRKNDynamics(free, output_index=[0, 1])
+    g = np.random.default_rng(4)
+    x, u = g.normal(size=(4, dyn.state_dim)), g.uniform(-1, 1, size=(4, dyn.action_dim))
+    with torch.no_grad():
+        ref = dyn.torch_dynamics.step_torch(torch.from_numpy(x), torch.from_numpy(u)).numpy()
+    np.testing.assert_allclose(dyn.step(x, u), ref, rtol=1e-12, atol=1e-12)
+    assert not np.allclose(dyn.step(x, u), free_dyn.step(x, u))  # the bound changed the step
+    xs, us = g.normal(size=(5, dyn.state_dim)) * 0.5, g.uniform(-1, 1, size=(4, dyn.action_dim))
+    lin, auto = dyn.linearize(xs, us), dyn.autograd_linearize(xs, us)
+    np.testing.assert_allclose(lin.A, auto.A, atol=1e-12, rtol=1e-10)
+    filt = NumpyFilter(model)
+    obs, act = g.normal(size=(2 * N_J,)), g.uniform(-1, 1, size=(N_J,))
+    belief = filt.predict(filt.filter(filt.initial(), obs), act)
+    with torch.no_grad():
+        b = model.filter(model.initial_belief(1, torch.float64), torch.from_numpy(obs)[None])
+        b = model.predict(b, torch.from_numpy(act)[None])
+    got = NumpyFilter.to_torch(belief)
+    for a, e in zip((*got.latent, got.mem), (*b.latent, b.mem), strict=True):
+        np.testing.assert_allclose(a.reshape(-1).numpy(), e.reshape(-1).numpy(), rtol=1e-10, atol=1e-12)
