@@ -46,15 +46,19 @@ class StabiliseStage:
         collections: ``(seed, CollectConfig | MPCCollectConfig)`` data sets beside the first data
             (MPC collections run the base model's own MPC: the states its planner visits).
         train: training settings; ``rollout_steps`` should be the planning horizon.
-        norm_bound: the bound on ``||A(z)||_2``.
+        norm_bound: the bound on ``||A(z)||_2`` (None: the transition left unbounded, the
+            rollout loss alone).
+        earlier_data: names of data files in the stage's folder from earlier rounds (an MPC
+            collection made by the model before this round's base), trained on as well.
     """
 
     collections: tuple[tuple[int, CollectConfig | MPCCollectConfig], ...]
     train: TrainConfig
-    norm_bound: float = 1.0
+    norm_bound: float | None = 1.0
+    earlier_data: tuple[str, ...] = ()
 
 
-def bounded_copy(model: SequenceModel, norm_bound: float) -> ACRKN:
+def bounded_copy(model: SequenceModel, norm_bound: float | None) -> ACRKN:
     """The same ac-RKN (weights, normaliser, metadata) with its transition bounded."""
     if not isinstance(model, ACRKN):
         raise TypeError(f"only an ac-RKN has a transition to bound, got {type(model).__name__}")
@@ -67,14 +71,34 @@ def bounded_copy(model: SequenceModel, norm_bound: float) -> ACRKN:
 def stabilise(
     spec: RobotModelSpec, base: Path, stage: StabiliseStage, out_dir: str | Path, progress: bool = True
 ) -> TrainedModel:
-    """Run the stage on the checkpoint ``base``; files (data, ``<base>_stable.pt``) in ``out_dir``.
+    """Run the stage on the checkpoint ``base``; files (data, ``<base>_stable_<key>.pt``, its
+    refitted head ``..._head.pt``) in ``out_dir``, the key made of the bound and the training
+    settings. A stage checkpoint of the same key from the same base and data is reused.
 
     The checkpoint's ``stabilise`` entry records the base, the data, the k-step scores of the
     joined test split before (the base unchanged and the base merely bounded) and after."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    t = stage.train
+    bound = "none" if stage.norm_bound is None else f"{stage.norm_bound:g}"
+    final = out / f"{base.stem}_stable_b{bound}_h{t.rollout_steps}_e{t.epochs}_lr{t.lr:g}.pt"
     data, _ = _collect(spec, out, spec.data_seed, spec.collect, progress)
     extra, collect_s, untimed = _stage_collections(spec, stage, out, base, progress)
+    for name in stage.earlier_data:
+        if not (out / name).is_file():
+            raise FileNotFoundError(f"earlier round's data {out / name} not found")
+        extra.append(out / name)
+    names = [data.name] + [p.name for p in extra]
+    if final.is_file():
+        cached = SequenceModel.load(final)
+        seen = cached.metadata.get("stabilise") or {}
+        if (seen.get("base"), seen.get("data")) != (base.name, names):
+            raise ValueError(
+                f"{final} was made from {seen.get('base')!r} on {seen.get('data')!r}: delete it to retrain"
+            )
+        trained = TrainedModel(cached, final, data, None, None)
+        return trained if spec.inverse_head is None else _inverse_head_stage(spec, trained, out, progress)
+    final.with_name(final.stem + "_head.pt").unlink(missing_ok=True)  # a head refitted on other weights
     original = SequenceModel.load(base)
     model = bounded_copy(original, stage.norm_bound)
     episodes = load_episodes(data)
@@ -85,7 +109,7 @@ def stabilise(
     record = {
         "base": base.name,
         "norm_bound": stage.norm_bound,
-        "data": [data.name] + [p.name for p in extra],
+        "data": names,
         "test_rmse_base": _rmse(unbounded_score),
         "test_rmse_bounded_before_training": before,
         "test_rmse_first_data": _rmse(base_score),
@@ -100,7 +124,6 @@ def stabilise(
             "collections_untimed": untimed,
         },
     }
-    final = out / f"{base.stem}_stable.pt"
     model.metadata.pop("inverse_head", None)  # trained on with the rest: no longer that fit's head
     model.save(final, stabilise=record, test_rmse=_rmse(score))
     model.metadata.update(SequenceModel.load(final).metadata)

@@ -15,3 +15,7 @@ class DataError(ModelError, ValueError):
 
 class CheckpointError(ModelError, RuntimeError):
     """A checkpoint is missing, corrupted or of an unknown format version."""
+
+
+class TrainingDiverged(ModelError, ArithmeticError):
+    """A training loss became NaN or infinite (the weights would be ruined by its step)."""

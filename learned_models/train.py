@@ -13,6 +13,7 @@ import torch
 from tqdm.auto import tqdm
 
 from learned_models.base import SequenceModel, SequenceOutput
+from learned_models.errors import TrainingDiverged
 
 
 @dataclass(frozen=True)
@@ -170,6 +171,9 @@ def train_model(
     """Train ``model`` in place on windows ``(obs (N, T, d_o), act (N, T, d_a))``; on return the
     model holds the weights of the epoch with the lowest validation loss.
 
+    Raises:
+        TrainingDiverged: a batch's loss is NaN or infinite (before its step spoils the weights).
+
     Models without parameters (copy-last) only get their normaliser fitted.
     """
     if fit_normalizer:
@@ -218,6 +222,12 @@ def _train_epoch(model, opt, obs, act, config: TrainConfig, gen: torch.Generator
         o, a = obs[idx], act[idx]
         valid = _valid_for(model, o.shape[:2], config, gen)
         loss = training_loss(model, model(o, a, valid), o, a, config, variance=True)
+        if not torch.isfinite(loss):
+            raise TrainingDiverged(
+                f"training loss {loss.item()} at batch {s // config.batch_size} of an epoch: the predictions "
+                "overflow (a lower lr, or a bounded transition, ACRKNConfig.transition_norm_bound, for a "
+                "rollout loss)"
+            )
         opt.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), config.grad_clip)

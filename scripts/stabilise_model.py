@@ -26,15 +26,23 @@ from sim.collect import CollectConfig
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def default_stage(robot: str, epochs: int, horizon: int) -> StabiliseStage:
-    """PD tracking from random starts (as the shipped recipe's second data set) and the shipped
-    model's own MPC on 16 references (the states its planner visits, its losses included)."""
+def default_stage(
+    robot: str,
+    epochs: int,
+    horizon: int,
+    norm_bound: float | None = 1.0,
+    mpc_seed: int = 71,
+    earlier: tuple[str, ...] = (),
+) -> StabiliseStage:
+    """PD tracking from random starts (as the shipped recipe's second data set) and the base
+    model's own MPC on 16 references (the states its planner visits, its losses included), plus
+    the data files of earlier rounds."""
     spec = PRETRAINED_SPECS[robot]
     mpc = dict((spec.aggregate.collections[-1][1].mpc if spec.aggregate else {}) or {})
     mpc["horizon"] = horizon
     collections = (
         (41, CollectConfig(speed=(0.15, 0.45), noise_frac=0.15, noise_cutoff_hz=10.0, start="random")),
-        (71, MPCCollectConfig(references=16, steps=1600, mpc=mpc)),
+        (mpc_seed, MPCCollectConfig(references=16, steps=1600, mpc=mpc)),
     )
     train = TrainConfig(
         epochs=epochs,
@@ -45,7 +53,7 @@ def default_stage(robot: str, epochs: int, horizon: int) -> StabiliseStage:
         rollout_steps=horizon,
         rollout_weight=1.0,
     )
-    return StabiliseStage(collections, train, norm_bound=1.0)
+    return StabiliseStage(collections, train, norm_bound=norm_bound, earlier_data=earlier)
 
 
 def main(argv=None) -> int:
@@ -53,17 +61,24 @@ def main(argv=None) -> int:
     p.add_argument("--robot", default="panda", choices=list(PRETRAINED_SPECS))
     p.add_argument("--epochs", type=int, default=20, help="training epochs of the stage (default 20)")
     p.add_argument("--horizon", type=int, default=15, help="rollout length of the loss = planning horizon (15)")
+    p.add_argument("--norm-bound", type=float, default=1.0, help="bound on ||A(z)||_2 (default 1.0)")
+    p.add_argument("--no-bound", action="store_true", help="leave the transition unbounded (the rollout loss alone)")
+    p.add_argument("--base", type=Path, default=None, help="checkpoint to start from (default: the shipped one)")
+    p.add_argument("--mpc-seed", type=int, default=71, help="seed of the base's MPC collection (default 71)")
+    p.add_argument("--earlier-data", nargs="*", default=[], help="data files of earlier rounds in the cache folder")
     p.add_argument("--cache", type=Path, default=ROOT / ".cache" / "stabilise")
     p.add_argument("--out", type=Path, required=True, help="folder for <robot>_acrkn.pt and its settings file")
     args = p.parse_args(argv)
-    if args.epochs < 1 or args.horizon < 1:
-        p.error("--epochs and --horizon must be >= 1")
+    if args.epochs < 1 or args.horizon < 1 or not args.norm_bound > 0:
+        p.error("--epochs and --horizon must be >= 1, --norm-bound > 0")
     torch.set_num_threads(1)
     spec = PRETRAINED_SPECS[args.robot]
-    base = pretrained_path(args.robot, "acrkn")
-    trained = stabilise(spec, base, default_stage(args.robot, args.epochs, args.horizon), args.cache / args.robot)
+    base = args.base or pretrained_path(args.robot, "acrkn")
+    bound = None if args.no_bound else args.norm_bound
+    stage = default_stage(args.robot, args.epochs, args.horizon, bound, args.mpc_seed, tuple(args.earlier_data))
+    trained = stabilise(spec, base, stage, args.cache / args.robot)
     args.out.mkdir(parents=True, exist_ok=True)
-    target = args.out / base.name
+    target = args.out / pretrained_path(args.robot, "acrkn").name
     shutil.copyfile(trained.checkpoint, target)
     shutil.copyfile(settings_path(args.robot, "acrkn"), args.out / settings_path(args.robot, "acrkn").name)
     record = trained.model.metadata["stabilise"]

@@ -204,3 +204,16 @@ def test_rollout_loss_is_the_open_loop_error_of_the_step_api():
         _valid_for(model, (3, 20), TrainConfig(rollout_steps=15, keep_first=5), torch.Generator())
     with pytest.raises(ValueError, match="rollout"):
         TrainConfig(rollout_steps=-1)
+
+
+def test_a_loss_that_overflows_stops_training_with_a_clear_error():
+    from learned_models.errors import TrainingDiverged
+
+    torch.manual_seed(0)
+    train = oscillator_windows(8, 15, seed=1)
+    model = build_model("acrkn", 2, 1, SMALL)
+    with torch.no_grad():
+        model.transition.basis.fill_(30.0)  # an exploding transition: a 6-step rollout overflows
+    cfg = TrainConfig(epochs=2, batch_size=8, imputation=0.0, rollout_steps=6, keep_first=5, progress=False)
+    with pytest.raises(TrainingDiverged, match="bounded transition"):
+        train_model(model, train, train, cfg)

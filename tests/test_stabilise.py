@@ -42,7 +42,8 @@ def test_stage_trains_the_bounded_model_and_records_before_and_after(tmp_path):
     )
     trained = stabilise(spec, base, stage, tmp_path, progress=False)
     model = SequenceModel.load(trained.checkpoint)
-    assert trained.checkpoint.name.endswith("_stable_head.pt") == (spec.inverse_head is not None)
+    assert "_stable_b1_h6_e1" in trained.checkpoint.name
+    assert trained.checkpoint.name.endswith("_head.pt") == (spec.inverse_head is not None)
     assert model.config.transition_norm_bound == 1.0
     assert spectral_norms(model.transition.masked_basis()).max() <= 1.0 + 1e-6
     record = model.metadata["stabilise"]
