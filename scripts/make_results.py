@@ -14,6 +14,7 @@ table can be regenerated without rerunning the others:
         --name tracking_wide                                          # tracking_wide.*
     python -m scripts.tracking --robots panda --seeds 51 ... 80 --controllers (the same) \
         --perturbed-runs 0 --name tracking_supervised                 # tracking_supervised.*
+    python -m scripts.tracking_fresh --sources ...    # tracking_fresh.* (docs/experiments.md)
     python -m scripts.bench_mpc                       # docs/results/mpc_timing.{md,json}
     python -m scripts.mpc_optimality                  # docs/results/mpc_optimality.{md,json}
     python -m scripts.mpc_optimality --no-ipopt --sample-steps 75 150 ... 1500 \
@@ -39,6 +40,7 @@ ORDER = [
     "tracking",
     "tracking_wide",
     "tracking_supervised",
+    "tracking_fresh",
     "inverse_head_study",
     "mpc_timing",
     "mpc_optimality",
