@@ -580,3 +580,39 @@ def test_tracking_runs_the_acrkn_rows_on_the_checkpoint_it_is_given(tmp_path):
         cwd=ROOT,
     )
     assert out.returncode == 2 and "no such file" in out.stderr
+
+
+def test_score_checkpoints_scores_every_checkpoint_on_both_splits(tmp_path):
+    from learned_models.registry import ModelSizes, build_model
+
+    rng = np.random.default_rng(0)
+    offsets = np.arange(0, 20 * 70 + 1, 70)
+    obs = np.cumsum(rng.normal(size=(offsets[-1], 2)) * 0.05, 0).astype(np.float32)
+    act = rng.normal(size=(offsets[-1], 1)).astype(np.float32)
+    meta = {"format": "acrkn-episodes", "version": 1, "robot": "test", "dt": 0.01}
+    for name in ("a", "b"):
+        np.savez_compressed(
+            tmp_path / f"{name}.npz", obs=obs, action=act, episode_offsets=offsets, metadata=np.array(json.dumps(meta))
+        )
+    model = build_model("copy_last", 2, 1, ModelSizes())
+    model.normalizer.fit(obs[None], act[None])
+    model.save(tmp_path / "m.pt")
+    out = _run(
+        "score_checkpoints",
+        [
+            "--data",
+            tmp_path / "a.npz",
+            tmp_path / "b.npz",
+            "--checkpoints",
+            tmp_path / "m.pt",
+            "--ks",
+            1,
+            5,
+            "--window",
+            20,
+        ],
+    )
+    rows = [line for line in out.splitlines() if "m.pt" in line]
+    assert len(rows) == 2 and "test split of a.npz" in rows[0] and "joined test split of the 2 files" in rows[1]
+    # copy-last on identical files: the same error on both splits (b's test episodes are a's)
+    assert rows[0].split("|")[3:5] == rows[1].split("|")[3:5]
