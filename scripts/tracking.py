@@ -473,7 +473,8 @@ def markdown(doc: dict) -> str:
         "with the observations perturbed by a relative "
         f"{PERTURBATION:g} (seeded): the mean and the range of the table's RMSE over the unperturbed run and "
         f"those (`PERTURBED_RUNS` in the script). `over {lost_above:g}` = the references whose max error exceeds "
-        f"{lost_above:g} rad (computed torque's stays under 0.02 on every robot; PD's lag alone exceeds it): a mean "
+        f"{lost_above:g} rad (PD's lag alone exceeds it; so does computed torque on many references of the hydraulic "
+        "arm and pam, whose rigid-body models miss their actuators, `tracking_fresh`): a mean "
         "over references hides a controller that tracks most of them well and loses one.",
         "",
     ]
