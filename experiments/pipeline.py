@@ -188,7 +188,9 @@ def _collect(spec: RobotModelSpec, out: Path, seed: int, config: CollectConfig |
     return path, time.perf_counter() - t0
 
 
-def _joined_split(sets: list[Episodes]) -> Split:
+def joined_split(sets: list[Episodes]) -> Split:
+    """Each data set split by episode on its own (seed 0), the parts joined: no test episode of one
+    set is trained on by a stage that adds another."""
     splits = [split_episodes(e, seed=0) for e in sets]
 
     def join(part: str) -> Episodes:
@@ -348,7 +350,7 @@ def _train_stage(spec, model, episodes, extra: list[Path], train: TrainConfig, p
     """Continue training ``model`` (normaliser kept) on the first data ``episodes`` plus the
     ``extra`` data sets; returns the result and the k-step scores on the joined test split and on
     the first data's. ``before``: a dict that gets the joined test split's scores before training."""
-    split = _joined_split([episodes] + [load_episodes(p) for p in extra])
+    split = joined_split([episodes] + [load_episodes(p) for p in extra])
     windows = [make_windows(p, spec.window, spec.stride) for p in (split.train, split.val, split.test)]
     if before is not None:
         before.update(_rmse(k_step_rmse(model, *windows[2], ks=spec.ks)))
@@ -441,7 +443,7 @@ def _inverse_head_stage(spec: RobotModelSpec, base: TrainedModel, out: Path, pro
     if cached is not None:
         return cached
     paths, collect_s, _ = _stage_collections(spec, stage, out, base.checkpoint, progress)
-    split = _joined_split([load_episodes(p) for p in paths])
+    split = joined_split([load_episodes(p) for p in paths])
     fit = replace(stage.fit, seed=spec.model_seed, progress=progress)
     model = base.model
     result = fit_inverse_head(model, split.train, split.val, fit)

@@ -25,10 +25,10 @@ from experiments.pipeline import (
     TrainedModel,
     _collect,
     _inverse_head_stage,
-    _joined_split,
     _rmse,
     _stage_collections,
     _train_stage,
+    joined_split,
 )
 from learned_models.acrkn import ACRKN
 from learned_models.base import SequenceModel
@@ -102,7 +102,7 @@ def stabilise(
     original = SequenceModel.load(base)
     model = bounded_copy(original, stage.norm_bound)
     episodes = load_episodes(data)
-    test = _joined_split([episodes] + [load_episodes(p) for p in extra]).test
+    test = joined_split([episodes] + [load_episodes(p) for p in extra]).test
     unbounded_score = k_step_rmse(original, *make_windows(test, spec.window, spec.stride), ks=spec.ks)
     before: dict[str, float] = {}
     result, score, base_score = _train_stage(spec, model, episodes, extra, stage.train, progress, before)

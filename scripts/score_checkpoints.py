@@ -16,7 +16,7 @@ from pathlib import Path
 
 import torch
 
-from experiments.pipeline import _joined_split
+from experiments.pipeline import joined_split
 from learned_models.base import SequenceModel
 from learned_models.data import load_episodes, make_windows, split_episodes
 from learned_models.evaluate import k_step_rmse
@@ -36,7 +36,7 @@ def main(argv=None) -> int:
     sets = [load_episodes(f) for f in args.data]
     splits = {
         f"test split of {args.data[0].name}": split_episodes(sets[0], seed=0).test,
-        f"joined test split of the {len(sets)} files": _joined_split(sets).test,
+        f"joined test split of the {len(sets)} files": joined_split(sets).test,
     }
     lines = ["| checkpoint | test split | " + " | ".join(f"k={k}" for k in args.ks) + " |"]
     lines.append("|---|---|" + "---|" * len(args.ks))
