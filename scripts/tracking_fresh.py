@@ -22,6 +22,7 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 BASELINE = "pd_rbd_ff"  # computed torque: PD plus the rigid-body model's feed-forward
+LOST_ABOVE = 0.05  # rad: a reference whose max joint error exceeds this is lost (scripts.tracking's)
 
 
 def summarise(fragment: dict, suffix: str) -> dict[str, dict[str, dict]]:
@@ -45,6 +46,35 @@ def summarise(fragment: dict, suffix: str) -> dict[str, dict[str, dict]]:
     return out
 
 
+def plot(doc: dict, per_seed: dict, path: Path) -> None:
+    """Per robot, each controller's max errors sorted from best to worst, log scale, with the
+    0.05 rad loss line: how many references a controller loses, and by how much, at a glance."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from sim.plots import controller_color
+
+    robots = list(doc["robots"])
+    fig, axes = plt.subplots(1, len(robots), figsize=(4.2 * len(robots), 3.4), squeeze=False)
+    for ax, robot in zip(axes[0], robots, strict=True):
+        for name, errors in per_seed[robot].items():
+            base = name.split("_bounded")[0].split("_blas")[0]
+            style = "--" if base != name else "-"
+            ax.plot(np.sort(errors), style, color=controller_color(base), label=name, lw=1.4)
+        ax.axhline(LOST_ABOVE, color="k", lw=0.8, ls=":")
+        ax.set(yscale="log", title=robot, xlabel="references, sorted by max error", ylabel="max joint error (rad)")
+    legend = {}
+    for ax in axes[0]:
+        legend.update(zip(*reversed(ax.get_legend_handles_labels()), strict=True))  # label -> handle
+    labels, handles = list(legend), list(legend.values())
+    fig.legend(handles, labels, loc="lower center", ncol=min(len(labels), 4), fontsize=8, frameon=False)
+    fig.tight_layout(rect=(0, 0.14, 1, 1))
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 def markdown(doc: dict) -> str:
     lines = [
         "## Fresh references: lost references and mean RMSE (`tracking_fresh`)",
@@ -53,7 +83,11 @@ def markdown(doc: dict) -> str:
         "without a supervisor at the tracking table's horizon. RMSE: mean over the references of "
         "the joint RMSE (rad; a lost reference counts); max error: the worst over them; lost: "
         "references whose max error exceeds 0.05 rad; `x CT`: the mean RMSE as a multiple of "
-        "computed torque's (`pd_rbd_ff`). Rows with a suffix run another model; `model` names it.",
+        "computed torque's (`pd_rbd_ff`). Rows with a suffix run another model; `model` names it (a model that "
+        "is not shipped by the path it ran from: the notebook entry of that run says how it was made, "
+        "[../notebook/README.md](../notebook/README.md)).",
+        "",
+        "![max error per reference, sorted](tracking_fresh.png)",
         "",
     ]
     for robot, rows in doc["robots"].items():
@@ -74,7 +108,7 @@ def markdown(doc: dict) -> str:
         lines.append("")
     lines += ["Commands (one per source fragment):", ""]
     lines += [f"- `{c}`" for c in doc["commands"]]
-    lines += ["- `python -m scripts.tracking_fresh " + " ".join(doc["sources"]) + "`", ""]
+    lines += ["- `python -m scripts.tracking_fresh --sources " + " ".join(doc["sources"]) + "`", ""]
     lines += [f"Machine: {'; '.join(doc['machines'])}.", ""]
     return "\n".join(lines)
 
@@ -85,6 +119,7 @@ def main(argv=None) -> int:
     p.add_argument("--results", type=Path, default=ROOT / "docs" / "results")
     args = p.parse_args(argv)
     doc: dict = {"robots": {}, "sources": args.sources, "commands": [], "machines": []}
+    per_seed: dict[str, dict[str, list[float]]] = {}
     for item in args.sources:
         name, _, suffix = item.partition("=")
         path = args.results / f"{name}.json"
@@ -93,11 +128,14 @@ def main(argv=None) -> int:
         fragment = json.loads(path.read_text())
         for robot, rows in summarise(fragment, suffix).items():
             doc["robots"].setdefault(robot, {}).update(rows)
+            for name, r in fragment["robots"][robot].items():
+                per_seed.setdefault(robot, {})[name + suffix] = r["max_error_per_seed"]
         doc["commands"].append(fragment["command"])
         if fragment["machine"] not in doc["machines"]:
             doc["machines"].append(fragment["machine"])
     (args.results / "tracking_fresh.json").write_text(json.dumps(doc, indent=1) + "\n")
     (args.results / "tracking_fresh.md").write_text(markdown(doc))
+    plot(doc, per_seed, args.results.parent / "tracking_fresh.png")
     print(f"wrote {args.results / 'tracking_fresh.md'}")
     return 0
 

@@ -546,6 +546,7 @@ def test_tracking_fresh_counts_lost_references_and_the_worst_case(tmp_path):
     assert old["references"] == 3 and old["worst_seed"] == 9 and old["model"] == "old.pt"
     assert new["lost"] == 0 and new["max_error"] == 0.04 and new["worst_seed"] == 8
     md = (results / "tracking_fresh.md").read_text()
+    assert (tmp_path / "tracking_fresh.png").stat().st_size > 5000
     assert "| mpc_ilqr | `old.pt` | 3 | 1 (9) | 0.2020 | 1.00 | 3.000 |" in md
 
 
