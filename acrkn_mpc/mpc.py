@@ -112,6 +112,16 @@ class MPCConfig:
                 raise ValueError(f"{field} must be an integer >= 1, got {value!r}")
         if self.rate_limit is not None and not self.rate_limit > 0:
             raise ValueError(f"rate_limit must be > 0 (share of the half action range) or None, got {self.rate_limit}")
+        for field in ("position_weight", "velocity_weight", "terminal_factor", "effort_weight", "rate_weight"):
+            value = getattr(self, field)
+            if not (np.isfinite(value) and value >= 0):  # a negative weight makes the cost unbounded below
+                raise ValueError(f"{field} must be finite and >= 0, got {value!r}")
+        if self.time_budget_s is not None and not (np.isfinite(self.time_budget_s) and self.time_budget_s > 0):
+            raise ValueError(
+                f"time_budget_s must be a finite number of seconds > 0, or None; got {self.time_budget_s!r}"
+            )
+        if not (np.isfinite(self.jump_threshold) and self.jump_threshold > 0):
+            raise ValueError(f"jump_threshold must be finite and > 0, got {self.jump_threshold!r}")
 
 
 def without_inverse_effort(settings: dict[str, Any]) -> dict[str, Any]:

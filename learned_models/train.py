@@ -224,9 +224,9 @@ def _train_epoch(model, opt, obs, act, config: TrainConfig, gen: torch.Generator
         loss = training_loss(model, model(o, a, valid), o, a, config, variance=True)
         if not torch.isfinite(loss):
             raise TrainingDiverged(
-                f"training loss {loss.item()} at batch {s // config.batch_size} of an epoch: the predictions "
-                "overflow (a lower lr, or a bounded transition, ACRKNConfig.transition_norm_bound, for a "
-                "rollout loss)"
+                f"training loss {loss.item()} at batch {s // config.batch_size} of an epoch: NaN or inf in the "
+                "training windows, or predictions that overflow (a lower lr, or a bounded transition, "
+                "ACRKNConfig.transition_norm_bound, for a rollout loss)"
             )
         opt.zero_grad(set_to_none=True)
         loss.backward()

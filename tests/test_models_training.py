@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -217,3 +218,7 @@ def test_a_loss_that_overflows_stops_training_with_a_clear_error():
     cfg = TrainConfig(epochs=2, batch_size=8, imputation=0.0, rollout_steps=6, keep_first=5, progress=False)
     with pytest.raises(TrainingDiverged, match="bounded transition"):
         train_model(model, train, train, cfg)
+    obs, act = oscillator_windows(8, 15, seed=1)
+    obs[3, 7] = np.nan  # a NaN row in the data: no longer a "successful" run with a NaN model
+    with pytest.raises(TrainingDiverged, match="NaN or inf in the training windows"):
+        train_model(build_model("acrkn", 2, 1, SMALL), (obs, act), (obs, act), replace(cfg, rollout_steps=0))

@@ -77,6 +77,25 @@ def test_mpc_horizon_and_solver_overrides_are_checked_not_dropped():
     assert MPC(model, horizon=np.int64(4)).config.horizon == 4
 
 
+@pytest.mark.parametrize(
+    "field", ["position_weight", "velocity_weight", "terminal_factor", "effort_weight", "rate_weight"]
+)
+@pytest.mark.parametrize("bad", [-1.0, float("nan"), float("inf")])
+def test_mpc_weights_must_be_finite_and_not_negative(field, bad):
+    with pytest.raises(ValueError, match=f"{field} must be finite and >= 0"):
+        MPCConfig(**{field: bad})
+    assert getattr(MPCConfig(**{field: 0.0}), field) == 0.0
+
+
+@pytest.mark.parametrize("bad", [0.0, -1e-3, float("nan"), float("inf")])
+def test_mpc_time_budget_and_jump_threshold_are_checked(bad):
+    with pytest.raises(ValueError, match="time_budget_s must be"):
+        MPCConfig(time_budget_s=bad)
+    with pytest.raises(ValueError, match="jump_threshold must be"):
+        MPCConfig(jump_threshold=bad)
+    assert MPCConfig(time_budget_s=1e-9).time_budget_s == 1e-9  # tiny but valid: the step reports its status
+
+
 @pytest.mark.parametrize("thing", [None, "panda", torch.nn.Linear(3, 3), lambda x: x])
 def test_mpc_on_something_that_is_not_a_model_says_what_it_needs(thing):
     with pytest.raises(TypeError, match="MPC plans on a trained ACRKN or FFNN model"):
