@@ -8,9 +8,8 @@ the robot's first data set plus the stage's collections with the rollout loss
 error over them added to the loss. The inverse head trains along (its loss is part of the
 objective) and is then refitted as in the pipeline's inverse-head stage when the spec has one.
 
-Why: the unconstrained transition of the shipped Panda model expands (spectral radius of
-``A(z)`` 1.4-1.5 while tracking), so its open-loop predictions diverge and its MPC loses
-references; see ``docs/learned_models.md``.
+Why: an unconstrained transition may expand, and then open-loop predictions (a plan) diverge;
+the measurements on the shipped Panda model are in ``docs/notebook/2026-12-20-stable-model.md``.
 """
 
 from __future__ import annotations
@@ -25,6 +24,7 @@ from experiments.pipeline import (
     TrainedModel,
     _collect,
     _inverse_head_stage,
+    _result_meta,
     _rmse,
     _stage_collections,
     _train_stage,
@@ -114,15 +114,7 @@ def stabilise(
         "test_rmse_bounded_before_training": before,
         "test_rmse_first_data": _rmse(base_score),
         "train_config": dataclasses.asdict(stage.train),
-        "train": {
-            "best_val": result.best_val,
-            "best_epoch": result.best_epoch,
-            "epochs_run": result.epochs_run,
-            "stopped_by": result.stopped_by,
-            "seconds": result.seconds,
-            "collect_seconds": collect_s,
-            "collections_untimed": untimed,
-        },
+        "train": _result_meta(result, collect_s, untimed),
     }
     model.metadata.pop("inverse_head", None)  # trained on with the rest: no longer that fit's head
     model.save(final, stabilise=record, test_rmse=_rmse(score))

@@ -238,7 +238,12 @@ def main(argv: list[str] | None = None) -> int:
         runs.append(run)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.with_suffix(".json").write_text(
-        json.dumps({"command": vars(args) | {"out": str(args.out), "model": str(args.model)}, "runs": runs})
+        json.dumps(
+            {
+                "command": vars(args) | {"out": str(args.out), "model": str(args.model) if args.model else None},
+                "runs": runs,
+            }
+        )
     )
     args.out.with_suffix(".md").write_text(markdown(runs, args))
     plot(runs, args.out.with_suffix(".png"))

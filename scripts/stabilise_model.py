@@ -34,9 +34,9 @@ def default_stage(
     mpc_seed: int = 71,
     earlier: tuple[str, ...] = (),
 ) -> StabiliseStage:
-    """PD tracking from random starts (as the shipped recipe's second data set) and the base
-    model's own MPC on 16 references (the states its planner visits, its losses included), plus
-    the data files of earlier rounds."""
+    """PD tracking of references from random starts (the recipe's seed-41 excitation, with the
+    default 20 % of open-loop segments) and the base model's own MPC on 16 references (the states
+    its planner visits, its losses included), plus the data files of earlier rounds."""
     spec = PRETRAINED_SPECS[robot]
     mpc = dict((spec.aggregate.collections[-1][1].mpc if spec.aggregate else {}) or {})
     mpc["horizon"] = horizon

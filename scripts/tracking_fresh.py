@@ -9,7 +9,7 @@ model variant) and writes ``docs/results/tracking_fresh.{json,md}``::
 controller on another model gets its own row). The JSON is ``{"robots": {robot: {controller:
 {"rmse", "max_error", "lost", "references", ...}}}}``: ``rmse`` the mean over the references (a
 lost one counts), ``max_error`` the worst over them, ``lost`` how many exceed the fragment's
-``lost_above`` (0.05 rad).
+``lost_above`` (0.05 rad; fragments that disagree on it are an error).
 """
 
 from __future__ import annotations
@@ -22,23 +22,24 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 BASELINE = "pd_rbd_ff"  # computed torque: PD plus the rigid-body model's feed-forward
-LOST_ABOVE = 0.05  # rad: a reference whose max joint error exceeds this is lost (scripts.tracking's)
 
 
 def summarise(fragment: dict, suffix: str) -> dict[str, dict[str, dict]]:
     """Per robot and controller (name + suffix): the verdict figures of one fragment."""
-    seeds = sorted({s["seed"] for s in fragment["scenarios"]})
     out: dict[str, dict[str, dict]] = {}
     for robot, rows in fragment["robots"].items():
+        seeds = [s["seed"] for s in fragment["scenarios"] if s["robot"] == robot]  # the runs' order
         for name, r in rows.items():
             rmse, max_err = np.asarray(r["rmse_per_seed"]), np.asarray(r["max_error_per_seed"])
             out.setdefault(robot, {})[name + suffix] = {
+                "controller": name,
                 "rmse": float(rmse.mean()),
                 "max_error": float(max_err.max()),
                 "lost": len(r["lost_seeds"]),
                 "references": len(rmse),
                 "lost_seeds": r["lost_seeds"],
-                "worst_seed": int(seeds[int(np.argmax(max_err))]) if len(seeds) == len(max_err) else None,
+                "worst_seed": int(seeds[int(np.argmax(max_err))]),
+                "max_error_per_seed": r["max_error_per_seed"],
                 "model": fragment["models"][robot]["acrkn"]["checkpoint"] if name != BASELINE else None,
                 "source": fragment["name"],
                 "command": fragment["command"],
@@ -46,9 +47,9 @@ def summarise(fragment: dict, suffix: str) -> dict[str, dict[str, dict]]:
     return out
 
 
-def plot(doc: dict, per_seed: dict, path: Path) -> None:
+def plot(doc: dict, path: Path) -> None:
     """Per robot, each controller's max errors sorted from best to worst, log scale, with the
-    0.05 rad loss line: how many references a controller loses, and by how much, at a glance."""
+    loss line: how many references a controller loses, and by how much, at a glance."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -59,11 +60,12 @@ def plot(doc: dict, per_seed: dict, path: Path) -> None:
     robots = list(doc["robots"])
     fig, axes = plt.subplots(1, len(robots), figsize=(4.2 * len(robots), 3.4), squeeze=False)
     for ax, robot in zip(axes[0], robots, strict=True):
-        for name, errors in per_seed[robot].items():
-            base = name.split("_bounded")[0].split("_blas")[0]
-            style = "--" if base != name else "-"
-            ax.plot(np.sort(errors), style, color=controller_color(base), label=name, lw=1.4)
-        ax.axhline(LOST_ABOVE, color="k", lw=0.8, ls=":")
+        for name, r in doc["robots"][robot].items():
+            style = "-" if name == r["controller"] else "--"  # a suffixed row: another model or machine
+            ax.plot(
+                np.sort(r["max_error_per_seed"]), style, color=controller_color(r["controller"]), label=name, lw=1.4
+            )
+        ax.axhline(doc["lost_above"], color="k", lw=0.8, ls=":")
         ax.set(yscale="log", title=robot, xlabel="references, sorted by max error", ylabel="max joint error (rad)")
     legend = {}
     for ax in axes[0]:
@@ -82,10 +84,10 @@ def markdown(doc: dict) -> str:
         "Closed-loop tracking on references nobody tuned on (seeds per row below), the plain MPC "
         "without a supervisor at the tracking table's horizon. RMSE: mean over the references of "
         "the joint RMSE (rad; a lost reference counts); max error: the worst over them; lost: "
-        "references whose max error exceeds 0.05 rad; `x CT`: the mean RMSE as a multiple of "
-        "computed torque's (`pd_rbd_ff`). Rows with a suffix run another model; `model` names it (a model that "
-        "is not shipped by the path it ran from: the notebook entry of that run says how it was made, "
-        "[../notebook/README.md](../notebook/README.md)).",
+        f"references whose max error exceeds {doc['lost_above']:g} rad; `x CT`: the mean RMSE as a multiple of "
+        "computed torque's (`pd_rbd_ff`). Rows with a suffix run another model or BLAS kernel; `model` "
+        "names it (a model that is not shipped by the path it ran from: the notebook entry of that run "
+        "says how it was made, [../notebook/README.md](../notebook/README.md)).",
         "",
         "![max error per reference, sorted](tracking_fresh.png)",
         "",
@@ -118,24 +120,26 @@ def main(argv=None) -> int:
     p.add_argument("--sources", nargs="+", required=True, metavar="NAME[=SUFFIX]")
     p.add_argument("--results", type=Path, default=ROOT / "docs" / "results")
     args = p.parse_args(argv)
-    doc: dict = {"robots": {}, "sources": args.sources, "commands": [], "machines": []}
-    per_seed: dict[str, dict[str, list[float]]] = {}
+    doc: dict = {"robots": {}, "sources": args.sources, "commands": [], "machines": [], "lost_above": None}
     for item in args.sources:
         name, _, suffix = item.partition("=")
         path = args.results / f"{name}.json"
         if not path.is_file():
             p.error(f"no fragment {path}: run scripts.tracking --name {name} first")
         fragment = json.loads(path.read_text())
+        if doc["lost_above"] not in (None, fragment["lost_above"]):
+            p.error(
+                f"{name} counts references lost above {fragment['lost_above']}, the others above {doc['lost_above']}"
+            )
+        doc["lost_above"] = fragment["lost_above"]
         for robot, rows in summarise(fragment, suffix).items():
             doc["robots"].setdefault(robot, {}).update(rows)
-            for name, r in fragment["robots"][robot].items():
-                per_seed.setdefault(robot, {})[name + suffix] = r["max_error_per_seed"]
         doc["commands"].append(fragment["command"])
         if fragment["machine"] not in doc["machines"]:
             doc["machines"].append(fragment["machine"])
     (args.results / "tracking_fresh.json").write_text(json.dumps(doc, indent=1) + "\n")
     (args.results / "tracking_fresh.md").write_text(markdown(doc))
-    plot(doc, per_seed, args.results.parent / "tracking_fresh.png")
+    plot(doc, args.results.parent / "tracking_fresh.png")
     print(f"wrote {args.results / 'tracking_fresh.md'}")
     return 0
 

@@ -530,15 +530,16 @@ def test_tracking_fresh_counts_lost_references_and_the_worst_case(tmp_path):
             "name": name,
             "command": f"python -m scripts.tracking --name {name}",
             "machine": "test machine",
-            "scenarios": [{"robot": "panda", "seed": s} for s in (7, 8, 9)],
+            "lost_above": 0.05,
+            "scenarios": [{"robot": "panda", "seed": s} for s in (9, 7, 8)],  # the runs' order, not sorted
             "models": {"panda": {"acrkn": {"checkpoint": f"{name}.pt"}}},
             "robots": {"panda": {"mpc_ilqr": rows, "pd_rbd_ff": {**rows, "lost_seeds": []}}},
         }
 
     results = tmp_path / "results"
     results.mkdir()
-    (results / "old.json").write_text(json.dumps(fragment("old", [0.002, 0.004, 0.6], [0.01, 0.02, 3.0], [9])))
-    (results / "new.json").write_text(json.dumps(fragment("new", [0.003, 0.003, 0.003], [0.01, 0.04, 0.02], [])))
+    (results / "old.json").write_text(json.dumps(fragment("old", [0.6, 0.002, 0.004], [3.0, 0.01, 0.02], [9])))
+    (results / "new.json").write_text(json.dumps(fragment("new", [0.003, 0.003, 0.003], [0.02, 0.01, 0.04], [])))
     _run("tracking_fresh", ["--sources", "old", "new=_stable", "--results", results])
     doc = json.loads((results / "tracking_fresh.json").read_text())
     old, new = doc["robots"]["panda"]["mpc_ilqr"], doc["robots"]["panda"]["mpc_ilqr_stable"]
@@ -548,6 +549,15 @@ def test_tracking_fresh_counts_lost_references_and_the_worst_case(tmp_path):
     md = (results / "tracking_fresh.md").read_text()
     assert (tmp_path / "tracking_fresh.png").stat().st_size > 5000
     assert "| mpc_ilqr | `old.pt` | 3 | 1 (9) | 0.2020 | 1.00 | 3.000 |" in md
+    other = {**fragment("other", [0.1] * 3, [0.1] * 3, []), "lost_above": 0.1}
+    (results / "other.json").write_text(json.dumps(other))
+    out = subprocess.run(
+        _module("tracking_fresh") + ["--sources", "old", "other=_x", "--results", str(results)],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+    )
+    assert out.returncode == 2 and "lost above 0.1" in out.stderr
 
 
 def test_tracking_runs_the_acrkn_rows_on_the_checkpoint_it_is_given(tmp_path):
