@@ -9,9 +9,9 @@ from typing import Any
 import numpy as np
 import torch
 
-from acrkn_mpc.belief import BeliefTracker
+from acrkn_mpc.belief import BeliefTracker, checked_observation
 from acrkn_mpc.inverse_chain import ReferenceInverseChain
-from controllers import PD, FeedForwardPD, reference_outputs
+from controllers import PD, FeedForwardPD, checked_reference, reference_outputs
 from learned_models.acrkn import ACRKN
 from learned_models.base import SequenceModel
 from sim.protocol import Robot
@@ -46,6 +46,11 @@ class InverseFeedForward:
     the reference's coming samples (the controller's ``lookahead`` grows to match) and the term
     is the mean of its outputs over the ``w`` steps centred on now (fewer at the start), which
     damps a step-to-step alternation of the head's output.
+
+    :meth:`act` checks its input before the belief, the chain or the term moves: the observation
+    is any array with ``d_o`` entries (used raveled; another size is a ``ValueError`` naming what
+    the model takes), and the window's first ``lookahead + 1`` rows of ``q``, ``qd``, ``qdd`` must
+    be finite ``(n_joints,)`` rows (else ``controllers.ProblemError``, a ``ValueError``).
 
     Args:
         model: a trained ac-RKN with an inverse head.
@@ -97,6 +102,7 @@ class InverseFeedForward:
         self._low, self._high = pd.action_low, pd.action_high
         self._ff: np.ndarray | None = None  # the last feed-forward term (None: none yet)
         self._inner = FeedForwardPD(pd, self._feedforward, action_to_torque)
+        self._n_joints = pd.kp.size
         self.lookahead = max(1, pd.lookahead, ahead + 1)
 
     @classmethod
@@ -151,7 +157,11 @@ class InverseFeedForward:
         return self._ff
 
     def act(self, obs: np.ndarray, reference: Any, valid: bool = True) -> np.ndarray:
+        """The action ``(d_a,)`` for ``obs`` (``d_o`` entries) and the window (``lookahead + 1`` rows)."""
         t0 = time.perf_counter()
+        obs = checked_observation(obs, self.tracker.model)  # both checks before any state moves
+        reader = "the inverse chain" if self.chain is not None else "InverseFeedForward"
+        checked_reference(reference, self.lookahead + 1, self._n_joints, reader)
         if self.belief == "robot":
             self.tracker.update(obs, valid)
             action = self._inner.act(obs, reference, valid)

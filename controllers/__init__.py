@@ -30,7 +30,7 @@ from controllers.problem import (
     SolveStatus,
     TrackingCost,
 )
-from controllers.protocol import Controller, ReferenceWindow
+from controllers.protocol import Controller, ReferenceWindow, checked_reference
 from controllers.qp import OSQPMPC, QPConfig
 from controllers.receding import (
     EffortReference,
@@ -76,6 +76,7 @@ __all__ = [
     "TrackingCost",
     "Controller",
     "ReferenceWindow",
+    "checked_reference",
     "OSQPMPC",
     "QPMPC",
     "QPConfig",

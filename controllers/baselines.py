@@ -5,6 +5,11 @@ units (``pd_kp`` in torque/rad, ``pd_kd`` in torque/(rad/s)); ``torque_to_action
 to the robot's command. A feed-forward returns an ACTION (the command space, like
 ``robot.nominal.inverse_dynamics`` and a learned inverse model). The final action is clipped to
 the actuator limits and every clipped component is counted.
+
+Input checks (``ProblemError``, raised before the controller changes any state): an observation
+is any array with the observation's number of entries (``(d,)``, ``(d, 1)``, ``(1, d)``, ...),
+used raveled; row 0 of the reference window's ``q``, ``qd`` and ``qdd`` must be finite
+``(n_joints,)`` rows (:func:`controllers.protocol.checked_reference`), never read as a zero command.
 """
 
 from __future__ import annotations
@@ -16,7 +21,7 @@ from typing import Any
 import numpy as np
 
 from controllers.errors import ProblemError
-from controllers.protocol import ComputedTorqueRobot, PDRobot, ReferenceWindow
+from controllers.protocol import ComputedTorqueRobot, PDRobot, ReferenceWindow, checked_reference
 
 TorqueToAction = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
@@ -48,11 +53,16 @@ class PD:
     An invalid observation (``valid=False`` or non-finite) is replaced by the last valid one;
     before any valid one, the action is zero torque (clipped).
 
+    An observation of the wrong size (``obs_dim`` entries when given, else enough for both
+    slices to select ``n_joints`` entries) or a reference row 0 that is not finite raises
+    ``ProblemError`` and leaves the held observation and the counters as they were.
+
     Args:
         kp, kd: (n_joints,) gains (torque / rad, torque / (rad/s)).
         position_slice, velocity_slice: Where q and qd sit in the observation.
         torque_to_action: ``(tau (n,), obs) -> action (d_a,)``; None = identity.
         action_low, action_high: (d_a,) actuator limits.
+        obs_dim: the number of entries of an observation; None: not checked beyond the slices.
     """
 
     lookahead = 1
@@ -66,11 +76,22 @@ class PD:
         torque_to_action: TorqueToAction | None,
         action_low: Any,
         action_high: Any,
+        obs_dim: int | None = None,
     ) -> None:
         self.kp, self.kd = _vector(kp, "kp"), _vector(kd, "kd")
         if self.kp.shape != self.kd.shape:
             raise ProblemError(f"kp and kd: same shape expected, got {self.kp.shape}, {self.kd.shape}")
         self.position_slice, self.velocity_slice = position_slice, velocity_slice
+        if obs_dim is not None:
+            if isinstance(obs_dim, bool) or not isinstance(obs_dim, (int, np.integer)) or obs_dim < 1:
+                raise ProblemError(f"obs_dim must be an integer >= 1 or None, got {obs_dim!r}")
+            for name, sl in (("position_slice", position_slice), ("velocity_slice", velocity_slice)):
+                selected = np.arange(obs_dim)[sl].size
+                if selected != self.kp.size:
+                    raise ProblemError(
+                        f"{name} {sl} selects {selected} of obs_dim={obs_dim} entries; kp has {self.kp.size} joints"
+                    )
+        self.obs_dim = None if obs_dim is None else int(obs_dim)
         self.torque_to_action = torque_to_action or (lambda tau, obs: tau)
         self.action_low = np.asarray(action_low, dtype=np.float64)
         self.action_high = np.asarray(action_high, dtype=np.float64)
@@ -91,6 +112,7 @@ class PD:
             robot.torque_to_action,
             robot.action_low,
             robot.action_high,
+            obs_dim=getattr(robot, "obs_dim", None),  # (optional in PDRobot: a robot that has it is checked)
         )
 
     def reset(self) -> None:
@@ -99,9 +121,34 @@ class PD:
         self.held_count = 0
         self.diagnostics = {"solve_time_s": 0.0, "clipped": 0, "clip_count": 0, "held": False}
 
+    def checked_observation(self, obs: Any) -> np.ndarray:
+        """``obs`` as a float64 ``(d,)`` vector (any array with ``d`` entries, raveled).
+
+        Raises:
+            ProblemError: ``obs`` has another number of entries than ``obs_dim`` (when set), or
+                too few for the slices to select ``n_joints`` positions and velocities.
+        """
+        try:
+            arr = np.asarray(obs, dtype=np.float64)
+        except (TypeError, ValueError) as exc:
+            raise ProblemError(f"observation: expected an array of numbers, got {obs!r:.60}") from exc
+        if self.obs_dim is not None and arr.size != self.obs_dim:
+            raise ProblemError(
+                f"{type(self).__name__} takes observations of {self.obs_dim} entries, got shape {arr.shape}"
+            )
+        flat = arr.reshape(-1)
+        n = self.kp.size
+        if flat[self.position_slice].size != n or flat[self.velocity_slice].size != n:
+            raise ProblemError(
+                f"observation of shape {arr.shape}: position_slice {self.position_slice} and velocity_slice "
+                f"{self.velocity_slice} must select {n} entries each"
+            )
+        return flat
+
     def observe(self, obs: np.ndarray, valid: bool) -> np.ndarray | None:
-        """The observation to act on: ``obs`` if usable, else the last valid one (or None)."""
-        obs = np.asarray(obs, dtype=np.float64)
+        """The observation to act on: ``obs`` (raveled, see :meth:`checked_observation`) if
+        usable, else the last valid one (or None)."""
+        obs = self.checked_observation(obs)
         if valid and np.isfinite(obs).all():
             self._last_obs = obs.copy()
             self.diagnostics["held"] = False
@@ -118,6 +165,8 @@ class PD:
     def finish(self, action: np.ndarray, t0: float) -> np.ndarray:
         """Clip to the actuator limits, count, record timing."""
         action = np.asarray(action, dtype=np.float64)
+        if self.action_low.ndim and action.shape != self.action_low.shape:  # (scalar limits: any shape)
+            raise ProblemError(f"the action must have the limits' shape {self.action_low.shape}, got {action.shape}")
         action = np.where(np.isfinite(action), action, 0.0)
         clipped = np.clip(action, self.action_low, self.action_high)
         n = int(np.count_nonzero(clipped != action))
@@ -132,6 +181,7 @@ class PD:
 
     def act(self, obs: np.ndarray, reference: ReferenceWindow, valid: bool = True) -> np.ndarray:
         t0 = time.perf_counter()
+        checked_reference(reference, 1, self.kp.size, type(self).__name__)
         o = self.observe(obs, valid)
         if o is None:
             return self.finish(np.zeros_like(self.action_low), t0)
@@ -171,6 +221,7 @@ class FeedForwardPD:
     def act(self, obs: np.ndarray, reference: ReferenceWindow, valid: bool = True) -> np.ndarray:
         t0 = time.perf_counter()
         pd = self.pd
+        checked_reference(reference, 1, pd.kp.size, type(self).__name__)
         o = pd.observe(obs, valid)
         if o is None:
             return pd.finish(np.zeros_like(pd.action_low), t0)

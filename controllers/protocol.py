@@ -6,6 +6,8 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
+from controllers.errors import ProblemError
+
 
 @runtime_checkable
 class ReferenceWindow(Protocol):
@@ -24,6 +26,55 @@ class ReferenceWindow(Protocol):
 
     @property
     def qdd(self) -> np.ndarray: ...
+
+
+REFERENCE_FIELDS = ("q", "qd", "qdd")
+
+
+def checked_reference(
+    reference: ReferenceWindow, rows: int, n_joints: int | None = None, who: str = "the controller"
+) -> dict[str, np.ndarray]:
+    """The first ``rows`` rows of a reference window's ``q``, ``qd``, ``qdd``, checked.
+
+    A controller calls this before it changes any state of its own, so a bad window leaves it as
+    it was.
+
+    Args:
+        reference: the window (anything with ``q``, ``qd``, ``qdd``).
+        rows: how many rows the caller reads (row 0 is now), >= 1: ``lookahead + 1`` for a
+            controller that reads its whole window, 1 for one that reads row 0 only.
+        n_joints: the number of columns each must have; None: the same as ``q``'s.
+        who: the reader, named in the message for a window with too few rows.
+
+    Returns:
+        ``{"q": ..., "qd": ..., "qdd": ...}``, float64 ``(rows, n_joints)`` each.
+
+    Raises:
+        ProblemError: a field is missing, not ``(>= rows, n_joints)``, or holds NaN / inf in the
+            rows read (a broken reference, not a command of zero).
+    """
+    out: dict[str, np.ndarray] = {}
+    for name in REFERENCE_FIELDS:
+        if not hasattr(reference, name):
+            raise ProblemError(f"the reference window has no {name!r} (expected q, qd, qdd, each (rows, n_joints))")
+        try:
+            arr = np.asarray(getattr(reference, name), dtype=np.float64)
+        except (TypeError, ValueError) as exc:
+            raise ProblemError(f"reference {name}: expected numbers, got {getattr(reference, name)!r:.60}") from exc
+        n = n_joints if n_joints is not None else (out["q"].shape[1] if out else None)
+        if arr.ndim != 2 or (n is not None and arr.shape[1] != n):
+            columns = n if n is not None else "n_joints"
+            raise ProblemError(f"reference {name}: expected shape (rows, {columns}), got {arr.shape}")
+        if len(arr) < rows:
+            needs = f"needs lookahead + 1 = {rows}" if rows > 1 else "reads row 0"
+            raise ProblemError(f"the reference window has {len(arr)} rows; {who} {needs}")
+        arr = arr[:rows]
+        bad = ~np.isfinite(arr).all(axis=1)
+        if bad.any():
+            row = int(np.flatnonzero(bad)[0])
+            raise ProblemError(f"reference {name} row {row} must be finite, got {arr[row]}")
+        out[name] = arr
+    return out
 
 
 @runtime_checkable

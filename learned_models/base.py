@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import re
 from pathlib import Path
 from typing import Any, ClassVar, NamedTuple, TypeVar
 
@@ -132,7 +133,11 @@ class SequenceModel(nn.Module):
         """Rebuild any saved model from its file alone (``torch.load(weights_only=True)``).
 
         Raises:
-            CheckpointError: missing or unreadable file, unknown format, version or model type.
+            CheckpointError: missing or unreadable file, unknown format, version or model type,
+                malformed content (a missing or ill-typed ``config``, ``state_dict`` or
+                ``metadata``; weights that do not fit the config), or weights and normalisation
+                statistics that are not finite (or a standard deviation that is not > 0). The
+                message names the file and what is wrong.
         """
         import learned_models.registry  # noqa: F401  (imports, and so registers, every model type)
 
@@ -142,7 +147,7 @@ class SequenceModel(nn.Module):
         try:
             payload = torch.load(path, map_location="cpu", weights_only=True)
         except Exception as exc:  # noqa: BLE001 - any unpickling failure means a bad file
-            raise CheckpointError(f"checkpoint {path} is corrupted or not a torch file: {exc}") from exc
+            raise CheckpointError(_unreadable(path, exc)) from exc
         if not isinstance(payload, dict) or payload.get("format") != FORMAT:
             raise CheckpointError(f"{path} is not an {FORMAT} checkpoint")
         if payload.get("version") != FORMAT_VERSION:
@@ -152,14 +157,57 @@ class SequenceModel(nn.Module):
             raise CheckpointError(
                 f"{path}: unknown model type {payload.get('model_type')!r}; known: {sorted(SequenceModel.registry)}"
             )
-        config = cls.config_class(**_tuples(payload["config"]))
-        model = cls(config)
+        for key in ("config", "state_dict", "metadata"):  # (metadata is optional)
+            if key not in payload and key != "metadata":
+                raise CheckpointError(f"{path} has no {key!r} (an {FORMAT} checkpoint holds config and state_dict)")
+            if not isinstance(payload.get(key, {}), dict):
+                raise CheckpointError(f"{path}: {key!r} must be a dict, got {type(payload[key]).__name__}")
+        try:
+            config = cls.config_class(**_tuples(payload["config"]))
+            model = cls(config)
+        except Exception as exc:  # noqa: BLE001 - a config the model cannot be built from is a bad file
+            raise CheckpointError(
+                f"{path}: the config does not describe a {cls.model_type!r} model ({type(exc).__name__}: {exc})"
+            ) from exc
         try:
             model.load_state_dict(payload["state_dict"])
-        except RuntimeError as exc:
+        except Exception as exc:  # noqa: BLE001 - wrong names, shapes or types of the weights
             raise CheckpointError(f"{path}: weights do not match the config: {exc}") from exc
+        _check_finite_weights(path, model.state_dict())
         model.metadata = dict(payload.get("metadata", {}))
         return model.eval()
+
+
+def _unreadable(path: Path, exc: Exception) -> str:
+    """The message for a file ``torch.load(weights_only=True)`` refused, without torch's advice
+    to load it with ``weights_only=False`` (which would run whatever code the file holds)."""
+    text = str(exc)
+    if "Weights only load failed" not in text:
+        return f"checkpoint {path} is corrupted or not a torch file: {text}"
+    refused = re.search(r"Unsupported global: GLOBAL (\S+)", text)
+    if refused:
+        return (
+            f"checkpoint {path} holds Python objects ({refused.group(1)}), not only tensors and plain "
+            f"types; it is not an {FORMAT} checkpoint and is not loaded (that could run its code)"
+        )
+    detail = re.search(r"WeightsUnpickler error:\s*(.+?)\s*(?:\n\n|$)", text, re.S)
+    reason = f" ({detail.group(1).strip()})" if detail else ""
+    return f"checkpoint {path} is corrupted or not a torch file{reason}"
+
+
+def _check_finite_weights(path: Path, state: dict[str, Any]) -> None:
+    """``CheckpointError`` naming every weight or buffer of ``state`` with NaN / inf, or a
+    normalisation standard deviation that is not > 0."""
+    bad = [name for name, value in state.items() if value.is_floating_point() and not torch.isfinite(value).all()]
+    if bad:
+        raise CheckpointError(f"{path}: {', '.join(bad)} not finite (NaN or inf), as weights and normalisers must be")
+    flat = [
+        name
+        for name, value in state.items()
+        if name.startswith("normalizer.") and name.endswith("_std") and not (value > 0).all()
+    ]
+    if flat:
+        raise CheckpointError(f"{path}: {', '.join(flat)} must be > 0 (normalisation standard deviations)")
 
 
 def _tuples(config: dict[str, Any]) -> dict[str, Any]:

@@ -43,13 +43,51 @@ class Reference:
     qdd: np.ndarray
     dt: float
 
+    def __post_init__(self) -> None:
+        """Raises ``SimError`` unless ``t`` is finite ``(N,)`` with N >= 1, ``q``, ``qd``, ``qdd``
+        are finite ``(N, n_joints)`` each and ``dt`` is finite and > 0 (the message names the first
+        field and row that is not)."""
+        t = np.asarray(self.t, dtype=np.float64)
+        if t.ndim != 1 or len(t) < 1:
+            raise SimError(f"reference t: expected shape (N,) with N >= 1, got {t.shape}")
+        _check_rows("t", t[:, None])
+        shape = np.shape(self.q)
+        for name in ("q", "qd", "qdd"):
+            arr = np.asarray(getattr(self, name), dtype=np.float64)
+            if arr.ndim != 2 or len(arr) != len(t) or arr.shape != (len(t), shape[-1]):
+                raise SimError(f"reference {name}: expected shape ({len(t)}, n_joints) like t and q, got {arr.shape}")
+            _check_rows(name, arr)
+        if isinstance(self.dt, bool) or not (np.isfinite(self.dt) and self.dt > 0):
+            raise SimError(f"reference dt must be a finite number of seconds > 0, got {self.dt!r}")
+
     def __len__(self) -> int:
         return len(self.t)
 
     def window(self, k: int, lookahead: int = 1) -> ReferenceWindow:
-        """Rows ``k .. k + lookahead``, padded by repeating the last sample."""
+        """Rows ``k .. k + lookahead``, padded by repeating the last sample.
+
+        Raises:
+            SimError: ``k`` or ``lookahead`` is not an integer >= 0, or a row of the window is not
+                finite (the arrays were changed after construction).
+        """
+        for name, value in (("k", k), ("lookahead", lookahead)):
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
+                raise SimError(f"window: {name} must be an integer >= 0, got {value!r}")
         idx = np.minimum(np.arange(k, k + lookahead + 1), len(self.t) - 1)
-        return ReferenceWindow(q=self.q[idx], qd=self.qd[idx], qdd=self.qdd[idx])
+        window = ReferenceWindow(q=self.q[idx], qd=self.qd[idx], qdd=self.qdd[idx])
+        for name in ("q", "qd", "qdd"):
+            _check_rows(name, getattr(window, name), idx)
+        return window
+
+
+def _check_rows(name: str, rows: np.ndarray, index: np.ndarray | None = None) -> None:
+    """``SimError`` naming the first of ``rows`` with NaN or inf, by its row of the reference
+    (``index[i]`` for row ``i``; ``i`` itself without ``index``)."""
+    bad = ~np.isfinite(rows).all(axis=1)
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        row = i if index is None else int(index[i])
+        raise SimError(f"reference {name} row {row} must be finite, got {rows[i]}")
 
 
 def _limits(robot: Robot, speed: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Callable
 from typing import Any
 
@@ -40,20 +41,29 @@ def robot_config(name: str, **overrides: Any) -> Any:
 
 
 def _coerce(key: str, value: Any, default: Any) -> Any:
+    """``value`` as the type of the field's ``default``: a tuple of floats, a string, or a float.
+
+    Raises:
+        OverrideError: not a number (or a sequence of ``len(default)`` numbers), or NaN / inf.
+    """
     if isinstance(default, tuple):
         try:
             out = tuple(float(v) for v in value)
-        except TypeError as exc:
+        except (TypeError, ValueError) as exc:
             raise OverrideError(
                 f"override {key!r} expects a sequence of {len(default)} numbers, got {value!r}"
             ) from exc
         if len(out) != len(default):
             raise OverrideError(f"override {key!r} expects {len(default)} numbers, got {len(out)}")
+        if not all(math.isfinite(v) for v in out):
+            raise OverrideError(f"override {key!r} must be finite numbers, got {value!r}")
         return out
     if isinstance(default, str):
         return str(value)
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise OverrideError(f"override {key!r} expects a number, got {value!r}")
+    if not math.isfinite(value):
+        raise OverrideError(f"override {key!r} must be finite, got {value!r}")
     return float(value)
 
 
@@ -80,7 +90,8 @@ def make_robot(name: str, **overrides: Any) -> MujocoRobot:
 
     Raises:
         UnknownRobotError: ``name`` is not registered (the message lists the known ones).
-        OverrideError: an unknown override (the message lists the known ones) or a bad value.
+        OverrideError: an unknown override (the message lists the known ones) or a bad value
+            (not a number, NaN or inf, or out of range).
     """
     cfg = robot_config(name, **overrides)
     return ROBOTS[name][1](cfg)

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
-from controllers import PD, ComputedTorque, Controller, FeedForwardPD
+from controllers import PD, ComputedTorque, Controller, FeedForwardPD, ProblemError
 
 DT, GEAR = 0.01, 2.0  # action = torque / GEAR
 
@@ -133,3 +133,57 @@ def test_dropped_observation_holds_the_last_valid_one(make):
     before_any = c.act(np.full(4, np.nan), w, valid=False)
     assert np.isfinite(before_any).all()
     assert (before_any >= -5).all() and (before_any <= 5).all()
+
+
+@pytest.mark.parametrize("make", [PD.for_robot, ComputedTorque.for_robot])
+def test_a_column_or_row_observation_is_a_vector_and_a_wrong_size_one_is_refused(make):
+    """An observation with the right number of entries in any orientation acts like the (d,)
+    vector; one of another size is a ProblemError that leaves the controller as it was."""
+    w = Window(*(x[:2] + 0.1 for x in _reference(2)))
+    obs = np.array([0.05, -0.02, 0.1, 0.0])
+    expected = make(_FakeRobot()).act(obs, w)
+    c = make(_FakeRobot())
+    for shaped in (obs[:, None], obs[None, :]):
+        action = c.act(shaped, w)
+        assert action.shape == (2,)
+        np.testing.assert_array_equal(action, expected)
+    c.reset()
+    for bad in (obs[:3], np.zeros(0), np.float64(0.1)):
+        with pytest.raises(ProblemError, match="observation"):
+            c.act(bad, w)
+    # nothing was held from the refused observations: before any valid one, the action is zero
+    np.testing.assert_array_equal(c.act(np.full(4, np.nan), w, valid=False), np.zeros(2))
+    np.testing.assert_array_equal(c.act(obs, w), expected)
+    with_size = PD(
+        *(getattr(_FakeRobot(), f) for f in ("pd_kp", "pd_kd", "position_slice", "velocity_slice")),
+        None,
+        [-5, -5],
+        [5, 5],
+        obs_dim=4,
+    )
+    with pytest.raises(ProblemError, match="takes observations of 4 entries, got shape \\(5,\\)"):
+        with_size.act(np.zeros(5), w)
+    with pytest.raises(ProblemError, match="obs_dim"):
+        PD([1.0, 1.0], [1.0, 1.0], slice(0, 2), slice(2, 4), None, [-5, -5], [5, 5], obs_dim=3)
+
+
+@pytest.mark.parametrize("make", [PD.for_robot, ComputedTorque.for_robot])
+@pytest.mark.parametrize("field", ["q", "qd", "qdd"])
+@pytest.mark.parametrize("bad", [np.nan, np.inf])
+def test_a_non_finite_reference_row_is_refused_not_turned_into_a_zero_command(make, field, bad):
+    """Row 0 is what the baselines act on: a NaN there gave a zero command for that joint."""
+    c = make(_FakeRobot())
+    w = Window(*(x[:2] + 0.1 for x in _reference(2)))
+    getattr(w, field)[0, 1] = bad
+    with pytest.raises(ProblemError, match=f"reference {field} row 0 .*finite"):
+        c.act(np.array([0.05, -0.02, 0.1, 0.0]), w)
+    assert c.clip_count == 0 if isinstance(c, PD) else c.pd.clip_count == 0
+
+
+@pytest.mark.parametrize("make", [PD.for_robot, ComputedTorque.for_robot])
+def test_a_reference_of_the_wrong_shape_is_refused(make):
+    c = make(_FakeRobot())
+    q = np.zeros((2, 2))
+    for bad in (Window(np.zeros(2), q, q), Window(np.zeros((2, 3)), q, q), Window(np.zeros((0, 2)), q, q)):
+        with pytest.raises(ProblemError, match="reference q: expected shape|reference window has 0 rows"):
+            c.act(np.zeros(4), bad)

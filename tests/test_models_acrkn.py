@@ -3,6 +3,8 @@ gradients, bad input, NaN handling."""
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 import torch
@@ -227,3 +229,71 @@ def test_a_checkpoint_loads_in_a_fresh_interpreter(tmp_path):
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "acrkn"
+
+
+def _crafted(tmp_path, change) -> str:
+    """A checkpoint of a small fitted ac-RKN with a valid header whose content ``change`` edits."""
+    good = _fitted("acrkn").save(tmp_path / "good.pt")
+    payload = torch.load(good, weights_only=True)
+    change(payload)
+    torch.save(payload, tmp_path / "crafted.pt")
+    return str(tmp_path / "crafted.pt")
+
+
+def _set(key, value):
+    return lambda p: p.__setitem__(key, value)
+
+
+def _set_tensor(name, fill):
+    def change(p):
+        p["state_dict"][name] = p["state_dict"][name].clone().fill_(fill)
+
+    return change
+
+
+@pytest.mark.parametrize(
+    ("change", "what"),
+    [
+        (lambda p: p.pop("config"), "no 'config'"),
+        (_set("config", [1, 2]), "config"),
+        (lambda p: p["config"].update(hidden_size=3), "config"),
+        (lambda p: p["config"].update(obs_dim="three"), "config"),
+        (lambda p: p.pop("state_dict"), "no 'state_dict'"),
+        (_set("state_dict", 5), "state_dict"),
+        (lambda p: p["state_dict"].update({"encoder.0.weight": "weights"}), "weights do not match"),
+        (_set("metadata", 3), "metadata"),
+        (_set_tensor("encoder.0.weight", float("nan")), "encoder.0.weight.*not finite"),
+        (_set_tensor("transition.basis", float("inf")), "transition.basis.*not finite"),
+        (_set_tensor("normalizer.obs_mean", float("nan")), "normalizer.obs_mean.*not finite"),
+        (_set_tensor("normalizer.act_diff_std", float("inf")), "normalizer.act_diff_std.*not finite"),
+        (_set_tensor("normalizer.obs_std", 0.0), "normalizer.obs_std.*> 0"),
+    ],
+)
+def test_crafted_checkpoint_content_is_a_checkpoint_error_naming_the_file(tmp_path, change, what):
+    """Behind a valid header, malformed content (missing or ill-typed entries, NaN / inf weights or
+    normalisers) is a CheckpointError naming the file and what is wrong, not a KeyError /
+    TypeError or a model that predicts NaN."""
+    path = _crafted(tmp_path, change)
+    with pytest.raises(CheckpointError, match=f"(?s){re.escape(path)}.*{what}"):
+        SequenceModel.load(path)
+
+
+def test_a_pickle_that_torch_refuses_is_a_checkpoint_error_without_the_advice_to_unpickle_it(tmp_path):
+    """A file with arbitrary Python objects is refused; the message must not pass on torch's
+    advice to load it with ``weights_only=False`` (that would run the file's code)."""
+    path = tmp_path / "pickled.pt"
+    torch.save({"format": "acrkn-mpc-model", "object": _Pickled()}, path)
+    with pytest.raises(CheckpointError, match="Python objects") as info:
+        SequenceModel.load(path)
+    assert str(path) in str(info.value)
+    assert "weights_only=False" not in str(info.value).replace(" ", "").replace("`", "")
+    assert "weights_onlysettoFalse" not in str(info.value).replace(" ", "").replace("`", "")
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"not a checkpoint")
+    with pytest.raises(CheckpointError, match="corrupted") as info:
+        SequenceModel.load(bad)
+    assert "False" not in str(info.value)
+
+
+class _Pickled:
+    """An object that ``torch.load(weights_only=True)`` refuses to rebuild."""

@@ -68,3 +68,44 @@ def test_window_pads_with_the_last_sample():
     assert np.array_equal(w.q, ref.q[3:8])
     end = ref.window(len(ref) - 2, lookahead=3)
     assert np.array_equal(end.q, ref.q[[-2, -1, -1, -1]])
+
+
+def _steps(n: int = 5) -> Reference:
+    t = np.arange(n) * 0.01
+    q = np.stack([np.linspace(0.0, 1.0, n), np.zeros(n)], axis=1)
+    return Reference(t=t, q=q, qd=np.zeros_like(q), qdd=np.zeros_like(q), dt=0.01)
+
+
+@pytest.mark.parametrize("field", ["q", "qd", "qdd"])
+@pytest.mark.parametrize("bad", [np.nan, np.inf])
+def test_a_reference_with_a_non_finite_row_is_refused_where_it_is_built_and_windowed(field, bad):
+    """A NaN row is a broken reference: refused when the Reference is built, and by window() if
+    the arrays were changed afterwards (the controllers used to turn it into a zero command)."""
+    from sim.errors import SimError
+
+    good = _steps()
+    arrays = {name: getattr(good, name).copy() for name in ("q", "qd", "qdd")}
+    arrays[field][0, 1] = bad
+    with pytest.raises(SimError, match=f"reference {field} row 0 must be finite"):
+        Reference(t=good.t, dt=good.dt, **arrays)
+    getattr(good, field)[4, 0] = bad  # changed after construction: the window that reaches row 4
+    good.window(0, lookahead=3)
+    with pytest.raises(SimError, match=f"reference {field} row 4 must be finite"):
+        good.window(2, lookahead=3)
+    with pytest.raises(SimError, match=f"reference {field} row 4 must be finite"):
+        good.window(10)  # past the end: padded with the (bad) last row
+
+
+def test_a_reference_of_inconsistent_shapes_or_a_bad_window_index_is_refused():
+    from sim.errors import SimError
+
+    ref = _steps()
+    with pytest.raises(SimError, match=r"reference qd: expected shape \(5, n_joints\)"):
+        Reference(t=ref.t, q=ref.q, qd=ref.qd[:4], qdd=ref.qdd, dt=0.01)
+    with pytest.raises(SimError, match="reference q: expected shape"):
+        Reference(t=ref.t, q=ref.q[:, 0], qd=ref.qd, qdd=ref.qdd, dt=0.01)
+    with pytest.raises(SimError, match="dt must be"):
+        Reference(t=ref.t, q=ref.q, qd=ref.qd, qdd=ref.qdd, dt=float("nan"))
+    for k, lookahead in ((-1, 1), (0, -1), (1.5, 1)):
+        with pytest.raises(SimError, match="must be an integer >= 0"):
+            ref.window(k, lookahead)

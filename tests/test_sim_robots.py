@@ -105,6 +105,32 @@ def test_unknown_override_lists_known_ones():
         make_robot("panda", dt=0.0025)
 
 
+@pytest.mark.parametrize("bad", [float("nan"), float("inf"), -float("inf")])
+@pytest.mark.parametrize(
+    ("name", "key", "wrap"),
+    [
+        ("panda", "payload_kg", None),
+        ("panda", "lag_s", None),
+        ("pam", "co_contraction", None),
+        ("panda", "coulomb", 7),
+        ("hydraulic", "pd_kp", 3),
+    ],
+)
+def test_non_finite_overrides_are_refused(bad, name, key, wrap):
+    """A NaN or infinite override (a scalar, or one entry of a per-joint tuple) is an OverrideError:
+    it used to build a robot whose physics or gains were NaN."""
+    value = bad if wrap is None else (1.0,) * (wrap - 1) + (bad,)
+    with pytest.raises(OverrideError, match=f"override {key!r} must be finite"):
+        make_robot(name, **{key: value})
+    with pytest.raises(OverrideError, match=f"override {key!r} must be finite"):
+        sim.robot_config(name, **{key: value})
+
+
+def test_a_tuple_override_of_words_is_an_override_error():
+    with pytest.raises(OverrideError, match="expects a sequence of 7 numbers"):
+        make_robot("panda", coulomb="abcdefg")
+
+
 def test_overrides_change_the_physics():
     base = make_robot("panda")
     heavy = make_robot("panda", payload_kg=2.0, dt=0.002)

@@ -173,3 +173,67 @@ def test_cli_rejects_counts_below_one_with_a_usage_error(argv, message, capsys):
         cli_main(argv)
     assert exc.value.code == 2
     assert message in capsys.readouterr().err
+
+
+def _feedforward(belief: str) -> InverseFeedForward:
+    pd = PD([1.0] * N_J, [0.1] * N_J, slice(0, N_J), slice(N_J, 2 * N_J), None, [0.0] * N_J, [2.0] * N_J)
+    return InverseFeedForward(_model(), pd, belief=belief)
+
+
+def _run(ff: InverseFeedForward, observations, reference) -> np.ndarray:
+    return np.array([ff.act(o, reference) for o in observations])
+
+
+@pytest.mark.parametrize("belief", ["robot", "reference"])
+def test_inverse_feedforward_takes_a_column_observation_and_refuses_a_wrong_size_one(belief):
+    """An observation with d_o entries in any orientation is the (d_o,) vector; one of another
+    size is a ValueError naming what the model takes, raised before the belief or the chain moves
+    (a (d_o, 1) observation used to give a (d_a, d_a) action and break every later call)."""
+    ref = _reference(1, value=0.5)
+    obs = [np.full(2 * N_J, 0.1 * k) for k in range(3)]
+    expected = _run(_feedforward(belief), obs, ref)
+    assert expected.shape == (3, N_J)
+    ff = _feedforward(belief)
+    np.testing.assert_array_equal(_run(ff, [o[:, None] for o in obs], ref), expected)
+    ff.reset()
+    np.testing.assert_array_equal(_run(ff, [o[None, :] for o in obs], ref), expected)
+    ff.reset()
+    for bad in (np.zeros(7), np.zeros(3), np.zeros((2 * N_J, 2))):
+        with pytest.raises(ValueError, match="takes observations of 4 entries"):
+            ff.act(bad, ref)
+    np.testing.assert_array_equal(_run(ff, obs, ref), expected)
+
+
+@pytest.mark.parametrize("belief", ["robot", "reference"])
+@pytest.mark.parametrize(("field", "row"), [("q", 0), ("qd", 0), ("qdd", 0), ("q", 1), ("qd", 1)])
+def test_inverse_feedforward_refuses_a_non_finite_reference_row(belief, field, row):
+    """A NaN in the window it reads is a ProblemError (a ValueError), not a zero command, and
+    leaves the belief, the chain and the term as they were."""
+    from controllers import ProblemError
+
+    good, obs = _reference(1, value=0.5), [np.full(2 * N_J, 0.1 * k) for k in range(3)]
+    expected = _run(_feedforward(belief), obs, good)
+    ff = _feedforward(belief)
+    bad = _reference(1, value=0.5)
+    getattr(bad, field)[row, 0] = np.nan
+    with pytest.raises(ProblemError, match=f"reference {field} row {row} must be finite"):
+        ff.act(obs[0], bad)
+    np.testing.assert_array_equal(_run(ff, obs, good), expected)
+
+
+@pytest.mark.parametrize(
+    ("name", "kind"),
+    [("../x", "acrkn"), ("sub/../../x", "acrkn"), ("..", "acrkn"), ("a\\b", "acrkn"), ("sub", "x/../../y")],
+)
+def test_load_pretrained_takes_plain_names_only(tmp_path, name, kind):
+    """``name`` and ``kind`` pick a file of the shipped folder: a path in either is refused, even
+    where it leads to a real checkpoint (``"../x"`` used to load ``directory/../x_acrkn.pt``)."""
+    shipped = tmp_path / "shipped"
+    (shipped / "sub").mkdir(parents=True)
+    _model().save(shipped / "toy_acrkn.pt")
+    (shipped / "sub_x").mkdir()
+    for outside in (tmp_path / "x_acrkn.pt", tmp_path / "y.pt", shipped / ".._acrkn.pt", shipped / "a\\b_acrkn.pt"):
+        _model().save(outside)
+    with pytest.raises(CheckpointError, match=r"plain names.*the names are toy \(kinds: acrkn\)"):
+        load_pretrained(name, kind=kind, directory=shipped)
+    assert load_pretrained("toy", directory=shipped).metadata["robot"] == "toy"

@@ -2,7 +2,10 @@
 runtime settings tuned for it (``<robot>_<kind>.settings.json``) and a model card
 (``<robot>_<kind>.json`` for programs, ``<robot>_<kind>.md`` for people).
 
-``kind`` is ``acrkn`` (an ac-RKN forward + inverse model) or a baseline (``ffnn``). The settings
+``kind`` is ``acrkn`` (an ac-RKN forward + inverse model) or a baseline (``ffnn``). A name and a
+kind are plain names (letters, digits, ``_``, ``-`` and single dots, no path separators, no
+``..``), so they only ever pick a file of the folder searched; anything else is a
+``CheckpointError`` that lists the names there. The settings
 file holds ``{"mpc": {<MPCConfig field>: value}, "feedforward": {...}}`` (each entry optional);
 :func:`load_pretrained` puts its entries into ``model.metadata``, where ``MPC(model)`` and
 ``InverseFeedForward.for_robot`` read them. Every file here is written by
@@ -14,6 +17,7 @@ from __future__ import annotations
 
 import difflib
 import json
+import re
 from pathlib import Path
 from typing import Any
 
@@ -24,15 +28,46 @@ PRETRAINED_DIR = Path(__file__).resolve().parent
 REBUILD = "python -m scripts.make_pretrained --robots {robot}"
 # the entries of a settings file, each put into the loaded model's metadata under its name
 SETTINGS_KEYS = ("mpc", "feedforward")
+_PLAIN = re.compile(r"[A-Za-z0-9_-]+(\.[A-Za-z0-9_-]+)*")
+
+
+def is_plain_name(name: object) -> bool:
+    """Whether ``name`` is a plain name: letters, digits, ``_``, ``-``, single dots between them
+    (no path separator, no ``..``, not empty)."""
+    return isinstance(name, str) and _PLAIN.fullmatch(name) is not None
+
+
+def _check_names(name: object, kind: object, directory: str | Path | None) -> None:
+    """``CheckpointError`` listing the plain names in ``directory`` unless ``name`` and ``kind`` are plain."""
+    if is_plain_name(name) and is_plain_name(kind):
+        return
+    shipped = [s.rsplit("_", 1) for s in available(directory) if "_" in s]
+    names = sorted({n for n, k in shipped if is_plain_name(n) and is_plain_name(k)})
+    kinds = sorted({k for n, k in shipped if is_plain_name(n) and is_plain_name(k)})
+    listing = f"the names are {', '.join(names)} (kinds: {', '.join(kinds)})" if names else "there are none"
+    raise CheckpointError(
+        f"pretrained names and kinds are plain names (letters, digits, _ - and single dots; no path "
+        f"separators, no '..'), got name={name!r}, kind={kind!r}; {listing} in {Path(directory or PRETRAINED_DIR)}"
+    )
 
 
 def pretrained_path(name: str, kind: str = "acrkn", directory: str | Path | None = None) -> Path:
-    """The checkpoint file of ``name`` (a robot, e.g. ``"panda"``) and ``kind``."""
+    """The checkpoint file of ``name`` (a robot, e.g. ``"panda"``) and ``kind``, both plain names.
+
+    Raises:
+        CheckpointError: ``name`` or ``kind`` is not a plain name (:func:`is_plain_name`).
+    """
+    _check_names(name, kind, directory)
     return Path(directory or PRETRAINED_DIR) / f"{name}_{kind}.pt"
 
 
 def settings_path(name: str, kind: str = "acrkn", directory: str | Path | None = None) -> Path:
-    """The runtime settings file of ``name`` and ``kind`` (beside its checkpoint)."""
+    """The runtime settings file of ``name`` and ``kind`` (beside its checkpoint), both plain names.
+
+    Raises:
+        CheckpointError: ``name`` or ``kind`` is not a plain name (:func:`is_plain_name`).
+    """
+    _check_names(name, kind, directory)
     return Path(directory or PRETRAINED_DIR) / f"{name}_{kind}.settings.json"
 
 
@@ -93,8 +128,8 @@ def load_pretrained(name: str, kind: str = "acrkn", directory: str | Path | None
     ``"mpc"``, ``"feedforward"``), so ``acrkn_mpc.MPC(model)`` needs nothing else.
 
     Raises:
-        CheckpointError: unknown name, or a missing or corrupted file (the message names the file
-            and the command that rebuilds it).
+        CheckpointError: a name or kind that is not a plain name, an unknown name, or a missing
+            or corrupted file (the message names the file and the command that rebuilds it).
     """
     path = pretrained_path(name, kind, directory)
     rebuild = REBUILD.format(robot=name)
