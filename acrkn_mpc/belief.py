@@ -3,6 +3,11 @@
 At control step t: ``update(obs_t, valid)`` predicts the prior of step t from the posterior of
 step t-1 with the action that was applied (:meth:`applied`), then filters ``o_t`` in. A missing
 or non-finite observation leaves the prior (the model predicts through it, as the RKN allows).
+
+A sensor blackout (observations missing for many steps in a row) is bounded: the belief of a
+missing step is clipped into :class:`BeliefBounds`, so it stays finite however long the
+blackout lasts, and after :data:`RESTART_AFTER` missing steps in a row the belief is stale: the
+next usable observation restarts it from the initial belief, as on the very first step.
 """
 
 from __future__ import annotations
@@ -22,20 +27,89 @@ if TYPE_CHECKING:  # (the adapter module imports this one's users)
     from acrkn_mpc.dynamics import FFNNDynamics
 
 
+# Missing observations in a row after which the belief is stale and the next usable observation
+# restarts it: a few steps beyond the MPC's horizon (15), the longest the plans trust an open-loop
+# prediction, and longer than the gaps of the training data (observations hidden at random, so a
+# gap of 20 is rare). 0.1 s on the Panda, 0.2 s on pam and the hydraulic arm.
+RESTART_AFTER = 20
+
+# How many of the model's own standard deviations a predicted belief may stray (BeliefBounds).
+BOUND_SIGMAS = 10.0
+
+
 class _Tracked:
-    """What both trackers report to :class:`controllers.RecedingHorizonMPC` as its estimator."""
+    """What both trackers report to :class:`controllers.RecedingHorizonMPC` as its estimator.
+
+    ``missing_count`` counts every missing observation since :meth:`reset`, ``consecutive_missing``
+    those in a row up to now (0 on a step with a usable observation); the estimate is
+    :attr:`stale` from ``restart_after`` of them in a row until the next usable one.
+    """
 
     observed: bool
     missing_count: int
+    consecutive_missing: int
+    restarted: bool
+    restart_after: int = RESTART_AFTER
 
     @property
     def ready(self) -> bool:
         """Whether there is a state to plan from (a usable observation came in)."""
         return self.observed
 
+    @property
+    def stale(self) -> bool:
+        """Whether the estimate has gone ``restart_after`` or more steps without an observation
+        (the plan then rests on the model's open-loop prediction alone)."""
+        return self.consecutive_missing >= self.restart_after
+
+    def _count(self, usable: bool) -> None:
+        self.missing_count += not usable
+        self.consecutive_missing = 0 if usable else self.consecutive_missing + 1
+        self.observed |= usable
+
     def report(self) -> dict[str, Any]:
-        """What the controller adds to its diagnostics each step."""
-        return {"missing_observations": self.missing_count}
+        """What the controller adds to its diagnostics each step: ``missing_observations`` (all
+        since the reset), ``consecutive_missing`` (in a row up to this step), ``belief_stale``
+        (:attr:`stale`) and ``belief_restarted`` (this step's observation restarted the
+        estimate after a stale stretch)."""
+        return {
+            "missing_observations": self.missing_count,
+            "consecutive_missing": self.consecutive_missing,
+            "belief_stale": self.stale,
+            "belief_restarted": self.restarted,
+        }
+
+
+class BeliefBounds:
+    """The box a belief predicted through a missing observation is clipped into, from the
+    model's own scales (``k = BOUND_SIGMAS``). The learned transition is unstable far from its
+    data, so without it a long blackout's prediction overflows (inf, then NaN, which the next
+    observation does not repair).
+
+    - variances ``s_u, s_l <= initial_cov``: however long without observations, a belief is no
+      more uncertain than the initial belief every training sequence starts from (the model's
+      update is trained to take an observation in from there); ``|s_s| <= sqrt(s_u s_l)`` keeps
+      each 2x2 block a covariance;
+    - latent mean ``|z| <= k sqrt(initial_cov)``: k standard deviations of that initial belief;
+    - memory ``mem`` within ``obs_mean +- k obs_std`` (observation units, rad and rad/s): k
+      standard deviations of the training observations.
+
+    Only beliefs of missing steps are clipped; with an observation the belief is the model's.
+    """
+
+    def __init__(self, filt: NumpyFilter, sigmas: float = BOUND_SIGMAS) -> None:
+        self.cov = filt.initial_cov
+        self.latent = sigmas * float(np.sqrt(filt.initial_cov))
+        self.mem_low = filt.obs_mean - sigmas * filt.obs_std
+        self.mem_high = filt.obs_mean + sigmas * filt.obs_std
+
+    def __call__(self, belief: NumpyBelief) -> NumpyBelief:
+        """``belief`` clipped into the box (a new belief; finite when ``belief`` has no NaN)."""
+        su, sl = np.minimum(belief.cov[:2], self.cov)
+        lim = np.sqrt(np.maximum(su * sl, 0.0))
+        cov = np.stack([su, sl, np.clip(belief.cov[2], -lim, lim)])
+        mean = np.clip(belief.mean, -self.latent, self.latent)
+        return NumpyBelief(mean, cov, np.clip(belief.mem, self.mem_low, self.mem_high))
 
 
 class BeliefTracker(_Tracked):
@@ -46,15 +120,33 @@ class BeliefTracker(_Tracked):
     :class:`~learned_models.acrkn.Belief` for its heads. As a state estimator of
     :class:`controllers.RecedingHorizonMPC` it is ``ready`` once an observation was usable.
 
+    Through missing observations the belief is the model's prediction clipped into
+    :class:`BeliefBounds` (finite for a blackout of any length); a usable observation after
+    ``restart_after`` or more missing ones in a row is filtered into the initial belief instead
+    of the prediction (what the first step does), so the stale prediction is dropped. With
+    observations the numbers are the model's ``predict`` / ``filter``.
+
     Args:
         model: a trained :class:`~learned_models.acrkn.ACRKN` (its planning copy is used).
         initial_action: ``(d_a,)`` the action assumed before the first step (e.g. mid-range).
         step: the numpy mean step of that planning copy, when the caller already has it.
+        restart_after: missing observations in a row after which the belief is stale and the
+            next usable observation restarts it (>= 1; default :data:`RESTART_AFTER`).
     """
 
-    def __init__(self, model: ACRKN, initial_action: ArrayLike, step: NumpyACRKNStep | None = None) -> None:
+    def __init__(
+        self,
+        model: ACRKN,
+        initial_action: ArrayLike,
+        step: NumpyACRKNStep | None = None,
+        restart_after: int = RESTART_AFTER,
+    ) -> None:
+        if isinstance(restart_after, bool) or not isinstance(restart_after, (int, np.integer)) or restart_after < 1:
+            raise ValueError(f"restart_after must be an integer >= 1 (missing steps in a row), got {restart_after!r}")
         self.model = planning_copy(model)
         self.filter = NumpyFilter(self.model, step)
+        self.bounds = BeliefBounds(self.filter)
+        self.restart_after = int(restart_after)
         self.initial_action = np.asarray(initial_action, dtype=np.float64)
         self.reset()
 
@@ -64,6 +156,8 @@ class BeliefTracker(_Tracked):
         self._started = False
         self.observed = False  # True once a usable observation was filtered in
         self.missing_count = 0
+        self.consecutive_missing = 0
+        self.restarted = False  # this step's observation restarted a stale belief
 
     @property
     def belief(self) -> Belief:
@@ -75,11 +169,15 @@ class BeliefTracker(_Tracked):
         :meth:`state`; nothing is converted to torch here, on the control loop's path)."""
         obs = checked_observation(obs, self.model)
         usable = bool(valid) and bool(np.isfinite(obs).all())
-        if self._started:
+        self.restarted = usable and self.stale
+        if self.restarted:
+            self._belief = self.filter.initial()
+        elif self._started:
             self._belief = self.filter.predict(self._belief, self.last_action)
-        self.missing_count += not usable
-        self.observed |= usable
         self._belief = self.filter.filter(self._belief, obs, usable)
+        if not usable:
+            self._belief = self.bounds(self._belief)
+        self._count(usable)
         self._started = True
 
     def state(self) -> np.ndarray:
@@ -126,7 +224,10 @@ def checked_observation(obs: np.ndarray, model) -> np.ndarray:
 
 class ObservationTracker(_Tracked):
     """The state estimate of a Markov model (FFNN): the last observation, or the model's own
-    prediction from the previous state and action when the observation is missing.
+    prediction from the previous state and action when the observation is missing, clipped to
+    ``obs_mean +- BOUND_SIGMAS obs_std`` of its training data (as the ac-RKN's memory,
+    :class:`BeliefBounds`), so that a blackout of any length keeps it finite. A usable
+    observation always replaces it (``restarted`` only reports the end of a stale stretch).
 
     Args:
         dynamics: the model as a ``Dynamics`` whose state is the observation (``FFNNDynamics``).
@@ -136,6 +237,9 @@ class ObservationTracker(_Tracked):
     def __init__(self, dynamics: FFNNDynamics, initial_action: ArrayLike) -> None:
         self.dynamics = dynamics
         self.initial_action = np.asarray(initial_action, dtype=np.float64)
+        norm = dynamics.model.normalizer
+        mean, std = (t.detach().double().numpy() for t in (norm.obs_mean, norm.obs_std))
+        self._low, self._high = mean - BOUND_SIGMAS * std, mean + BOUND_SIGMAS * std
         self.reset()
 
     def reset(self) -> None:
@@ -143,16 +247,18 @@ class ObservationTracker(_Tracked):
         self.last_action = self.initial_action.copy()
         self.observed = False  # True once a usable observation came in
         self.missing_count = 0
+        self.consecutive_missing = 0
+        self.restarted = False
 
     def update(self, obs: np.ndarray, valid: bool = True) -> np.ndarray:
         obs = checked_observation(obs, self.dynamics.model)
         usable = bool(valid) and bool(np.isfinite(obs).all())
-        self.missing_count += not usable
-        self.observed |= usable
+        self.restarted = usable and self.stale
+        self._count(usable)
         if usable:
             self.x = obs.copy()
         elif self.x is not None:
-            self.x = self.dynamics.step(self.x[None], self.last_action[None])[0]
+            self.x = np.clip(self.dynamics.step(self.x[None], self.last_action[None])[0], self._low, self._high)
         else:
             self.x = np.zeros(self.dynamics.state_dim)
         return self.x
