@@ -53,6 +53,12 @@ SUPERVISED = ("mpc_ilqr_ct_fallback", "mpc_qp_ct_fallback")
 # feed-forward along the reference (a trust region toward it; issue 29), at this weight.
 INVERSE_EFFORT = ("mpc_ilqr_inverse_effort",)
 INVERSE_EFFORT_WEIGHT = 30.0
+# Not in the table either: the MPC without its trust region toward the inverse head, i.e. the
+# model's settings less ``effort_reference``/``effort_weight`` (the effort term toward zero at
+# the default weight; :func:`acrkn_mpc.mpc.without_inverse_effort`); issue 29's "with and without"
+# rows. Cached under the plain row's name with those settings, so a run of the plain row with
+# the same settings is the same run.
+NO_TRUST_REGION = {"mpc_ilqr_no_trust_region": "mpc_ilqr", "mpc_qp_no_trust_region": "mpc_qp"}
 HORIZON = DEFAULT_HORIZON
 # Closed loops that amplify rounding: on pam (and the hydraulic arm) a relative 1e-15 change of
 # the observations grows into a different trajectory (docs/notebook/2026-12-tracking.md), so one run per reference
@@ -150,6 +156,9 @@ def make_controller(name: str, robot, models: dict, horizon: int):
     if name in INVERSE_EFFORT:  # the model's settings, the effort term toward the inverse head
         config = replace(model_mpc_config(acrkn), horizon=horizon, solver="ilqr")
         return MPC(acrkn, config=replace(config, effort_reference="inverse", effort_weight=INVERSE_EFFORT_WEIGHT))
+    if name in NO_TRUST_REGION:
+        plain = MPCConfig(**without_inverse_effort(acrkn.metadata.get("mpc") or {}))
+        return MPC(acrkn, config=replace(plain, horizon=horizon, solver=NO_TRUST_REGION[name].removeprefix("mpc_")))
     if name == "mpc_ilqr_no_inverse_warm_start":
         return MPC(acrkn, horizon=horizon, solver="ilqr", warm_start="shift")
     if name == "mpc_ffnn":
@@ -167,11 +176,13 @@ def make_controller(name: str, robot, models: dict, horizon: int):
 # rebuilt model is never scored with the runs of the one before.
 MODEL_OF = {"pd_acrkn_ff": "acrkn", "mpc_ilqr": "acrkn", "mpc_qp": "acrkn", "mpc_ilqr_no_inverse_warm_start": "acrkn"}
 MODEL_OF["mpc_ffnn"] = "ffnn"
-MODEL_OF.update(dict.fromkeys(SUPERVISED + INVERSE_EFFORT, "acrkn"))
+MODEL_OF.update(dict.fromkeys(SUPERVISED + INVERSE_EFFORT + tuple(NO_TRUST_REGION), "acrkn"))
 # Which settings the model carries for a controller (metadata key); the oracle plans with the
 # ac-RKN's MPC settings.
 SETTINGS_OF = {
-    name: "mpc" for name in CONTROLLERS + SUPERVISED + INVERSE_EFFORT if name.startswith("mpc") or name == "oracle"
+    name: "mpc"
+    for name in CONTROLLERS + SUPERVISED + INVERSE_EFFORT + tuple(NO_TRUST_REGION)
+    if name.startswith("mpc") or name == "oracle"
 }
 SETTINGS_OF["pd_acrkn_ff"] = "feedforward"
 
@@ -194,7 +205,9 @@ def cache_tag(name: str, models: dict, horizon: int | None = None) -> str:
     key = SETTINGS_OF.get(name)
     if key:
         model = models[MODEL_OF.get(name, "acrkn")]
-        settings = oracle_settings(model) if name == "oracle" else model.metadata.get(key)
+        settings = model.metadata.get(key)
+        if name == "oracle" or name in NO_TRUST_REGION:
+            settings = without_inverse_effort(settings or {})
         if settings:
             tag += "_" + hashlib.sha256(json.dumps(settings, sort_keys=True).encode()).hexdigest()[:10]
     if horizon is not None and SETTINGS_OF.get(name) == "mpc":
@@ -229,7 +242,8 @@ def run_one(robot_name: str, name: str, seed: int, models: dict, args, perturbed
     observations (:class:`PerturbedObservations`, seeded by reference and r)."""
     suffix = f"_perturbed{perturbed}" if perturbed else ""
     horizon = 4 if args.smoke else HORIZON[robot_name]
-    path = args.cache / robot_name / f"{name}_ref{seed}{cache_tag(name, models, horizon)}{suffix}.json"
+    stem = NO_TRUST_REGION.get(name, name)  # (cached as the plain row with the same settings)
+    path = args.cache / robot_name / f"{stem}_ref{seed}{cache_tag(name, models, horizon)}{suffix}.json"
     if path.is_file():
         return json.loads(path.read_text())
     robot = make_robot(robot_name)
@@ -334,7 +348,7 @@ def main(argv=None) -> int:
     p.add_argument("--robots", nargs="+", default=["hydraulic", "pam", "panda"], choices=list(PRETRAINED_SPECS))
     p.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3, 4, 5])
     p.add_argument(
-        "--controllers", nargs="+", default=list(CONTROLLERS), choices=CONTROLLERS + SUPERVISED + INVERSE_EFFORT
+        "--controllers", nargs="+", default=list(CONTROLLERS), choices=CONTROLLERS + SUPERVISED + INVERSE_EFFORT + tuple(NO_TRUST_REGION)
     )
     p.add_argument("--waypoints", type=int, default=3)
     p.add_argument("--cache", type=Path, default=ROOT / ".cache" / "tracking")

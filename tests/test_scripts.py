@@ -523,6 +523,23 @@ def test_tracking_inverse_effort_row_keeps_the_models_settings_and_pulls_toward_
     assert tag != tracking.cache_tag("mpc_ilqr", models, 4) and tag.endswith("_ie30")
 
 
+def test_tracking_no_trust_region_row_drops_the_pull_toward_the_head_and_shares_the_plain_rows_cache():
+    from acrkn_mpc import MPCConfig, load_pretrained, make_robot
+    from acrkn_mpc.mpc import model_mpc_config, without_inverse_effort
+    from scripts import tracking
+
+    models = {kind: load_pretrained("pam", kind) for kind in ("acrkn", "ffnn")}
+    shipped = model_mpc_config(models["acrkn"])
+    assert shipped.effort_reference == "inverse"  # pam's settings pull the plan toward the head
+    mpc = tracking.make_controller("mpc_qp_no_trust_region", make_robot("pam"), models, 4)
+    assert (mpc.config.effort_reference, mpc.config.effort_weight) == ("zero", MPCConfig().effort_weight)
+    assert (mpc.config.rate_weight, mpc.config.horizon, mpc.config.solver) == (shipped.rate_weight, 4, "qp")
+    tag = tracking.cache_tag("mpc_qp_no_trust_region", models, 4)
+    assert tag != tracking.cache_tag("mpc_qp", models, 4)
+    models["acrkn"].metadata["mpc"] = without_inverse_effort(models["acrkn"].metadata["mpc"])
+    assert tag == tracking.cache_tag("mpc_qp", models, 4)  # the plain row with those settings: one run
+
+
 def test_tracking_fresh_counts_lost_references_and_the_worst_case(tmp_path):
     def fragment(name, rmse, max_error, lost):
         rows = {"rmse_per_seed": rmse, "max_error_per_seed": max_error, "lost_seeds": lost}
