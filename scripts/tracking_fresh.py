@@ -85,7 +85,9 @@ def markdown(doc: dict) -> str:
         "without a supervisor at the tracking table's horizon. RMSE: mean over the references of "
         "the joint RMSE (rad; a lost reference counts); max error: the worst over them; lost: "
         f"references whose max error exceeds {doc['lost_above']:g} rad; `x CT`: the mean RMSE as a multiple of "
-        "computed torque's (`pd_rbd_ff`). Rows with a suffix run another model or BLAS kernel; `model` "
+        "computed torque's (`pd_rbd_ff`). `*_no_trust_region`: the same MPC without its model's pull "
+        "toward the inverse head (docs/evaluation.md; on the hydraulic arm, which has none, the same runs). "
+        "Rows with a suffix run another model or BLAS kernel; `model` "
         "names it (a model that is not shipped by the path it ran from: the notebook entry of that run "
         "says how it was made, [../notebook/README.md](../notebook/README.md)).",
         "",
