@@ -348,7 +348,10 @@ def main(argv=None) -> int:
     p.add_argument("--robots", nargs="+", default=["hydraulic", "pam", "panda"], choices=list(PRETRAINED_SPECS))
     p.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3, 4, 5])
     p.add_argument(
-        "--controllers", nargs="+", default=list(CONTROLLERS), choices=CONTROLLERS + SUPERVISED + INVERSE_EFFORT + tuple(NO_TRUST_REGION)
+        "--controllers",
+        nargs="+",
+        default=list(CONTROLLERS),
+        choices=CONTROLLERS + SUPERVISED + INVERSE_EFFORT + tuple(NO_TRUST_REGION),
     )
     p.add_argument("--waypoints", type=int, default=3)
     p.add_argument("--cache", type=Path, default=ROOT / ".cache" / "tracking")
