@@ -175,6 +175,54 @@ def test_cli_rejects_counts_below_one_with_a_usage_error(argv, message, capsys):
     assert message in capsys.readouterr().err
 
 
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["train", "--lr", "nan"], "--lr: expected a finite number > 0, got 'nan'"),
+        (["train", "--lr", "-0.001"], "--lr: expected a finite number > 0"),
+        (["train", "--max-minutes", "-1"], "--max-minutes: expected a finite number > 0"),
+        (["train", "--imputation", "1.5"], "--imputation: expected a number in [0, 1), got '1.5'"),
+        (["train", "--imputation", "1"], "--imputation: expected a number in [0, 1)"),
+        (["train", "--ks", "0"], "--ks: expected an integer >= 1, got 0"),
+        (["evaluate", "x.pt", "--ks", "-2"], "--ks: expected an integer >= 1"),
+        (["bench", "--warmup", "-5"], "--warmup: expected an integer >= 0, got -5"),
+    ],
+)
+def test_cli_rejects_non_finite_negative_or_out_of_range_numbers_with_a_usage_error(argv, message, capsys):
+    with pytest.raises(SystemExit) as exc:
+        cli_main(argv)
+    assert exc.value.code == 2
+    assert message in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("command", [["train"], ["evaluate", "x.pt"]])
+def test_a_k_step_horizon_longer_than_the_window_is_refused_before_any_data_is_read(command, monkeypatch):
+    import learned_models.data
+
+    def never(*args, **kwargs):
+        raise AssertionError("the data was read before the arguments were checked")
+
+    monkeypatch.setattr(learned_models.data, "load_dataset", never)
+    with pytest.raises(SystemExit, match=r"--ks 500 needs --window of at least 505.*got --window 40"):
+        cli_main([*command, "--ks", "1", "500", "--window", "40"])
+
+
+def test_the_cli_s_k_step_context_is_the_scorer_s():
+    import inspect
+
+    from acrkn_mpc.cli.train import MIN_CONTEXT
+    from learned_models.evaluate import k_step_rmse
+
+    assert MIN_CONTEXT == inspect.signature(k_step_rmse).parameters["min_context"].default
+
+
+def test_collect_override_with_a_word_for_a_number_is_one_line_not_a_traceback(capsys):
+    argv = ["collect", "--robot", "panda", "--episodes", "1", "--steps", "5", "--override", "payload_kg=abc"]
+    assert cli_main(argv) == 1
+    err = capsys.readouterr().err
+    assert "error:" in err and "payload_kg" in err and "Traceback" not in err
+
+
 def _feedforward(belief: str) -> InverseFeedForward:
     pd = PD([1.0] * N_J, [0.1] * N_J, slice(0, N_J), slice(N_J, 2 * N_J), None, [0.0] * N_J, [2.0] * N_J)
     return InverseFeedForward(_model(), pd, belief=belief)

@@ -10,7 +10,7 @@ import json
 from pathlib import Path
 from typing import Any
 
-from acrkn_mpc.cli.common import ROBOTS, SOLVERS, positive_int
+from acrkn_mpc.cli.common import ROBOTS, SOLVERS, nonnegative_int, positive_int
 
 HELP = "MPC step time of a shipped model on this machine (per horizon and solver)"
 
@@ -46,7 +46,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--horizons", type=positive_int, nargs="+", default=[10, 20, 50], help="MPC horizons to time")
     p.add_argument("--solvers", nargs="+", default=list(SOLVERS), choices=SOLVERS, help="MPC solvers to time")
     p.add_argument("--steps", type=positive_int, default=100, help="timed control steps per horizon and solver")
-    p.add_argument("--warmup", type=int, default=5, help="untimed first steps")
+    p.add_argument("--warmup", type=nonnegative_int, default=5, help="untimed first steps")
     p.add_argument("--seed", type=int, default=1, help="reference seed")
     p.add_argument("--json", type=Path, default=None, help="also write the rows as JSON (default: no JSON)")
 

@@ -95,7 +95,10 @@ def _overrides(items: list[str]) -> dict:
         key, sep, value = item.partition("=")
         if not sep:
             raise SystemExit(f"--override expects KEY=VALUE, got {item!r}")
-        out[key] = json.loads(value)
+        try:
+            out[key] = json.loads(value)
+        except json.JSONDecodeError:  # a word: make_robot says whether the field takes one
+            out[key] = value
     return out
 
 

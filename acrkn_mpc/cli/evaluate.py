@@ -7,7 +7,7 @@ import argparse
 import json
 from pathlib import Path
 
-from acrkn_mpc.cli.train import add_data_arguments
+from acrkn_mpc.cli.train import add_data_arguments, check_ks
 
 HELP = "k-step prediction RMSE of a trained model"
 
@@ -34,6 +34,7 @@ def run(args: argparse.Namespace) -> int:
     from learned_models.data import load_dataset, make_windows, split_episodes
     from learned_models.evaluate import k_step_rmse, plot_predictions
 
+    check_ks(args)
     torch.set_num_threads(args.threads)
     model = SequenceModel.load(args.checkpoint)
     action_input = model.metadata.get("action_input") or args.action_input

@@ -10,7 +10,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from acrkn_mpc.cli.common import MODEL_NAMES, PAM_ACTION_INPUTS, positive_int
+from acrkn_mpc.cli.common import MODEL_NAMES, PAM_ACTION_INPUTS, fraction, positive_float, positive_int
 
 HELP = "train a learned dynamics model"
 
@@ -26,7 +26,7 @@ def add_data_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--action-input", default="pressure", choices=PAM_ACTION_INPUTS, help="PAM only: the model's input")
     p.add_argument("--window", type=positive_int, default=40, help="window length (steps)")
     p.add_argument("--split-seed", type=int, default=0, help="seed of the by-episode 70/10/20 split")
-    p.add_argument("--ks", type=int, nargs="+", default=[1, 3, 5, 10], help="k-step horizons to score")
+    p.add_argument("--ks", type=positive_int, nargs="+", default=[1, 3, 5, 10], help="k-step horizons to score")
     p.add_argument("--threads", type=positive_int, default=1, help="torch threads (1 is fastest for these models)")
 
 
@@ -43,11 +43,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--epochs", type=positive_int, default=40, help="most training epochs")
     p.add_argument("--batch-size", type=positive_int, default=64, help="windows per batch")
-    p.add_argument("--lr", type=float, default=3.1e-3, help="Adam learning rate")
+    p.add_argument("--lr", type=positive_float, default=3.1e-3, help="Adam learning rate")
     p.add_argument(
-        "--imputation", type=float, default=0.75, help="share of observations marked missing during training"
+        "--imputation", type=fraction, default=0.75, help="share of observations marked missing during training"
     )
-    p.add_argument("--max-minutes", type=float, default=5.0, help="wall-clock limit of the training")
+    p.add_argument("--max-minutes", type=positive_float, default=5.0, help="wall-clock limit of the training")
     p.add_argument("--seed", type=int, default=0, help="torch seed")
     p.add_argument("--out", type=Path, default=Path("runs/model.pt"), help="checkpoint to write")
 
@@ -61,6 +61,7 @@ def run(args: argparse.Namespace) -> int:
     from learned_models.registry import ModelSizes, build_model
     from learned_models.train import TrainConfig, train_model
 
+    check_ks(args)  # before the data and the training, not after them
     torch.set_num_threads(args.threads)
     torch.manual_seed(args.seed)
     episodes = load_dataset(args.data, args.action_input, args.pam_file)
@@ -91,6 +92,21 @@ def run(args: argparse.Namespace) -> int:
     path = model.save(args.out, **json.loads(json.dumps(meta)))
     print(f"wrote {path}")
     return 0
+
+
+# The observed steps a k-step score needs before its horizon (learned_models.evaluate.k_step_rmse).
+MIN_CONTEXT = 5
+
+
+def check_ks(args: argparse.Namespace) -> None:
+    """``SystemExit`` with one line when a k-step horizon does not fit the window (``--ks`` and
+    ``--window``), so that the mistake shows before the training, not after it."""
+    longest = max(args.ks)
+    if longest > args.window - MIN_CONTEXT:
+        raise SystemExit(
+            f"--ks {longest} needs --window of at least {longest + MIN_CONTEXT} "
+            f"({MIN_CONTEXT} observed steps before the horizon), got --window {args.window}"
+        )
 
 
 def _sizes(args: argparse.Namespace, sizes: type) -> Any:
