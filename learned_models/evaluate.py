@@ -36,13 +36,17 @@ class KStepResult:
     pairs: dict[int, int]
 
 
+# Observed steps before a k-step horizon starts (the shortest context scored).
+MIN_CONTEXT = 5
+
+
 @torch.no_grad()
 def k_step_rmse(
     model: SequenceModel,
     obs: np.ndarray,
     act: np.ndarray,
     ks: Sequence[int] = (1, 3, 5, 10),
-    min_context: int = 5,
+    min_context: int = MIN_CONTEXT,
     batch: int = 1024,
 ) -> KStepResult:
     """k-step-ahead errors of ``model`` on windows ``obs (N, T, d_o)``, ``act (N, T, d_a)``."""

@@ -64,30 +64,25 @@ class Reference:
         return len(self.t)
 
     def window(self, k: int, lookahead: int = 1) -> ReferenceWindow:
-        """Rows ``k .. k + lookahead``, padded by repeating the last sample.
+        """Rows ``k .. k + lookahead``, padded by repeating the last sample (rows checked finite
+        once, at construction; a controller checks the rows it reads, ``controllers.checked_reference``).
 
         Raises:
-            SimError: ``k`` or ``lookahead`` is not an integer >= 0, or a row of the window is not
-                finite (the arrays were changed after construction).
+            SimError: ``k`` or ``lookahead`` is not an integer >= 0.
         """
         for name, value in (("k", k), ("lookahead", lookahead)):
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
                 raise SimError(f"window: {name} must be an integer >= 0, got {value!r}")
         idx = np.minimum(np.arange(k, k + lookahead + 1), len(self.t) - 1)
-        window = ReferenceWindow(q=self.q[idx], qd=self.qd[idx], qdd=self.qdd[idx])
-        for name in ("q", "qd", "qdd"):
-            _check_rows(name, getattr(window, name), idx)
-        return window
+        return ReferenceWindow(q=self.q[idx], qd=self.qd[idx], qdd=self.qdd[idx])
 
 
-def _check_rows(name: str, rows: np.ndarray, index: np.ndarray | None = None) -> None:
-    """``SimError`` naming the first of ``rows`` with NaN or inf, by its row of the reference
-    (``index[i]`` for row ``i``; ``i`` itself without ``index``)."""
+def _check_rows(name: str, rows: np.ndarray) -> None:
+    """``SimError`` naming the first of ``rows`` with NaN or inf."""
     bad = ~np.isfinite(rows).all(axis=1)
     if bad.any():
         i = int(np.flatnonzero(bad)[0])
-        row = i if index is None else int(index[i])
-        raise SimError(f"reference {name} row {row} must be finite, got {rows[i]}")
+        raise SimError(f"reference {name} row {i} must be finite, got {rows[i]}")
 
 
 def _limits(robot: Robot, speed: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -79,8 +79,10 @@ def _steps(n: int = 5) -> Reference:
 @pytest.mark.parametrize("field", ["q", "qd", "qdd"])
 @pytest.mark.parametrize("bad", [np.nan, np.inf])
 def test_a_reference_with_a_non_finite_row_is_refused_where_it_is_built_and_windowed(field, bad):
-    """A NaN row is a broken reference: refused when the Reference is built, and by window() if
-    the arrays were changed afterwards (the controllers used to turn it into a zero command)."""
+    """A NaN row is a broken reference: refused when the Reference is built, and, if the arrays
+    were changed afterwards, by the controller that reads the row (PD used to turn it into a zero
+    command)."""
+    from controllers import PD, ProblemError
     from sim.errors import SimError
 
     good = _steps()
@@ -88,12 +90,14 @@ def test_a_reference_with_a_non_finite_row_is_refused_where_it_is_built_and_wind
     arrays[field][0, 1] = bad
     with pytest.raises(SimError, match=f"reference {field} row 0 must be finite"):
         Reference(t=good.t, dt=good.dt, **arrays)
-    getattr(good, field)[4, 0] = bad  # changed after construction: the window that reaches row 4
-    good.window(0, lookahead=3)
-    with pytest.raises(SimError, match=f"reference {field} row 4 must be finite"):
-        good.window(2, lookahead=3)
-    with pytest.raises(SimError, match=f"reference {field} row 4 must be finite"):
-        good.window(10)  # past the end: padded with the (bad) last row
+    getattr(good, field)[4, 0] = bad  # changed after construction
+    n = good.q.shape[1]
+    pd = PD([1.0] * n, [0.1] * n, slice(0, n), slice(n, 2 * n), None, [-5.0] * n, [5.0] * n)
+    pd.act(np.zeros(2 * n), good.window(3))  # row 3 is fine
+    with pytest.raises(ProblemError, match=f"reference {field} row 0 must be finite"):
+        pd.act(np.zeros(2 * n), good.window(4))
+    with pytest.raises(ProblemError, match=f"reference {field} row 0 must be finite"):
+        pd.act(np.zeros(2 * n), good.window(10))  # past the end: padded with the (bad) last row
 
 
 def test_a_reference_of_inconsistent_shapes_or_a_bad_window_index_is_refused():

@@ -166,18 +166,6 @@ def test_load_pretrained_suggests_the_name_for_a_typo_and_a_rebuild_for_a_missin
         (["collect", "--robot", "quadrotor"], "invalid choice: 'quadrotor'"),
         (["bench", "--horizons", "10", "0"], "--horizons: expected an integer >= 1"),
         (["train", "--epochs", "0"], "--epochs: expected an integer >= 1"),
-    ],
-)
-def test_cli_rejects_counts_below_one_with_a_usage_error(argv, message, capsys):
-    with pytest.raises(SystemExit) as exc:
-        cli_main(argv)
-    assert exc.value.code == 2
-    assert message in capsys.readouterr().err
-
-
-@pytest.mark.parametrize(
-    ("argv", "message"),
-    [
         (["train", "--lr", "nan"], "--lr: expected a finite number > 0, got 'nan'"),
         (["train", "--lr", "-0.001"], "--lr: expected a finite number > 0"),
         (["train", "--max-minutes", "-1"], "--max-minutes: expected a finite number > 0"),
@@ -188,7 +176,7 @@ def test_cli_rejects_counts_below_one_with_a_usage_error(argv, message, capsys):
         (["bench", "--warmup", "-5"], "--warmup: expected an integer >= 0, got -5"),
     ],
 )
-def test_cli_rejects_non_finite_negative_or_out_of_range_numbers_with_a_usage_error(argv, message, capsys):
+def test_cli_rejects_out_of_range_numbers_with_a_usage_error(argv, message, capsys):
     with pytest.raises(SystemExit) as exc:
         cli_main(argv)
     assert exc.value.code == 2
@@ -205,15 +193,6 @@ def test_a_k_step_horizon_longer_than_the_window_is_refused_before_any_data_is_r
     monkeypatch.setattr(learned_models.data, "load_dataset", never)
     with pytest.raises(SystemExit, match=r"--ks 500 needs --window of at least 505.*got --window 40"):
         cli_main([*command, "--ks", "1", "500", "--window", "40"])
-
-
-def test_the_cli_s_k_step_context_is_the_scorer_s():
-    import inspect
-
-    from acrkn_mpc.cli.train import MIN_CONTEXT
-    from learned_models.evaluate import k_step_rmse
-
-    assert MIN_CONTEXT == inspect.signature(k_step_rmse).parameters["min_context"].default
 
 
 def test_collect_override_with_a_word_for_a_number_is_one_line_not_a_traceback(capsys):

@@ -94,13 +94,11 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-# The observed steps a k-step score needs before its horizon (learned_models.evaluate.k_step_rmse).
-MIN_CONTEXT = 5
-
-
 def check_ks(args: argparse.Namespace) -> None:
     """``SystemExit`` with one line when a k-step horizon does not fit the window (``--ks`` and
     ``--window``), so that the mistake shows before the training, not after it."""
+    from learned_models.evaluate import MIN_CONTEXT
+
     longest = max(args.ks)
     if longest > args.window - MIN_CONTEXT:
         raise SystemExit(
