@@ -104,9 +104,9 @@ ORACLE_WARM_START: dict[str, str] = {}
 # (toward zero, weight 0.01) and every other setting (acrkn_mpc.mpc.without_inverse_effort).
 
 
-def oracle_settings(acrkn) -> dict:
-    """The MPC settings the oracle plans with: those the ac-RKN carries, less its effort term
-    when that needs an inverse head."""
+def settings_without_pull(acrkn) -> dict:
+    """The MPC settings the ac-RKN carries, less its effort term when that pulls toward the
+    inverse head: what the oracle plans with, and the ``*_no_trust_region`` rows."""
     return without_inverse_effort(acrkn.metadata.get("mpc") or {})
 
 
@@ -157,7 +157,7 @@ def make_controller(name: str, robot, models: dict, horizon: int):
         config = replace(model_mpc_config(acrkn), horizon=horizon, solver="ilqr")
         return MPC(acrkn, config=replace(config, effort_reference="inverse", effort_weight=INVERSE_EFFORT_WEIGHT))
     if name in NO_TRUST_REGION:
-        plain = MPCConfig(**without_inverse_effort(acrkn.metadata.get("mpc") or {}))
+        plain = MPCConfig(**settings_without_pull(acrkn))
         return MPC(acrkn, config=replace(plain, horizon=horizon, solver=NO_TRUST_REGION[name].removeprefix("mpc_")))
     if name == "mpc_ilqr_no_inverse_warm_start":
         return MPC(acrkn, horizon=horizon, solver="ilqr", warm_start="shift")
@@ -167,7 +167,7 @@ def make_controller(name: str, robot, models: dict, horizon: int):
         from acrkn_mpc.oracle import OracleMPC
 
         warm = ORACLE_WARM_START.get(robot.name, "shift")
-        config = replace(MPCConfig(**oracle_settings(acrkn)), horizon=horizon, warm_start=warm)
+        config = replace(MPCConfig(**settings_without_pull(acrkn)), horizon=horizon, warm_start=warm)
         return OracleMPC.for_robot(robot, config=config, solver="ilqr")
     raise ValueError(name)
 
@@ -205,9 +205,8 @@ def cache_tag(name: str, models: dict, horizon: int | None = None) -> str:
     key = SETTINGS_OF.get(name)
     if key:
         model = models[MODEL_OF.get(name, "acrkn")]
-        settings = model.metadata.get(key)
-        if name == "oracle" or name in NO_TRUST_REGION:
-            settings = without_inverse_effort(settings or {})
+        drop_pull = name == "oracle" or name in NO_TRUST_REGION
+        settings = settings_without_pull(model) if drop_pull else model.metadata.get(key)
         if settings:
             tag += "_" + hashlib.sha256(json.dumps(settings, sort_keys=True).encode()).hexdigest()[:10]
     if horizon is not None and SETTINGS_OF.get(name) == "mpc":
