@@ -346,11 +346,15 @@ def _stage_collections(spec, stage: FineTune | InverseHeadStage, out: Path, mpc_
     return paths, (collect_s if untimed < len(paths) else None), untimed
 
 
-def _train_stage(spec, model, episodes, extra: list[Path], train: TrainConfig, progress: bool, before=None):
+def _train_stage(
+    spec, model, episodes, extra: list[Path], train: TrainConfig, progress: bool, before=None, select=None
+):
     """Continue training ``model`` (normaliser kept) on the first data ``episodes`` plus the
     ``extra`` data sets; returns the result and the k-step scores on the joined test split and on
-    the first data's. ``before``: a dict that gets the joined test split's scores before training."""
-    split = joined_split([episodes] + [load_episodes(p) for p in extra])
+    the first data's. ``before``: a dict that gets the joined test split's scores before training.
+    ``select``: ``Episodes -> Episodes`` applied to each extra data set before it is split."""
+    sets = [load_episodes(p) for p in extra]
+    split = joined_split([episodes] + ([select(e) for e in sets] if select else sets))
     windows = [make_windows(p, spec.window, spec.stride) for p in (split.train, split.val, split.test)]
     if before is not None:
         before.update(_rmse(k_step_rmse(model, *windows[2], ks=spec.ks)))

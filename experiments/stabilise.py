@@ -18,6 +18,8 @@ import dataclasses
 from dataclasses import dataclass, replace
 from pathlib import Path
 
+import numpy as np
+
 from acrkn_mpc.mpc_collect import MPCCollectConfig
 from experiments.pipeline import (
     RobotModelSpec,
@@ -32,7 +34,7 @@ from experiments.pipeline import (
 )
 from learned_models.acrkn import ACRKN
 from learned_models.base import SequenceModel
-from learned_models.data import load_episodes, make_windows
+from learned_models.data import Episodes, load_episodes, make_windows
 from learned_models.evaluate import k_step_rmse
 from learned_models.train import TrainConfig
 from sim.collect import CollectConfig
@@ -50,12 +52,24 @@ class StabiliseStage:
             rollout loss alone).
         earlier_data: names of data files in the stage's folder from earlier rounds (an MPC
             collection made by the model before this round's base), trained on as well.
+        max_obs_z: drop the episodes of the added data sets with an observation further than
+            this many of the base's normaliser standard deviations from its mean (None: keep
+            all): where a loop has thrown the arm the states are far outside anything a
+            tracked reference visits, and an unbounded transition's predictions overflow there.
     """
 
     collections: tuple[tuple[int, CollectConfig | MPCCollectConfig], ...]
     train: TrainConfig
     norm_bound: float | None = 1.0
     earlier_data: tuple[str, ...] = ()
+    max_obs_z: float | None = None
+
+
+def within_z(episodes: Episodes, mean: np.ndarray, std: np.ndarray, max_z: float) -> tuple[Episodes, int]:
+    """The episodes whose every observation lies within ``max_z`` standard deviations
+    (``|o - mean| / std``, per entry) of the normaliser, and how many were dropped."""
+    keep = [i for i, o in enumerate(episodes.obs) if np.max(np.abs((o - mean) / std)) <= max_z]
+    return episodes.subset(np.asarray(keep, dtype=np.int64)), len(episodes) - len(keep)
 
 
 def bounded_copy(model: SequenceModel, norm_bound: float | None) -> ACRKN:
@@ -105,7 +119,18 @@ def stabilise(
     test = joined_split([episodes] + [load_episodes(p) for p in extra]).test
     unbounded_score = k_step_rmse(original, *make_windows(test, spec.window, spec.stride), ks=spec.ks)
     before: dict[str, float] = {}
-    result, score, base_score = _train_stage(spec, model, episodes, extra, stage.train, progress, before)
+    dropped: list[int] = []
+    select = None
+    if stage.max_obs_z is not None:
+        norm = original.normalizer
+        mean, std = norm.obs_mean.numpy().astype(np.float64), norm.obs_std.numpy().astype(np.float64)
+
+        def select(e: Episodes) -> Episodes:
+            kept, n = within_z(e, mean, std, stage.max_obs_z)
+            dropped.append(n)
+            return kept
+
+    result, score, base_score = _train_stage(spec, model, episodes, extra, stage.train, progress, before, select)
     record = {
         "base": base.name,
         "norm_bound": stage.norm_bound,
@@ -114,6 +139,8 @@ def stabilise(
         "test_rmse_bounded_before_training": before,
         "test_rmse_first_data": _rmse(base_score),
         "train_config": dataclasses.asdict(stage.train),
+        "max_obs_z": stage.max_obs_z,
+        "episodes_dropped": dropped,
         "train": _result_meta(result, collect_s, untimed),
     }
     model.metadata.pop("inverse_head", None)  # trained on with the rest: no longer that fit's head
