@@ -104,9 +104,20 @@ class NumpyFilter:
 
     def filter(self, belief: NumpyBelief, obs: np.ndarray, valid: bool = True) -> NumpyBelief:
         """The posterior after ``obs (d_o,)``; an invalid or non-finite observation keeps the prior."""
+        return self.filter_with_nis(belief, obs, valid)[0]
+
+    def filter_with_nis(
+        self, belief: NumpyBelief, obs: np.ndarray, valid: bool = True
+    ) -> tuple[NumpyBelief, float | None]:
+        """The posterior after ``obs`` and the normalised innovation statistic of the update,
+        ``mean_i (w_i - z_u,i)^2 / (s_u,i + r_i)`` over the ``m`` latent observation entries
+        (``w``: the encoded observation, ``r`` its variance; ``z_u``, ``s_u``: the prior's
+        observed half and its variance): how far the observation lies from what the model
+        predicted, in the model's own predicted spread (about constant while the model explains
+        the data; it rises where the model is wrong). None with an unusable observation."""
         obs = np.asarray(obs, dtype=np.float64)
         if not (valid and np.isfinite(obs).all()):
-            return belief
+            return belief, None
         h = mlp_apply(self.encoder, (obs - self.obs_mean) / self.obs_std)
         wv = h @ self.enc_w[0] + self.enc_w[1]
         w = wv / max(float(np.sqrt(wv @ wv)), 1e-8)
@@ -119,7 +130,7 @@ class NumpyFilter:
         e = w - z_u
         mean = np.concatenate([z_u + q_u * e, z_l + q_l * e])
         cov = np.stack([(1.0 - q_u) * cov_u, cov_l - q_l * cov_s, (1.0 - q_u) * cov_s])
-        return NumpyBelief(mean, cov, obs.copy())
+        return NumpyBelief(mean, cov, obs.copy()), float(np.mean(e * e / denom))
 
     @staticmethod
     def to_torch(belief: NumpyBelief) -> Belief:

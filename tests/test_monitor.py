@@ -1,0 +1,91 @@
+"""The normalised innovation statistic (NIS) of the filter and the consistency monitor on it."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from acrkn_mpc.monitor import CALIBRATION_BURN_IN, ConsistencyMonitor, calibrate_nis_threshold, nis_along
+from learned_models.acrkn_filter_numpy import NumpyFilter
+from learned_models.data import Episodes
+from learned_models.registry import ModelSizes, build_model
+
+N_J = 2
+
+
+def _model(seed: int = 0):
+    torch.manual_seed(seed)
+    sizes = ModelSizes(lod=8, num_basis=4, encoder_hidden=(24,), decoder_hidden=(24,), control_hidden=(24, 24))
+    model = build_model("acrkn", 2 * N_J, N_J, sizes)
+    g = np.random.default_rng(seed)
+    obs = np.cumsum(g.normal(size=(16, 30, 2 * N_J)) * 0.05, 1).astype(np.float32)
+    act = g.uniform(-1, 1, size=(16, 30, N_J)).astype(np.float32)
+    model.normalizer.fit(obs, act)
+    return model.double().eval()
+
+
+def test_nis_is_the_squared_innovation_over_its_variance_from_the_torch_model():
+    model = _model()
+    filt = NumpyFilter(model)
+    g = np.random.default_rng(1)
+    prior = filt.predict(filt.initial(), g.uniform(-1, 1, N_J))
+    prior = prior._replace(cov=prior.cov * g.uniform(0.5, 2.0, prior.cov.shape))
+    obs = g.normal(size=2 * N_J)
+    post, nis = filt.filter_with_nis(prior, obs)
+    with torch.no_grad():  # the model's own encoder, independently of the numpy copy
+        w, r = model.encode(model.normalizer.norm("obs", torch.from_numpy(obs[None])))
+    e = w[0].numpy() - prior.mean[: filt.m]
+    expected = float(np.mean(e**2 / (prior.cov[0] + r[0].numpy())))
+    assert nis == pytest.approx(expected, rel=1e-10)
+    same = filt.filter(prior, obs)
+    assert np.array_equal(same.mean, post.mean) and np.array_equal(same.cov, post.cov)
+    assert filt.filter_with_nis(prior, obs, valid=False) == (prior, None)
+    assert filt.filter_with_nis(prior, np.full(2 * N_J, np.nan))[1] is None
+
+
+def test_monitor_smooths_keeps_its_average_through_missing_steps_and_flags_above_threshold():
+    mon = ConsistencyMonitor(threshold=1.0, smoothing_steps=4)
+    assert mon.report() == {"nis": None, "nis_mean": None, "nis_threshold": 1.0, "model_mismatch": False}
+    mon.update(0.5)
+    assert mon.nis_mean == 0.5 and not mon.mismatch
+    mon.update(None)
+    assert mon.nis is None and mon.nis_mean == 0.5
+    mon.update(2.5)  # 0.5 + (2.5 - 0.5) / 4
+    assert mon.nis_mean == pytest.approx(1.0) and not mon.mismatch
+    mon.update(2.5)
+    assert mon.nis_mean == pytest.approx(1.375) and mon.mismatch and mon.report()["model_mismatch"]
+    mon.update(float("nan"))
+    assert mon.nis is None and mon.nis_mean == pytest.approx(1.375)
+    mon.reset()
+    assert mon.nis_mean is None and not mon.mismatch
+    assert not ConsistencyMonitor(threshold=None).mismatch
+    for bad in (0.0, -1.0, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match="threshold"):
+            ConsistencyMonitor(threshold=bad)
+    with pytest.raises(ValueError, match="smoothing_steps"):
+        ConsistencyMonitor(smoothing_steps=0)
+
+
+def test_calibration_takes_the_quantile_of_the_smoothed_nis_and_corrupted_data_rise_above_it():
+    model = _model()
+    g = np.random.default_rng(2)
+    obs = np.cumsum(g.normal(size=(6, 80, 2 * N_J)) * 0.05, 1)
+    act = g.uniform(-1, 1, size=(6, 80, N_J))
+    episodes = Episodes(list(obs), list(act))
+    cal = calibrate_nis_threshold(model, episodes, quantile=0.9, factor=1.0)
+    assert cal["steps"] == 6 * (80 - CALIBRATION_BURN_IN)
+    assert cal["nis_threshold"] == pytest.approx(cal["nis_quantile"]) and cal["nis_median"] <= cal["nis_quantile"]
+    filt = NumpyFilter(model)
+    raw = nis_along(filt, obs[0], act[0])
+    assert np.isnan(raw[0]) and np.isfinite(raw[1:]).all()
+    jumped = obs[0].copy()
+    jumped[40:] += 3.0  # the plant no longer does what the model predicts
+    assert np.nanmean(nis_along(filt, jumped, act[0])[40:45]) > np.nanmean(raw[40:45])
+    assert calibrate_nis_threshold(model, episodes, factor=2.0)["nis_threshold"] == pytest.approx(
+        2.0 * calibrate_nis_threshold(model, episodes)["nis_quantile"]
+    )
+    with pytest.raises(ValueError, match="quantile"):
+        calibrate_nis_threshold(model, episodes, quantile=1.0)
+    with pytest.raises(ValueError, match="no steps"):
+        calibrate_nis_threshold(model, Episodes([obs[0][:10]], [act[0][:10]]))
