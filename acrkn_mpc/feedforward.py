@@ -11,7 +11,8 @@ import torch
 
 from acrkn_mpc.belief import BeliefTracker, checked_observation
 from acrkn_mpc.inverse_chain import ReferenceInverseChain
-from controllers import PD, FeedForwardPD, checked_reference, reference_outputs
+from acrkn_mpc.mpc import model_observation_range
+from controllers import PD, FeedForwardPD, ObservationRange, checked_reference, plausible_observation, reference_outputs
 from learned_models.acrkn import ACRKN
 from learned_models.base import SequenceModel
 from sim.protocol import Robot
@@ -50,7 +51,13 @@ class InverseFeedForward:
     :meth:`act` checks its input before the belief, the chain or the term moves: the observation
     is any array with ``d_o`` entries (used raveled; another size is a ``ValueError`` naming what
     the model takes), and the window's first ``lookahead + 1`` rows of ``q``, ``qd``, ``qdd`` must
-    be finite ``(n_joints,)`` rows (else ``controllers.ProblemError``, a ``ValueError``).
+    be finite ``(n_joints,)`` rows (else ``controllers.ProblemError``, a ``ValueError``). An
+    observation with an entry that is not finite or lies outside :attr:`observation_range` (the
+    PD's, i.e. the robot's with :meth:`for_robot`; else the model's,
+    :func:`acrkn_mpc.mpc.model_observation_range`) is a missing sample for the belief and the PD
+    alike (as ``valid=False``), counted in ``diagnostics["rejected_observations"]`` when it came
+    with ``valid=True``. A feed-forward that is not finite (a broken head) is a ``ProblemError``
+    from the PD, never a zero command.
 
     Args:
         model: a trained ac-RKN with an inverse head.
@@ -104,6 +111,9 @@ class InverseFeedForward:
         self._inner = FeedForwardPD(pd, self._feedforward, action_to_torque)
         self._n_joints = pd.kp.size
         self.lookahead = max(1, pd.lookahead, ahead + 1)
+        declared = pd.observation_range
+        self.observation_range: ObservationRange = declared if declared is not None else model_observation_range(model)
+        self.rejected_count = 0
 
     @classmethod
     def for_robot(cls, robot: Robot, model: SequenceModel, **overrides: Any) -> InverseFeedForward:
@@ -131,6 +141,7 @@ class InverseFeedForward:
             self.chain.reset()
         self._inner.reset()
         self._ff = None
+        self.rejected_count = 0
 
     def _reference_term(self, reference: Any) -> np.ndarray:
         """The chain's centred mean around now (:class:`ReferenceInverseChain`)."""
@@ -162,6 +173,9 @@ class InverseFeedForward:
         obs = checked_observation(obs, self.tracker.model)  # both checks before any state moves
         reader = "the inverse chain" if self.chain is not None else "InverseFeedForward"
         checked_reference(reference, self.lookahead + 1, self._n_joints, reader)
+        usable = bool(valid) and plausible_observation(obs, self.observation_range)
+        self.rejected_count += bool(valid) and not usable
+        valid = usable  # (a refused sample is a missing one for the belief and the PD)
         if self.belief == "robot":
             self.tracker.update(obs, valid)
             action = self._inner.act(obs, reference, valid)
@@ -170,4 +184,5 @@ class InverseFeedForward:
             self._ff = self._reference_term(reference)
             action = self._inner.act(obs, reference, valid)
         self.diagnostics["solve_time_s"] = time.perf_counter() - t0  # the filter included
+        self.diagnostics["rejected_observations"] = self.rejected_count
         return action

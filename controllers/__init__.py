@@ -30,7 +30,14 @@ from controllers.problem import (
     SolveStatus,
     TrackingCost,
 )
-from controllers.protocol import Controller, ReferenceWindow, checked_reference
+from controllers.protocol import (
+    Controller,
+    ObservationRange,
+    ReferenceWindow,
+    checked_reference,
+    observation_range,
+    plausible_observation,
+)
 from controllers.qp import OSQPMPC, QPConfig
 from controllers.receding import (
     EffortReference,
@@ -77,6 +84,9 @@ __all__ = [
     "Controller",
     "ReferenceWindow",
     "checked_reference",
+    "ObservationRange",
+    "observation_range",
+    "plausible_observation",
     "OSQPMPC",
     "QPMPC",
     "QPConfig",

@@ -10,6 +10,11 @@ Input checks (``ProblemError``, raised before the controller changes any state):
 is any array with the observation's number of entries (``(d,)``, ``(d, 1)``, ``(1, d)``, ...),
 used raveled; row 0 of the reference window's ``q``, ``qd`` and ``qdd`` must be finite
 ``(n_joints,)`` rows (:func:`controllers.protocol.checked_reference`), never read as a zero command.
+An observation with an entry that is not finite or lies outside the declared observation range
+(``observation_low`` / ``observation_high``, a robot's plausible sensor range) is a missing sample,
+as with ``valid=False``: the last usable one is held, and one that came with ``valid=True`` is
+counted in ``diagnostics["rejected_observations"]``. A feed-forward or actuator map that returns a
+non-finite action is a ``ProblemError`` too (a broken model, never a zero command).
 """
 
 from __future__ import annotations
@@ -21,7 +26,15 @@ from typing import Any
 import numpy as np
 
 from controllers.errors import ProblemError
-from controllers.protocol import ComputedTorqueRobot, PDRobot, ReferenceWindow, checked_reference
+from controllers.protocol import (
+    ComputedTorqueRobot,
+    ObservationRange,
+    PDRobot,
+    ReferenceWindow,
+    checked_reference,
+    observation_range,
+    plausible_observation,
+)
 
 TorqueToAction = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
@@ -50,8 +63,9 @@ class PD:
     """Joint-space PD on the current reference sample (row 0 of the window).
 
     ``tau = kp (q_ref - q) + kd (qd_ref - qd)``; ``action = clip(torque_to_action(tau, obs))``.
-    An invalid observation (``valid=False`` or non-finite) is replaced by the last valid one;
-    before any valid one, the action is zero torque (clipped).
+    An unusable observation (``valid=False``, non-finite, or outside the declared observation
+    range) is replaced by the last usable one; before any, the action is zero torque (clipped).
+    One that came with ``valid=True`` and was refused is counted (``rejected_observations``).
 
     An observation of the wrong size (``obs_dim`` entries when given, else enough for both
     slices to select ``n_joints`` entries) or a reference row 0 that is not finite raises
@@ -62,7 +76,11 @@ class PD:
         position_slice, velocity_slice: Where q and qd sit in the observation.
         torque_to_action: ``(tau (n,), obs) -> action (d_a,)``; None = identity.
         action_low, action_high: (d_a,) actuator limits.
-        obs_dim: the number of entries of an observation; None: not checked beyond the slices.
+        obs_dim: the number of entries of an observation; None: the range's size when one is
+            given, else not checked beyond the slices.
+        observation_low, observation_high: ``(obs_dim,)`` the plausible observation range in
+            observation units (a robot's ``observation_low`` / ``observation_high``); a sample with
+            an entry outside it is a sensor fault, treated as missing. None: finiteness only.
     """
 
     lookahead = 1
@@ -77,14 +95,23 @@ class PD:
         action_low: Any,
         action_high: Any,
         obs_dim: int | None = None,
+        observation_low: Any = None,
+        observation_high: Any = None,
     ) -> None:
         self.kp, self.kd = _vector(kp, "kp"), _vector(kd, "kd")
         if self.kp.shape != self.kd.shape:
             raise ProblemError(f"kp and kd: same shape expected, got {self.kp.shape}, {self.kd.shape}")
         self.position_slice, self.velocity_slice = position_slice, velocity_slice
+        if obs_dim is not None and (
+            isinstance(obs_dim, bool) or not isinstance(obs_dim, (int, np.integer)) or obs_dim < 1
+        ):
+            raise ProblemError(f"obs_dim must be an integer >= 1 or None, got {obs_dim!r}")
+        self.observation_range: ObservationRange | None = observation_range(
+            observation_low, observation_high, obs_dim, f"{type(self).__name__} observation range"
+        )
+        if obs_dim is None and self.observation_range is not None:
+            obs_dim = self.observation_range[0].size
         if obs_dim is not None:
-            if isinstance(obs_dim, bool) or not isinstance(obs_dim, (int, np.integer)) or obs_dim < 1:
-                raise ProblemError(f"obs_dim must be an integer >= 1 or None, got {obs_dim!r}")
             for name, sl in (("position_slice", position_slice), ("velocity_slice", velocity_slice)):
                 selected = np.arange(obs_dim)[sl].size
                 if selected != self.kp.size:
@@ -113,13 +140,22 @@ class PD:
             robot.action_low,
             robot.action_high,
             obs_dim=getattr(robot, "obs_dim", None),  # (optional in PDRobot: a robot that has it is checked)
+            observation_low=getattr(robot, "observation_low", None),  # (optional, as obs_dim)
+            observation_high=getattr(robot, "observation_high", None),
         )
 
     def reset(self) -> None:
         self._last_obs: np.ndarray | None = None
         self.clip_count = 0
         self.held_count = 0
-        self.diagnostics = {"solve_time_s": 0.0, "clipped": 0, "clip_count": 0, "held": False}
+        self.rejected_count = 0
+        self.diagnostics = {
+            "solve_time_s": 0.0,
+            "clipped": 0,
+            "clip_count": 0,
+            "held": False,
+            "rejected_observations": 0,
+        }
 
     def checked_observation(self, obs: Any) -> np.ndarray:
         """``obs`` as a float64 ``(d,)`` vector (any array with ``d`` entries, raveled).
@@ -147,14 +183,17 @@ class PD:
 
     def observe(self, obs: np.ndarray, valid: bool) -> np.ndarray | None:
         """The observation to act on: ``obs`` (raveled, see :meth:`checked_observation`) if
-        usable, else the last valid one (or None)."""
+        usable (``valid``, finite and inside the observation range), else the last usable one (or
+        None); a refused one that came with ``valid=True`` counts in ``rejected_observations``."""
         obs = self.checked_observation(obs)
-        if valid and np.isfinite(obs).all():
+        if valid and plausible_observation(obs, self.observation_range):
             self._last_obs = obs.copy()
             self.diagnostics["held"] = False
         else:
             self.held_count += 1
+            self.rejected_count += bool(valid)
             self.diagnostics["held"] = True
+        self.diagnostics["rejected_observations"] = self.rejected_count
         return self._last_obs
 
     def torque(self, obs: np.ndarray, reference: ReferenceWindow) -> np.ndarray:
@@ -163,11 +202,18 @@ class PD:
         return self.kp * (reference.q[0] - q) + self.kd * (reference.qd[0] - qd)
 
     def finish(self, action: np.ndarray, t0: float) -> np.ndarray:
-        """Clip to the actuator limits, count, record timing."""
+        """Clip to the actuator limits, count, record timing.
+
+        Raises:
+            ProblemError: the action (feed-forward + feedback, through the actuator map) has
+                another shape than the limits or a non-finite entry: a broken feed-forward or
+                actuator map, reported instead of being sent as a zero command.
+        """
         action = np.asarray(action, dtype=np.float64)
         if self.action_low.ndim and action.shape != self.action_low.shape:  # (scalar limits: any shape)
             raise ProblemError(f"the action must have the limits' shape {self.action_low.shape}, got {action.shape}")
-        action = np.where(np.isfinite(action), action, 0.0)
+        if not np.isfinite(action).all():
+            raise ProblemError(f"the action (feed-forward + PD through the actuator map) must be finite, got {action}")
         clipped = np.clip(action, self.action_low, self.action_high)
         n = int(np.count_nonzero(clipped != action))
         self.clip_count += n
@@ -214,6 +260,11 @@ class FeedForwardPD:
     @property
     def diagnostics(self) -> dict[str, Any]:
         return self.pd.diagnostics
+
+    @property
+    def observation_range(self) -> ObservationRange | None:
+        """The feedback part's declared observation range (:class:`PD`)."""
+        return self.pd.observation_range
 
     def reset(self) -> None:
         self.pd.reset()

@@ -77,6 +77,63 @@ def checked_reference(
     return out
 
 
+ObservationRange = tuple[np.ndarray, np.ndarray]
+
+
+def observation_range(
+    low: Any, high: Any, obs_dim: int | None = None, who: str = "observation range"
+) -> ObservationRange | None:
+    """A declared plausible observation range ``(low, high)``, checked (None when both are None).
+
+    The range is in observation units (rad, rad/s) and wide: what no real sample leaves (a
+    robot's ``observation_low`` / ``observation_high``), so that an entry outside it is a sensor
+    fault, not a state. ``-inf`` / ``inf`` leave an entry unbounded.
+
+    Args:
+        low, high: ``(d,)`` each, ``low < high``; None and None: no range (finiteness only).
+        obs_dim: the size both must have; None: any, the same for both.
+        who: named in the message.
+
+    Returns:
+        float64 ``(low, high)``, or None.
+
+    Raises:
+        ProblemError: only one of them given, another shape, NaN, or ``low >= high``.
+    """
+    if low is None and high is None:
+        return None
+    if low is None or high is None:
+        raise ProblemError(f"{who}: give both low and high (or neither), got low={low!r:.40}, high={high!r:.40}")
+    try:
+        lo, hi = (np.asarray(v, dtype=np.float64).reshape(-1) for v in (low, high))
+    except (TypeError, ValueError) as exc:
+        raise ProblemError(f"{who}: expected arrays of numbers, got {low!r:.40}, {high!r:.40}") from exc
+    size = lo.size if obs_dim is None else int(obs_dim)
+    if lo.shape != (size,) or hi.shape != (size,):
+        raise ProblemError(f"{who}: low and high must have shape ({size},), got {lo.shape} and {hi.shape}")
+    if np.isnan(lo).any() or np.isnan(hi).any() or not (lo < hi).all():
+        raise ProblemError(f"{who}: expected low < high in every entry (no NaN), got {lo}, {hi}")
+    return lo, hi
+
+
+def plausible_observation(obs: np.ndarray, bounds: ObservationRange | None) -> bool:
+    """Whether an observation may be acted on: every entry finite and inside ``bounds`` (the
+    :func:`observation_range`; None: finiteness only). An observation that is not is a missing
+    sample for every controller (as with ``valid=False``), never a state to act on.
+
+    Args:
+        obs: the observation, raveled to ``(d,)`` (``d`` as the range's).
+        bounds: ``(low, high)`` or None.
+    """
+    obs = np.asarray(obs, dtype=np.float64).reshape(-1)
+    if not np.isfinite(obs).all():
+        return False
+    if bounds is None:
+        return True
+    low, high = bounds
+    return obs.shape == low.shape and bool(((obs >= low) & (obs <= high)).all())
+
+
 @runtime_checkable
 class Controller(Protocol):
     """A feedback controller the closed-loop runner can drive.
@@ -113,7 +170,9 @@ class PDRobot(Protocol):
     """What :meth:`controllers.PD.for_robot` reads from a robot: a structural subset of the
     plant contract (``sim.protocol.Robot``), declared here because controllers never import sim.
 
-    Read-only properties, so a plant's plain attributes (or richer types) satisfy them.
+    Read-only properties, so a plant's plain attributes (or richer types) satisfy them. Optional
+    and read where a robot has them: ``obs_dim`` and ``observation_low`` / ``observation_high``
+    (``(obs_dim,)``, the plausible sensor range, :func:`observation_range`).
     """
 
     @property

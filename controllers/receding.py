@@ -7,13 +7,14 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, replace
+from types import SimpleNamespace
 from typing import Any, Protocol
 
 import numpy as np
 
 from controllers.errors import ControllerError, ProblemError
 from controllers.problem import Bounds, MPCSolution, QuadraticCost, SolveStatus, TrackingCost
-from controllers.protocol import Controller, ReferenceWindow
+from controllers.protocol import Controller, ReferenceWindow, checked_reference
 
 
 def shift_plan(actions: np.ndarray) -> np.ndarray:
@@ -257,7 +258,8 @@ class RecedingHorizonMPC:
 
     def act(self, obs: np.ndarray, reference: ReferenceWindow, valid: bool = True) -> np.ndarray:
         """The action ``(nu,)`` for the observation ``(d_o,)`` and a reference window with
-        ``q, qd`` of shape ``(horizon + 1, n_joints)``."""
+        ``q, qd, qdd`` of shape ``(horizon + 1, n_joints)`` (a shorter one is padded with its last
+        row); a NaN / inf in the rows read is a ``ProblemError``, raised before any state moves."""
         t0 = time.perf_counter()
         y_ref, jump = self._take_in(obs, reference, valid)
         u_ref = None if self.effort_reference is None else self.effort_reference.advance(reference)
@@ -291,16 +293,32 @@ class RecedingHorizonMPC:
 
     def _take_in(self, obs: np.ndarray, reference: ReferenceWindow, valid: bool) -> tuple[np.ndarray, bool]:
         """Give the observation to the estimator; the horizon's output reference and whether it
-        jumped since the last step."""
+        jumped since the last step.
+
+        Raises:
+            ProblemError: the window's ``q``, ``qd`` or ``qdd`` is not ``(rows, n_joints)`` or has
+                NaN / inf in the rows the horizon reads (:func:`controllers.checked_reference`),
+                checked before the estimator or anything else moves.
+        """
+        rows = checked_reference(reference, self._rows_read(reference), None, type(self).__name__)
         self._obs, self._ref, self._valid = obs, reference, valid
         self._fallback_cache = None
         self.estimator.update(obs, valid)
         H = self.horizon
-        y_ref = horizon_reference(reference, self.output_dim, H)
+        y_ref = horizon_reference(SimpleNamespace(**rows), self.output_dim, H)  # (the rows checked)
         last = self._last_ref
         jump = last is not None and float(np.max(np.abs(y_ref[0] - last))) > self.jump_threshold
         self._last_ref = y_ref[1] if H > 1 else y_ref[0]
         return y_ref, jump
+
+    def _rows_read(self, reference: ReferenceWindow) -> int:
+        """The window rows the horizon reads: ``horizon + 1``, or all of a shorter window (padded
+        with its last row); 1 where ``q`` has no rows to count (``checked_reference`` says why)."""
+        try:
+            shape = np.shape(getattr(reference, "q", None))
+        except (TypeError, ValueError):  # (e.g. ragged rows)
+            return 1
+        return max(1, min(self.horizon + 1, shape[0])) if shape else 1
 
     def _guess(self, y_ref: np.ndarray, jump: bool) -> np.ndarray:
         ws, previous = self.warm_start, self.receding.previous  # (already shifted after a fallback)

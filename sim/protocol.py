@@ -51,6 +51,10 @@ class Robot(Protocol):
     velocity_slice: slice
     pd_kp: np.ndarray
     pd_kd: np.ndarray
+    # (obs_dim,) the plausible sensor range (observation units): a sample with an entry outside it
+    # is a sensor fault, which the controllers treat as a missing sample
+    observation_low: np.ndarray
+    observation_high: np.ndarray
     limit_hits: int
     last_torque: np.ndarray  # mean applied joint torque over the last step, (n_joints,)
 

@@ -85,6 +85,31 @@ def _check_rows(name: str, rows: np.ndarray) -> None:
         raise SimError(f"reference {name} row {i} must be finite, got {rows[i]}")
 
 
+# Positions this far (rad) past a joint limit still count as on it: rounding of Ruckig's samples and
+# of a reset pose, far below any tracking error.
+JOINT_LIMIT_TOL = 1e-9
+
+
+def check_joint_limits(robot: Robot, q: np.ndarray, what: str = "reference") -> None:
+    """``SimError`` (one line) when a position of ``q`` ``(N, n_joints)`` (rad) leaves the robot's
+    joint limits (``joint_low`` / ``joint_high``, with :data:`JOINT_LIMIT_TOL`): a reference the
+    robot cannot follow, which a controller would otherwise chase into its limits. A robot without
+    joint limits (only the reference limits) is not checked."""
+    low, high = getattr(robot, "joint_low", None), getattr(robot, "joint_high", None)
+    if low is None or high is None:
+        return
+    low, high = np.asarray(low, dtype=np.float64), np.asarray(high, dtype=np.float64)
+    q = np.asarray(q, dtype=np.float64)
+    outside = (q < low - JOINT_LIMIT_TOL) | (q > high + JOINT_LIMIT_TOL)
+    if outside.any():
+        row, joint = (int(i) for i in np.argwhere(outside)[0])
+        name = getattr(robot, "name", "the robot")
+        raise SimError(
+            f"{what} row {row} joint {joint + 1}: {q[row, joint]:.6g} rad is outside {name}'s joint limits "
+            f"[{low[joint]:.6g}, {high[joint]:.6g}] ({int(outside.any(axis=1).sum())} rows outside)"
+        )
+
+
 def _limits(robot: Robot, speed: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     if not 0.0 < speed <= 1.0:
         raise SimError(f"speed must be a fraction in (0, 1], got {speed}")
@@ -112,14 +137,21 @@ def reference_from_waypoints(robot: Robot, waypoints: np.ndarray, speed: float =
     """A reference through ``waypoints`` (rad), (W, n_joints); the first row is the start.
 
     Args:
-        robot: anything with ``dt``, ``velocity_limit``, ``acceleration_limit``, ``jerk_limit``.
-        waypoints: joint positions to visit in order, (W, n_joints), W >= 1.
+        robot: anything with ``dt``, ``velocity_limit``, ``acceleration_limit``, ``jerk_limit``;
+            its ``joint_low`` / ``joint_high`` when it has them.
+        waypoints: joint positions to visit in order, (W, n_joints), W >= 1, inside the joint limits.
         speed: fraction of the robot's velocity / acceleration / jerk limits.
         hold_s: rest at each waypoint (s).
+
+    Raises:
+        SimError: waypoints not finite ``(W, n_joints)``, or one outside the joint limits
+            (:func:`check_joint_limits`; each segment is rest to rest, so it stays between its
+            waypoints).
     """
     wp = np.asarray(waypoints, dtype=np.float64)
     if wp.ndim != 2 or wp.shape[1] != len(robot.velocity_limit) or not np.all(np.isfinite(wp)):
         raise SimError(f"waypoints must be finite (W, {len(robot.velocity_limit)}), got {wp.shape}")
+    check_joint_limits(robot, wp, "waypoint")
     limits = _limits(robot, speed)
     segments, starts, t0 = [], [], hold_s
     for a, b in zip(wp[:-1], wp[1:], strict=True):
@@ -163,6 +195,10 @@ def make_reference(
         speed: fraction of the velocity / acceleration / jerk limits (default 0.3).
         margin: waypoints stay this fraction of each joint's range inside the limits.
         hold_s: rest at each waypoint (s).
+
+    Raises:
+        SimError: ``n_waypoints`` not an integer >= 1, or a ``margin`` that puts waypoints outside
+            the joint limits (below 0).
     """
     if isinstance(n_waypoints, bool) or not isinstance(n_waypoints, (int, np.integer)) or n_waypoints < 1:
         raise SimError(f"n_waypoints must be an integer >= 1 (points after the start), got {n_waypoints!r}")

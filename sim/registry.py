@@ -4,8 +4,11 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import numbers
 from collections.abc import Callable
 from typing import Any
+
+import numpy as np
 
 from sim.errors import OverrideError, UnknownRobotError
 from sim.robots.base import MujocoRobot
@@ -43,6 +46,9 @@ def robot_config(name: str, **overrides: Any) -> Any:
 def _coerce(key: str, value: Any, default: Any) -> Any:
     """``value`` as the type of the field's ``default``: a tuple of floats, a string, or a float.
 
+    A number is any real number but a bool: Python's ``int`` / ``float`` and numpy's integer and
+    floating scalars (``np.int64(2)``, ``np.float32(0.5)``), as a loop over an array gives them.
+
     Raises:
         OverrideError: not a number (or a sequence of ``len(default)`` numbers), or NaN / inf.
     """
@@ -60,7 +66,7 @@ def _coerce(key: str, value: Any, default: Any) -> Any:
         return out
     if isinstance(default, str):
         return str(value)
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
         raise OverrideError(f"override {key!r} expects a number, got {value!r}")
     if not math.isfinite(value):
         raise OverrideError(f"override {key!r} must be finite, got {value!r}")

@@ -13,7 +13,7 @@ import numpy as np
 from sim.errors import SimulationError
 from sim.metrics import action_rate_metrics, tracking_metrics
 from sim.protocol import Robot
-from sim.reference import Reference
+from sim.reference import Reference, check_joint_limits
 
 
 @dataclass(frozen=True, eq=False)
@@ -94,13 +94,20 @@ def run_closed_loop(
         robot: a plant (``make_robot``) or anything with the same methods.
         controller: ``reset()``, ``act(obs, window, valid=...)``, optional ``lookahead`` and
             ``diagnostics["solve_time_s"]``.
-        reference: the reference; its ``dt`` should equal ``robot.dt``.
+        reference: the reference; its ``dt`` must equal ``robot.dt`` and its positions (all
+            rows) stay inside the robot's joint limits.
         seed: seed of the reset, the drops and the noise.
         drop_rate: probability that an observation is dropped (``valid=False``, all NaN).
         obs_noise_std: std of Gaussian noise added to the observation (rad, rad/s).
         n_steps: run at most this many control steps (default: the whole reference).
         record_states: keep the oracle state per step (for ``save_video``).
         progress: show a tqdm bar over the control steps (a string is its label).
+
+    Raises:
+        ValueError: a ``dt`` that is not the robot's, or a bad ``n_steps``, ``drop_rate``,
+            ``obs_noise_std``.
+        SimError: a reference position outside the robot's joint limits
+            (:func:`sim.reference.check_joint_limits`), before the robot is reset.
     """
     _check_run_args(robot, reference, drop_rate, obs_noise_std, n_steps)
     rng = np.random.default_rng(seed)
@@ -131,7 +138,8 @@ def run_closed_loop(
 def _check_run_args(
     robot: Robot, reference: Reference, drop_rate: float, obs_noise_std: float, n_steps: int | None
 ) -> None:
-    """Raise ValueError for arguments :func:`run_closed_loop` cannot run with."""
+    """Raise ValueError (SimError for a reference outside the joint limits) for arguments
+    :func:`run_closed_loop` cannot run with."""
     if abs(reference.dt - robot.dt) > 1e-12:
         raise ValueError(f"reference dt {reference.dt} s must equal robot dt {robot.dt} s")
     if n_steps is not None and (isinstance(n_steps, bool) or not isinstance(n_steps, (int, np.integer)) or n_steps < 1):
@@ -140,6 +148,7 @@ def _check_run_args(
         raise ValueError(f"drop_rate is a probability in [0, 1], got {drop_rate}")
     if not obs_noise_std >= 0.0:
         raise ValueError(f"obs_noise_std must be >= 0, got {obs_noise_std}")
+    check_joint_limits(robot, reference.q)
 
 
 class _Log:

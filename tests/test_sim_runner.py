@@ -94,9 +94,9 @@ class _Offset:
         return reference.q[1] + self.offset
 
 
-def _line_reference(n=11, dt=0.1):
+def _line_reference(n=11, dt=0.1, slope=0.05):
     t = np.arange(n) * dt
-    q = np.stack([0.05 * np.arange(n), np.zeros(n)], axis=1)
+    q = np.stack([slope * np.arange(n), np.zeros(n)], axis=1)
     return Reference(t=t, q=q, qd=np.zeros_like(q), qdd=np.zeros_like(q), dt=dt)
 
 
@@ -134,7 +134,7 @@ def test_divergence_is_recorded_not_raised():
 
 
 def test_dropped_and_noisy_observations():
-    ref = _line_reference(n=81)  # q stays below the fake divergence threshold
+    ref = _line_reference(n=81, slope=0.01)  # q stays inside the fake joint limits (|q| <= 1)
     ctrl = _Offset(np.zeros(2))
     res = run_closed_loop(_FakeRobot(), ctrl, ref, seed=3, drop_rate=0.3, obs_noise_std=0.01)
     valid = np.array([c[1] for c in ctrl.calls])

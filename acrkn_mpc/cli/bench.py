@@ -10,7 +10,7 @@ import json
 from pathlib import Path
 from typing import Any
 
-from acrkn_mpc.cli.common import ROBOTS, SOLVERS, nonnegative_int, positive_int
+from acrkn_mpc.cli.common import ROBOTS, SOLVERS, nonnegative_int, positive_int, writable_file
 
 HELP = "MPC step time of a shipped model on this machine (per horizon and solver)"
 
@@ -48,7 +48,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--steps", type=positive_int, default=100, help="timed control steps per horizon and solver")
     p.add_argument("--warmup", type=nonnegative_int, default=5, help="untimed first steps")
     p.add_argument("--seed", type=int, default=1, help="reference seed")
-    p.add_argument("--json", type=Path, default=None, help="also write the rows as JSON (default: no JSON)")
+    p.add_argument("--json", type=writable_file, default=None, help="also write the rows as JSON (default: no JSON)")
 
 
 def run(args: argparse.Namespace) -> int:

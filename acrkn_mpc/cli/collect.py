@@ -7,7 +7,7 @@ import argparse
 import json
 from typing import Any
 
-from acrkn_mpc.cli.common import ROBOTS, positive_int
+from acrkn_mpc.cli.common import ROBOTS, positive_int, writable_output
 
 HELP = "collect episodes from a simulated robot"
 # Defaults of sim.collect.CollectConfig (PD) and acrkn_mpc.mpc_collect.MPCCollectConfig
@@ -34,7 +34,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--episodes", type=positive_int, default=10, help="number of episodes")
     parser.add_argument("--steps", type=positive_int, default=1000, help="control steps per episode")
     parser.add_argument("--seed", type=int, default=0, help="master seed")
-    parser.add_argument("--out", default="data", help="output directory (or a .npz file)")
+    parser.add_argument("--out", type=writable_output, default="data", help="output directory (or a .npz file)")
     parser.add_argument("--workers", type=positive_int, default=1, help="parallel processes")
     parser.add_argument(
         "--override",

@@ -9,6 +9,8 @@ lists below mirror the library's registries (``sim.registry.ROBOTS``,
 from __future__ import annotations
 
 import argparse
+import os
+from pathlib import Path
 
 ROBOTS = ("hydraulic", "pam", "panda")
 MODEL_NAMES = (
@@ -73,6 +75,76 @@ def fraction(text: str) -> float:
     if not 0 <= value < 1:
         raise argparse.ArgumentTypeError(f"expected a number in [0, 1), got {text!r}")
     return value
+
+
+def _nearest_existing(path: Path) -> Path:
+    """``path`` itself, or the nearest of its parents that exists."""
+    for candidate in (path, *path.parents):
+        if os.path.lexists(candidate):
+            return candidate
+    return Path(path.anchor or ".")
+
+
+def _cannot_write(path: Path, directory: bool) -> str | None:
+    """Why ``path`` (a file to write, or a folder to write into when ``directory``) cannot be
+    written, or None. Nothing is created: the nearest existing folder is probed with an anonymous
+    temporary file, which also catches what permission bits do not (a read-only or virtual file
+    system, a root user)."""
+    try:
+        return _probe(Path(os.path.abspath(path)), directory)
+    except OSError as exc:  # (e.g. a folder on the way that may not be searched)
+        return f"{path} cannot be reached ({exc.strerror})"
+
+
+def _probe(path: Path, directory: bool) -> str | None:
+    import tempfile
+
+    if path.exists():
+        if directory != path.is_dir():
+            return f"{path} is {'not a folder' if directory else 'a folder, not a file'}"
+        if not directory:
+            try:
+                os.close(os.open(path, os.O_WRONLY | os.O_APPEND))  # (opens without changing it)
+            except OSError as exc:
+                return f"{path} is not writable ({exc.strerror})"
+            return None
+    folder = _nearest_existing(path if directory else path.parent)
+    if not folder.is_dir():
+        return f"{folder} is not a folder"
+    try:
+        with tempfile.TemporaryFile(dir=folder):
+            pass
+    except OSError as exc:
+        return f"cannot create files in {folder} ({exc.strerror})"
+    return None
+
+
+def _writable(text: str, directory: bool) -> Path:
+    path = Path(text)
+    if not text:
+        raise argparse.ArgumentTypeError("expected a path, got ''")
+    reason = _cannot_write(path, directory)
+    if reason:
+        raise argparse.ArgumentTypeError(f"cannot write {text!r}: {reason}")
+    return path
+
+
+def writable_file(text: str) -> Path:
+    """An argparse ``type`` for a file the command writes (a checkpoint, a JSON): its folder must
+    exist or be creatable and take new files, so that a bad path is a usage error at once, not a
+    traceback after the work."""
+    return _writable(text, directory=False)
+
+
+def writable_folder(text: str) -> Path:
+    """An argparse ``type`` for a folder the command writes into (created if missing), checked as
+    :func:`writable_file`."""
+    return _writable(text, directory=True)
+
+
+def writable_output(text: str) -> Path:
+    """An argparse ``type`` for ``collect --out``: a ``.npz`` file, else a folder to write into."""
+    return _writable(text, directory=Path(text).suffix != ".npz")
 
 
 def _show(value: object) -> str:

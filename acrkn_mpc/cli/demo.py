@@ -7,7 +7,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from acrkn_mpc.cli.common import ROBOTS, SOLVERS, positive_int
+from acrkn_mpc.cli.common import ROBOTS, SOLVERS, positive_int, writable_folder
 
 HELP = "closed-loop tracking demo on a shipped pretrained model"
 
@@ -63,7 +63,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--model", type=Path, default=None, help="a checkpoint instead of the shipped model (default: shipped model)"
     )
-    p.add_argument("--out", type=Path, default=Path("runs/demo"), help="output folder (plot, summary, video)")
+    p.add_argument("--out", type=writable_folder, default="runs/demo", help="output folder (plot, summary, video)")
     p.add_argument("--no-video", action="store_true", help="skip the GIF even when a GL backend exists")
     p.add_argument(
         "--steps",

@@ -7,10 +7,16 @@ import argparse
 import json
 import sys
 import time
-from pathlib import Path
 from typing import Any
 
-from acrkn_mpc.cli.common import MODEL_NAMES, PAM_ACTION_INPUTS, fraction, positive_float, positive_int
+from acrkn_mpc.cli.common import (
+    MODEL_NAMES,
+    PAM_ACTION_INPUTS,
+    fraction,
+    positive_float,
+    positive_int,
+    writable_file,
+)
 
 HELP = "train a learned dynamics model"
 
@@ -49,7 +55,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--max-minutes", type=positive_float, default=5.0, help="wall-clock limit of the training")
     p.add_argument("--seed", type=int, default=0, help="torch seed")
-    p.add_argument("--out", type=Path, default=Path("runs/model.pt"), help="checkpoint to write")
+    p.add_argument("--out", type=writable_file, default="runs/model.pt", help="checkpoint to write")
 
 
 def run(args: argparse.Namespace) -> int:

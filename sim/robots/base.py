@@ -24,6 +24,14 @@ if TYPE_CHECKING:
 
 _UNSTABLE = (mujoco.mjtWarning.mjWARN_BADQACC, mujoco.mjtWarning.mjWARN_BADQVEL, mujoco.mjtWarning.mjWARN_BADQPOS)
 
+# The declared plausible observation range (``observation_low`` / ``observation_high``): joint
+# positions within the joint limits widened by OBSERVATION_POSITION_MARGIN (rad, half a turn),
+# velocities within OBSERVATION_VELOCITY_FACTOR x velocity_limit. Why so wide: no real sample may be
+# refused, and saturated bang-bang commands drive the flexible Panda about 1 rad past a limit at
+# 40 x its velocity limit, while a sensor fault (1e6 rad) lies far outside either.
+OBSERVATION_POSITION_MARGIN = float(np.pi)
+OBSERVATION_VELOCITY_FACTOR = 100.0
+
 
 @dataclass(frozen=True)
 class RobotSpec:
@@ -90,6 +98,8 @@ class MujocoRobot:
     jerk_limit: np.ndarray
     pd_kp: np.ndarray
     pd_kd: np.ndarray
+    observation_low: np.ndarray
+    observation_high: np.ndarray
 
     def __init__(
         self,
@@ -123,6 +133,13 @@ class MujocoRobot:
         self.pd_kp = _float_copy(spec.pd_kp)
         self.pd_kd = _float_copy(spec.pd_kd)
         self.home = _float_copy(spec.home)
+        # (obs_dim,) the plausible sensor range, see OBSERVATION_POSITION_MARGIN (rad, rad/s)
+        self.observation_low = np.concatenate(
+            [self.joint_low - OBSERVATION_POSITION_MARGIN, -OBSERVATION_VELOCITY_FACTOR * self.velocity_limit]
+        )
+        self.observation_high = np.concatenate(
+            [self.joint_high + OBSERVATION_POSITION_MARGIN, OBSERVATION_VELOCITY_FACTOR * self.velocity_limit]
+        )
         self._S = np.zeros((self.n_joints, model.nq))
         for j, idx in enumerate(spec.link_qpos):
             self._S[j, list(idx)] = 1.0
@@ -297,6 +314,8 @@ class MujocoRobot:
             "joint_low": self.joint_low.tolist(),
             "joint_high": self.joint_high.tolist(),
             "velocity_limit": self.velocity_limit.tolist(),
+            "observation_low": self.observation_low.tolist(),
+            "observation_high": self.observation_high.tolist(),
             "parameters": dict(self.spec.parameters),
             "seed": self._last_seed,
         }
