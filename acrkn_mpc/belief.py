@@ -18,6 +18,8 @@ import numpy as np
 import torch
 from numpy.typing import ArrayLike
 
+from acrkn_mpc.monitor import ConsistencyMonitor
+from controllers import ObservationRange, observation_range, plausible_observation
 from learned_models.acrkn import ACRKN, Belief
 from learned_models.acrkn_filter_numpy import NumpyBelief, NumpyFilter
 from learned_models.acrkn_numpy import NumpyACRKNStep
@@ -40,6 +42,10 @@ BOUND_SIGMAS = 10.0
 class _Tracked:
     """What both trackers report to :class:`controllers.RecedingHorizonMPC` as its estimator.
 
+    With the report go the :class:`~acrkn_mpc.monitor.ConsistencyMonitor`'s ``nis``,
+    ``nis_mean``, ``nis_threshold`` and ``model_mismatch`` (None / False where the model's filter
+    has no innovation statistic, the FFNN's).
+
     ``missing_count`` counts every missing observation since :meth:`reset`, ``consecutive_missing``
     those in a row up to now (0 on a step with a usable observation); the estimate is
     :attr:`stale` from ``restart_after`` of them in a row until the next usable one.
@@ -49,6 +55,7 @@ class _Tracked:
     missing_count: int
     consecutive_missing: int
     restarted: bool
+    monitor: ConsistencyMonitor  # the model-consistency statistic (never flags without a NIS)
     restart_after: int = RESTART_AFTER
 
     @property
@@ -77,6 +84,7 @@ class _Tracked:
             "consecutive_missing": self.consecutive_missing,
             "belief_stale": self.stale,
             "belief_restarted": self.restarted,
+            **self.monitor.report(),
         }
 
 
@@ -132,6 +140,13 @@ class BeliefTracker(_Tracked):
         step: the numpy mean step of that planning copy, when the caller already has it.
         restart_after: missing observations in a row after which the belief is stale and the
             next usable observation restarts it (>= 1; default :data:`RESTART_AFTER`).
+        observation_low, observation_high: ``(d_o,)`` the plausible observation range
+            (observation units); an observation with an entry outside it is a missing sample
+            (:attr:`rejected` on that step when it came with ``valid=True``). None: finiteness only.
+        nis_threshold: the smoothed normalised innovation statistic above which the report says
+            ``model_mismatch`` (:class:`~acrkn_mpc.monitor.ConsistencyMonitor`; None: never).
+            The statistic is computed on every step whose prior is a prediction (not the first
+            step nor a restart) and reported whether or not a threshold is set.
     """
 
     def __init__(
@@ -140,6 +155,9 @@ class BeliefTracker(_Tracked):
         initial_action: ArrayLike,
         step: NumpyACRKNStep | None = None,
         restart_after: int = RESTART_AFTER,
+        observation_low: ArrayLike | None = None,
+        observation_high: ArrayLike | None = None,
+        nis_threshold: float | None = None,
     ) -> None:
         if isinstance(restart_after, bool) or not isinstance(restart_after, (int, np.integer)) or restart_after < 1:
             raise ValueError(f"restart_after must be an integer >= 1 (missing steps in a row), got {restart_after!r}")
@@ -148,9 +166,15 @@ class BeliefTracker(_Tracked):
         self.bounds = BeliefBounds(self.filter)
         self.restart_after = int(restart_after)
         self.initial_action = np.asarray(initial_action, dtype=np.float64)
+        self.observation_range: ObservationRange | None = observation_range(
+            observation_low, observation_high, self.model.obs_dim, "BeliefTracker observation range"
+        )
+        self.rejected = False  # the last update's observation came as valid and was refused
+        self.monitor = ConsistencyMonitor(nis_threshold)
         self.reset()
 
     def reset(self) -> None:
+        self.monitor.reset()
         self._belief: NumpyBelief = self.filter.initial()
         self.last_action = self.initial_action.copy()
         self._started = False
@@ -166,15 +190,19 @@ class BeliefTracker(_Tracked):
 
     def update(self, obs: np.ndarray, valid: bool = True) -> None:
         """Filter the newest observation ``(d_o,)`` (the posterior is then :attr:`belief` /
-        :meth:`state`; nothing is converted to torch here, on the control loop's path)."""
+        :meth:`state`; nothing is converted to torch here, on the control loop's path). One that is
+        not finite or lies outside :attr:`observation_range` is missing (predicted through)."""
         obs = checked_observation(obs, self.model)
-        usable = bool(valid) and bool(np.isfinite(obs).all())
+        usable = bool(valid) and plausible_observation(obs, self.observation_range)
+        self.rejected = bool(valid) and not usable
         self.restarted = usable and self.stale
+        predicted = self._started and not self.restarted  # (else the prior is the initial belief)
         if self.restarted:
             self._belief = self.filter.initial()
         elif self._started:
             self._belief = self.filter.predict(self._belief, self.last_action)
-        self._belief = self.filter.filter(self._belief, obs, usable)
+        self._belief, nis = self.filter.filter_with_nis(self._belief, obs, usable)
+        self.monitor.update(nis if predicted else None)
         if not usable:
             self._belief = self.bounds(self._belief)
         self._count(usable)
@@ -232,11 +260,24 @@ class ObservationTracker(_Tracked):
     Args:
         dynamics: the model as a ``Dynamics`` whose state is the observation (``FFNNDynamics``).
         initial_action: ``(d_a,)`` the action assumed before the first step.
+        observation_low, observation_high: the plausible observation range, as in
+            :class:`BeliefTracker`.
     """
 
-    def __init__(self, dynamics: FFNNDynamics, initial_action: ArrayLike) -> None:
+    def __init__(
+        self,
+        dynamics: FFNNDynamics,
+        initial_action: ArrayLike,
+        observation_low: ArrayLike | None = None,
+        observation_high: ArrayLike | None = None,
+    ) -> None:
         self.dynamics = dynamics
         self.initial_action = np.asarray(initial_action, dtype=np.float64)
+        self.observation_range: ObservationRange | None = observation_range(
+            observation_low, observation_high, dynamics.model.obs_dim, "ObservationTracker observation range"
+        )
+        self.rejected = False  # the last update's observation came as valid and was refused
+        self.monitor = ConsistencyMonitor()  # (the FFNN has no innovation statistic)
         norm = dynamics.model.normalizer
         mean, std = (t.detach().double().numpy() for t in (norm.obs_mean, norm.obs_std))
         self._low, self._high = mean - BOUND_SIGMAS * std, mean + BOUND_SIGMAS * std
@@ -252,7 +293,8 @@ class ObservationTracker(_Tracked):
 
     def update(self, obs: np.ndarray, valid: bool = True) -> np.ndarray:
         obs = checked_observation(obs, self.dynamics.model)
-        usable = bool(valid) and bool(np.isfinite(obs).all())
+        usable = bool(valid) and plausible_observation(obs, self.observation_range)
+        self.rejected = bool(valid) and not usable
         self.restarted = usable and self.stale
         self._count(usable)
         if usable:

@@ -7,7 +7,9 @@ reference jump, from a rollout of the inverse head along the reference; send the
 A failed or over-budget solve falls back to the shifted previous plan or the fallback action,
 with a status in :attr:`MPC.diagnostics`; the action is always finite and inside the limits.
 Until the first usable observation there is nothing to plan from: the MPC holds the action its
-belief assumes (mid-range at the start), status ``"no_observation"``.
+belief assumes (mid-range at the start), status ``"no_observation"``. An observation with an entry
+outside the plausible observation range (:func:`model_observation_range`) is a missing sample too,
+counted in ``diagnostics["rejected_observations"]``.
 
 ``MPC`` is a constructor of :class:`controllers.RecedingHorizonMPC` (the loop itself); the oracle
 MPC (:mod:`acrkn_mpc.oracle`) is another. The model's step is the control period it was trained
@@ -32,11 +34,14 @@ from controllers import (
     Controller,
     Dynamics,
     ILQRConfig,
+    ObservationRange,
     QPConfig,
     RecedingHorizonMPC,
+    ReferenceWindow,
     Solver,
     TrackingCost,
     WarmStart,
+    observation_range,
 )
 from learned_models.acrkn import ACRKN
 from learned_models.base import SequenceModel
@@ -200,14 +205,68 @@ def config_with(base: MPCConfig, **overrides: Any) -> MPCConfig:
     return MPCConfig(**{**base.__dict__, **{k: v for k, v in overrides.items() if v is not None}})
 
 
-def _acrkn_parts(model: ACRKN, initial_action: np.ndarray) -> tuple[ACRKNDynamics, BeliefTracker]:
+# The plausibility box of a model without a declared range: its training observations' mean
+# +- NORMALISER_SIGMAS standard deviations, at least +- MIN_HALF_WIDTH (observation units, rad and
+# rad/s). Wide on purpose (a real sample must never be refused; the training data rarely span
+# more than a few standard deviations), so that only a sensor fault (1e6 rad) lands outside.
+NORMALISER_SIGMAS = 100.0
+MIN_HALF_WIDTH = 1.0
+
+
+def model_observation_range(
+    model: Any, low: ArrayLike | None = None, high: ArrayLike | None = None
+) -> ObservationRange:
+    """The plausible observation range ``(low, high)``, ``(d_o,)`` each, that a controller on
+    ``model`` treats an observation outside of as a missing sample.
+
+    In this order: ``low`` and ``high`` when given (e.g. ``robot.observation_low`` /
+    ``robot.observation_high``); else the model's metadata ``"observation_low"`` /
+    ``"observation_high"`` (what ``sim`` writes into the episode files a model is trained on);
+    else the model normaliser's ``obs_mean +- max(NORMALISER_SIGMAS obs_std, MIN_HALF_WIDTH)``.
+
+    Raises:
+        ValueError: the range given (or in the metadata) is not ``(d_o,)`` with low < high
+            (``controllers.ProblemError``).
+    """
+    d_o = int(model.obs_dim)
+    if low is not None or high is not None:
+        bounds = observation_range(low, high, d_o, "the MPC's observation range")
+    else:
+        meta = getattr(model, "metadata", {}) or {}
+        bounds = observation_range(
+            meta.get("observation_low"), meta.get("observation_high"), d_o, "the model's metadata observation range"
+        )
+    if bounds is not None:
+        return bounds
+    norm = model.normalizer
+    mean, std = (t.detach().double().cpu().numpy().reshape(-1) for t in (norm.obs_mean, norm.obs_std))
+    half = np.maximum(NORMALISER_SIGMAS * std, MIN_HALF_WIDTH)
+    return mean - half, mean + half
+
+
+def _acrkn_parts(
+    model: ACRKN, initial_action: np.ndarray, bounds: ObservationRange, nis_threshold: float | None = None
+) -> tuple[ACRKNDynamics, BeliefTracker]:
     dynamics = ACRKNDynamics(model)  # one planning copy and one weight extraction, shared
-    return dynamics, BeliefTracker(dynamics.model, initial_action, dynamics.numpy_step)
+    low, high = bounds
+    tracker = BeliefTracker(
+        dynamics.model,
+        initial_action,
+        dynamics.numpy_step,
+        observation_low=low,
+        observation_high=high,
+        nis_threshold=nis_threshold,
+    )
+    return dynamics, tracker
 
 
-def _ffnn_parts(model: FFNN, initial_action: np.ndarray) -> tuple[FFNNDynamics, ObservationTracker]:
+def _ffnn_parts(
+    model: FFNN, initial_action: np.ndarray, bounds: ObservationRange, nis_threshold: float | None = None
+) -> tuple[FFNNDynamics, ObservationTracker]:
+    """(``nis_threshold`` is ignored: the FFNN's estimate is the observation, with no innovation.)"""
     dynamics = FFNNDynamics(model)
-    return dynamics, ObservationTracker(dynamics, initial_action)
+    low, high = bounds
+    return dynamics, ObservationTracker(dynamics, initial_action, observation_low=low, observation_high=high)
 
 
 # The planning dynamics and the state estimator of each kind of trained model.
@@ -215,7 +274,8 @@ PLANNING_MODELS: tuple[tuple[type, Any], ...] = ((ACRKN, _acrkn_parts), (FFNN, _
 
 
 def _parts_of(model: Any) -> Any:
-    """The :data:`PLANNING_MODELS` factory ``(model, initial_action) -> (dynamics, estimator)`` of
+    """The :data:`PLANNING_MODELS` factory ``(model, initial_action, observation_range,
+    nis_threshold) -> (dynamics, estimator)`` of
     ``model``'s kind, or a ``TypeError`` that names the kinds the MPC plans on."""
     for kind, parts in PLANNING_MODELS:
         if isinstance(model, kind):
@@ -242,6 +302,15 @@ class MPC(RecedingHorizonMPC):
             default: the settings the model carries (:func:`model_mpc_config`).
         action_low, action_high: ``(d_a,)`` actuator limits (default: ``model.metadata``).
         fallback: optional controller used when a solve fails and no previous plan exists.
+        observation_low, observation_high: ``(d_o,)`` the plausible observation range
+            (observation units, e.g. ``robot.observation_low`` / ``robot.observation_high``); an
+            observation with an entry outside it is a missing sample, counted in
+            ``diagnostics["rejected_observations"]``. Default: the model's metadata, else a box of
+            100 standard deviations of its training observations (:func:`model_observation_range`).
+        nis_threshold: the smoothed innovation statistic above which ``diagnostics`` say
+            ``model_mismatch`` (:mod:`acrkn_mpc.monitor`; ``nis`` and ``nis_mean`` are reported
+            every step regardless). Default: the model's settings (``"monitor"`` entry), else
+            None (never flags).
     """
 
     def __init__(
@@ -254,6 +323,9 @@ class MPC(RecedingHorizonMPC):
         action_low: Any = None,
         action_high: Any = None,
         fallback: Controller | None = None,
+        observation_low: Any = None,
+        observation_high: Any = None,
+        nis_threshold: float | None = None,
     ) -> None:
         parts = _parts_of(model)  # (a TypeError before its config or metadata is read)
         base = config or model_mpc_config(model)
@@ -262,7 +334,10 @@ class MPC(RecedingHorizonMPC):
             if getattr(c, field) == "inverse" and not getattr(model.config, "inverse", False):
                 raise ValueError(f"{field}='inverse' needs a model with an inverse head (config.inverse=True)")
         self.low, self.high = _limits(model, action_low, action_high)
-        self.dynamics, self.tracker = parts(model, (self.low + self.high) / 2)
+        self.observation_range = model_observation_range(model, observation_low, observation_high)
+        if nis_threshold is None:
+            nis_threshold = (getattr(model, "metadata", {}).get("monitor") or {}).get("nis_threshold")
+        self.dynamics, self.tracker = parts(model, (self.low + self.high) / 2, self.observation_range, nis_threshold)
         bounds = action_bounds(c, self.low, self.high)
         H = c.horizon  # the chain's last row asks for the window's last row
         chain = None
@@ -284,6 +359,29 @@ class MPC(RecedingHorizonMPC):
             effort_reference=chain,
             jump_threshold=c.jump_threshold,
         )
+
+    def reset(self) -> None:
+        """As :meth:`controllers.RecedingHorizonMPC.reset`; the count of rejected observations
+        starts again."""
+        super().reset()
+        self.rejected_count = 0
+
+    def act(self, obs: np.ndarray, reference: ReferenceWindow, valid: bool = True) -> np.ndarray:
+        """As :meth:`controllers.RecedingHorizonMPC.act`; ``diagnostics["rejected_observations"]``
+        counts the observations since :meth:`reset` that came with ``valid=True`` and were refused
+        (not finite, or outside :attr:`observation_range`)."""
+        action = super().act(obs, reference, valid)
+        self._count_rejected()
+        return action
+
+    def follow(self, obs: np.ndarray, reference: ReferenceWindow, valid: bool, action: np.ndarray) -> None:
+        """As :meth:`controllers.RecedingHorizonMPC.follow`, counting as :meth:`act`."""
+        super().follow(obs, reference, valid, action)
+        self._count_rejected()
+
+    def _count_rejected(self) -> None:
+        self.rejected_count += bool(self.tracker.rejected)
+        self.diagnostics["rejected_observations"] = self.rejected_count
 
     def _inverse_guess(self, y_ref: np.ndarray) -> np.ndarray:
         """The inverse head's rollout along the reference from the current belief."""

@@ -6,12 +6,19 @@ it, the model's predictions, and with them the plans, get worse, and the loop ca
 (docs/notebook/2026-12-supervisor.md). The supervisor watches the joint position error
 ``max_j |q_j - q_ref_j|`` of every usable observation: above ``enter_error`` the fallback's
 action is sent; after ``leave_steps`` steps in a row below ``leave_error`` the primary takes
-over again. The mode is decided on the step's observation before anyone acts. The fallback acts at
+over again. Optionally it also hands over when the learned model's own consistency monitor flags
+a mismatch (``on_mismatch``). A fallback that tracks worse than the plan it replaced (its mean
+error over ``fallback_patience`` steps not below the error at the switch: e.g. computed torque on
+a plant its rigid-body model gets wrong) hands back and is then distrusted. The mode is decided
+on the step's observation before anyone acts. The fallback acts at
 every step, so that its own state (a PD's held observation, an inverse model's belief) stays
 current; on the fallback's steps the primary only follows (``primary.follow(obs, reference,
 valid, action)``: its state estimate takes in the observation and the action really sent, and it
 plans nothing), so those steps cost the fallback's time and a filter update. A missing
-observation keeps the current mode.
+observation keeps the current mode, and so does one that is not plausible (an entry outside the
+declared observation range, :func:`controllers.plausible_observation`): a sensor fault must not
+switch controllers. Row 0 of the reference window is checked
+(:func:`controllers.checked_reference`) before anything moves.
 """
 
 from __future__ import annotations
@@ -22,7 +29,13 @@ from typing import Any
 
 import numpy as np
 
-from controllers.protocol import ReferenceWindow
+from controllers.protocol import (
+    ObservationRange,
+    ReferenceWindow,
+    checked_reference,
+    observation_range,
+    plausible_observation,
+)
 
 
 @dataclass(frozen=True)
@@ -34,19 +47,37 @@ class SupervisorConfig:
             this.
         leave_error: hand back when the error has stayed below this ...
         leave_steps: ... for this many control steps in a row.
+        on_mismatch: also hand over when the primary's diagnostics (of its last step) say
+            ``model_mismatch`` (the learned model's consistency monitor, ``acrkn_mpc.monitor``),
+            before the tracking error has grown; handing back then also waits for the flag to clear.
+        fallback_patience: a fallback whose mean error over its first ``fallback_patience``
+            steps (and every later stretch as long) is not below the error at the switch tracks
+            worse than the plan it replaced: control goes back to the primary, and from then on
+            (until :meth:`Supervisor.reset`) the fallback is taken only above ``distrust_factor``
+            x that mean error and never on a mismatch flag. None: stay until the error is back.
+        distrust_factor: see ``fallback_patience`` (>= 1).
     """
 
     enter_error: float = 0.03
     leave_error: float = 0.02
     leave_steps: int = 40
+    on_mismatch: bool = False
+    fallback_patience: int | None = 50
+    distrust_factor: float = 2.0
 
     def __post_init__(self) -> None:
-        if not 0.0 < self.leave_error <= self.enter_error:
+        if not (np.isfinite(self.enter_error) and 0.0 < self.leave_error <= self.enter_error):
             raise ValueError(
-                f"0 < leave_error <= enter_error expected, got leave {self.leave_error}, enter {self.enter_error}"
+                f"0 < leave_error <= enter_error (finite) expected, got leave {self.leave_error}, enter {self.enter_error}"
             )
-        if self.leave_steps < 1:
-            raise ValueError(f"leave_steps must be >= 1, got {self.leave_steps}")
+        for name in ("leave_steps", "fallback_patience"):
+            value = getattr(self, name)
+            if value is None and name == "fallback_patience":
+                continue
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+                raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+        if not (np.isfinite(self.distrust_factor) and self.distrust_factor >= 1.0):
+            raise ValueError(f"distrust_factor must be finite and >= 1, got {self.distrust_factor!r}")
 
 
 class Supervisor:
@@ -63,10 +94,21 @@ class Supervisor:
         position_slice: where the joint positions sit in the observation (a robot's
             ``position_slice``); default: its first ``n_joints`` entries. They are compared with
             row 0 of the reference window.
+        observation_low, observation_high: the plausible observation range (observation units,
+            a robot's ``observation_low`` / ``observation_high``); an observation outside it keeps
+            the mode. Default: the fallback's ``observation_range`` (``PD.for_robot`` and
+            ``ComputedTorque.for_robot`` take the robot's), else the primary's, else none
+            (finiteness only).
     """
 
     def __init__(
-        self, primary: Any, fallback: Any, config: SupervisorConfig | None = None, position_slice: slice | None = None
+        self,
+        primary: Any,
+        fallback: Any,
+        config: SupervisorConfig | None = None,
+        position_slice: slice | None = None,
+        observation_low: Any = None,
+        observation_high: Any = None,
     ) -> None:
         if not callable(getattr(primary, "follow", None)):
             raise TypeError(
@@ -75,6 +117,11 @@ class Supervisor:
         self.primary, self.fallback = primary, fallback
         self.config = config or SupervisorConfig()
         self.position_slice = position_slice
+        declared = observation_range(observation_low, observation_high, who="Supervisor observation range")
+        for part in (fallback, primary):
+            if declared is None:
+                declared = getattr(part, "observation_range", None)
+        self.observation_range: ObservationRange | None = declared
         self.lookahead = max(int(getattr(primary, "lookahead", 1)), int(getattr(fallback, "lookahead", 1)))
         self.reset()
 
@@ -84,15 +131,21 @@ class Supervisor:
         self.in_fallback = False
         self.switches = 0
         self.fallback_steps = 0
+        self.gave_up = 0  # fallbacks handed back because they tracked worse than at the switch
         self._calm = 0
+        self._enter_error = self.config.enter_error  # raised after a fallback gave up
+        self._trust_mismatch = self.config.on_mismatch
+        self._entry_error = 0.0
+        self._stretch: list[float] = []  # the fallback's errors since the switch (or the last check)
         self.diagnostics: dict[str, Any] = {}
 
     def act(self, obs: np.ndarray, reference: ReferenceWindow, valid: bool = True) -> np.ndarray:
         t0 = time.perf_counter()
-        q_ref = np.asarray(reference.q, dtype=np.float64)[0]
+        q_ref = checked_reference(reference, 1, None, type(self).__name__)["q"][0]
         where = slice(0, q_ref.size) if self.position_slice is None else self.position_slice
-        q = np.asarray(obs, dtype=np.float64)[where]
-        if valid and np.isfinite(q).all():
+        flat = np.asarray(obs, dtype=np.float64).reshape(-1)
+        q = flat[where]
+        if valid and q.shape == q_ref.shape and plausible_observation(flat, self.observation_range):
             self._update_mode(float(np.max(np.abs(q - q_ref))))
         backup = np.asarray(self.fallback.act(obs, reference, valid), dtype=np.float64)
         if self.in_fallback:
@@ -106,16 +159,34 @@ class Supervisor:
             "supervisor_mode": "fallback" if self.in_fallback else "primary",
             "supervisor_switches": self.switches,
             "supervisor_fallback_steps": self.fallback_steps,
+            "supervisor_gave_up": self.gave_up,
         }
         return action
+
+    def _mismatch(self) -> bool:
+        """Whether the primary's last diagnostics flag a model mismatch (False without one)."""
+        return bool(getattr(self.primary, "diagnostics", {}).get("model_mismatch", False))
 
     def _update_mode(self, error: float) -> None:
         c = self.config
         if not self.in_fallback:
-            if error > c.enter_error:
+            if error > self._enter_error or (self._trust_mismatch and self._mismatch()):
                 self.in_fallback, self._calm = True, 0
+                self._entry_error, self._stretch = max(error, c.leave_error), []
                 self.switches += 1
             return
         self._calm = self._calm + 1 if error < c.leave_error else 0
-        if self._calm >= c.leave_steps:
+        if self._calm >= c.leave_steps and not (self._trust_mismatch and self._mismatch()):
             self.in_fallback = False
+            return
+        if c.fallback_patience is None:
+            return
+        self._stretch.append(error)
+        if len(self._stretch) >= c.fallback_patience:
+            mean = float(np.mean(self._stretch))
+            self._stretch = []
+            if mean >= self._entry_error:  # the fallback does worse than the plan it replaced
+                self.in_fallback = False
+                self.gave_up += 1
+                self._enter_error = max(self._enter_error, c.distrust_factor * mean)
+                self._trust_mismatch = False

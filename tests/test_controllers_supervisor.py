@@ -144,3 +144,65 @@ def test_closed_loop_the_fallback_catches_a_controller_that_goes_wrong():
     assert run.metrics["max_error"] < 0.5 * alone.metrics["max_error"]
     assert sup.switches >= 1 and 0 < sup.fallback_steps < steps and bad.followed == sup.fallback_steps
     assert not sup.in_fallback  # the primary is back in charge once its push is over
+
+
+def test_a_fallback_that_tracks_worse_than_at_the_switch_hands_back_and_is_then_distrusted():
+    primary, fallback = Constant(1.0), Constant(-1.0)
+    cfg = SupervisorConfig(enter_error=0.03, leave_error=0.02, leave_steps=3, fallback_patience=4)
+    sup = Supervisor(primary, fallback, cfg)
+    # switch at 0.04; the fallback's next four errors average 0.05 >= 0.04: back to the primary
+    sent = [sup.act(_obs(e), _window())[0] for e in (0.0, 0.04, 0.045, 0.05, 0.05, 0.055)]
+    assert sent == [1, -1, -1, -1, -1, 1] and sup.gave_up == 1 and sup.switches == 1
+    assert sup.diagnostics["supervisor_gave_up"] == 1
+    # distrusted: 0.09 < 2 x 0.05 no longer hands over, 0.11 does
+    assert sup.act(_obs(0.09), _window())[0] == 1
+    assert sup.act(_obs(0.11), _window())[0] == -1 and sup.switches == 2
+    sup.reset()
+    assert sup.gave_up == 0 and sup.act(_obs(0.04), _window())[0] == -1  # the trust is back after a reset
+
+
+def test_a_fallback_that_brings_the_error_down_is_kept_until_it_is_back():
+    cfg = SupervisorConfig(enter_error=0.03, leave_error=0.02, leave_steps=3, fallback_patience=4)
+    sup = Supervisor(Constant(1.0), Constant(-1.0), cfg)
+    errors = [0.05, 0.045, 0.04, 0.035, 0.03, 0.025, 0.022, 0.021, 0.015, 0.01, 0.01]
+    sent = [sup.act(_obs(e), _window())[0] for e in errors]
+    assert sent == [-1] * 10 + [1] and sup.gave_up == 0  # (means 0.0375 and 0.0223 < 0.05)
+    never = Supervisor(Constant(1.0), Constant(-1.0), SupervisorConfig(fallback_patience=None, leave_steps=3))
+    assert [never.act(_obs(e), _window())[0] for e in (0.04,) + (0.5,) * 100][-1] == -1
+
+
+class Flagging(Constant):
+    """A primary whose diagnostics say ``model_mismatch`` when ``flag`` is set."""
+
+    flag = False
+
+    def act(self, obs, reference, valid=True):
+        self.diagnostics = {"solve_time_s": 0.0, "model_mismatch": self.flag}
+        return super().act(obs, reference, valid)
+
+    def follow(self, obs, reference, valid, action):
+        self.diagnostics = {"solve_time_s": 0.0, "model_mismatch": self.flag}
+        super().follow(obs, reference, valid, action)
+
+
+def test_on_mismatch_hands_over_on_the_models_flag_before_the_error_grows_and_back_when_it_clears():
+    primary = Flagging(1.0)
+    sup = Supervisor(primary, Constant(-1.0), SupervisorConfig(leave_steps=2, on_mismatch=True))
+    assert sup.act(_obs(0.0), _window())[0] == 1
+    primary.flag = True  # this step's diagnostics flag; the next step decides on them
+    assert sup.act(_obs(0.0), _window())[0] == 1
+    assert [sup.act(_obs(0.0), _window())[0] for _ in range(3)] == [-1, -1, -1]  # calm, but still flagged
+    primary.flag = False
+    assert [sup.act(_obs(0.0), _window())[0] for _ in range(3)] == [-1, 1, 1]
+    off = Supervisor(Flagging(1.0), Constant(-1.0), SupervisorConfig())
+    off.primary.flag = True
+    assert [off.act(_obs(0.0), _window())[0] for _ in range(3)] == [1, 1, 1]  # (on_mismatch off by default)
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [{"enter_error": float("inf"), "leave_error": float("inf")}, {"fallback_patience": 0}, {"distrust_factor": 0.5}],
+)
+def test_config_refuses_infinite_thresholds_and_bad_patience(kwargs):
+    with pytest.raises(ValueError):
+        SupervisorConfig(**kwargs)

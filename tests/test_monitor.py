@@ -89,3 +89,34 @@ def test_calibration_takes_the_quantile_of_the_smoothed_nis_and_corrupted_data_r
         calibrate_nis_threshold(model, episodes, quantile=1.0)
     with pytest.raises(ValueError, match="no steps"):
         calibrate_nis_threshold(model, Episodes([obs[0][:10]], [act[0][:10]]))
+
+
+@pytest.mark.mujoco
+def test_the_mpc_reports_the_statistic_and_flags_when_the_robot_stops_doing_what_the_model_predicts():
+    from acrkn_mpc import MPC, load_pretrained
+    from learned_models.pretrained import load_settings
+    from sim import make_reference, make_robot
+
+    model = load_pretrained("hydraulic")
+    threshold = load_settings("hydraulic")["monitor"]["nis_threshold"]
+    robot = make_robot("hydraulic")
+    ref = make_reference(robot, n_waypoints=2, seed=3)
+    mpc = MPC(model, horizon=5)
+    obs = robot.reset(q0=ref.q[0])
+    assert mpc.diagnostics == {}
+    for k in range(120):  # tracking as the model predicts: no flag
+        obs = robot.step(mpc.act(obs, ref.window(k, mpc.lookahead)))
+        d = mpc.diagnostics
+        assert d["nis_threshold"] == threshold and (k == 0) == (d["nis"] is None)
+    assert 0 < d["nis_mean"] < threshold and not d["model_mismatch"]
+    q = robot.position_slice
+    flagged = []
+    for k in range(120, 160):  # the sensor now reads the joints 0.3 rad off (a plant the model does not know)
+        shifted = obs.copy()
+        shifted[q] += 0.3
+        obs = robot.step(mpc.act(shifted, ref.window(k, mpc.lookahead)))
+        flagged.append(mpc.diagnostics["model_mismatch"])
+    assert any(flagged) and flagged[-1]
+    quiet = MPC(model, horizon=5, nis_threshold=1e9)
+    quiet.act(robot.reset(q0=ref.q[0]), ref.window(0, quiet.lookahead))
+    assert quiet.diagnostics["nis_threshold"] == 1e9
