@@ -93,10 +93,15 @@ class OSQPMPC:
         self.reset()
 
     def reset(self) -> None:
-        """Forget OSQP's warm-start point and step size (keeps the OSQP setup)."""
+        """Forget OSQP's warm-start point and step size: the next solve sets OSQP up afresh, as
+        the first one does (OSQP's workspace keeps its last iterate and its adapted rho, and with
+        ``warm_starting`` starts from them, so a kept workspace made the first plan after a reset
+        differ from a new controller's)."""
         self._primal: np.ndarray | None = None
         self._dual: np.ndarray | None = None
         self._rho: float | None = None
+        self._solver = None
+        self._weights = None
 
     def solve(self, x0: np.ndarray, cost: QuadraticCost, warm_start: np.ndarray | None = None) -> MPCSolution:
         """Solve from an action guess (rolled out for the linearisation point).

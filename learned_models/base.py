@@ -142,26 +142,32 @@ class SequenceModel(nn.Module):
         import learned_models.registry  # noqa: F401  (imports, and so registers, every model type)
 
         path = Path(path)
-        if not path.is_file():
+        if not is_file(path):
             raise CheckpointError(f"checkpoint not found: {path}")
         try:
             payload = torch.load(path, map_location="cpu", weights_only=True)
         except Exception as exc:  # noqa: BLE001 - any unpickling failure means a bad file
             raise CheckpointError(_unreadable(path, exc)) from exc
-        if not isinstance(payload, dict) or payload.get("format") != FORMAT:
+        # (the header's values are compared by type first: a crafted file may hold a tensor or a list there)
+        if not isinstance(payload, dict) or not isinstance(payload.get("format"), str) or payload["format"] != FORMAT:
             raise CheckpointError(f"{path} is not an {FORMAT} checkpoint")
-        if payload.get("version") != FORMAT_VERSION:
-            raise CheckpointError(f"{path} has format version {payload.get('version')}, expected {FORMAT_VERSION}")
-        cls = SequenceModel.registry.get(payload.get("model_type", ""))
+        version = payload.get("version")
+        if type(version) is not int or version != FORMAT_VERSION:
+            raise CheckpointError(f"{path} has format version {version!r:.40}, expected {FORMAT_VERSION}")
+        model_type = payload.get("model_type", "")
+        cls = SequenceModel.registry.get(model_type) if isinstance(model_type, str) else None
         if cls is None:
             raise CheckpointError(
-                f"{path}: unknown model type {payload.get('model_type')!r}; known: {sorted(SequenceModel.registry)}"
+                f"{path}: unknown model type {model_type!r:.40}; known: {sorted(SequenceModel.registry)}"
             )
         for key in ("config", "state_dict", "metadata"):  # (metadata is optional)
             if key not in payload and key != "metadata":
                 raise CheckpointError(f"{path} has no {key!r} (an {FORMAT} checkpoint holds config and state_dict)")
             if not isinstance(payload.get(key, {}), dict):
                 raise CheckpointError(f"{path}: {key!r} must be a dict, got {type(payload[key]).__name__}")
+        odd = sorted(str(k) for k, v in payload["config"].items() if not _plain(v))
+        if odd:  # (save writes dataclasses.asdict of a config: numbers, strings, bools, None and tuples of them)
+            raise CheckpointError(f"{path}: config fields {odd} must be numbers, strings or lists of them")
         try:
             config = cls.config_class(**_tuples(payload["config"]))
             model = cls(config)
@@ -175,7 +181,8 @@ class SequenceModel(nn.Module):
             raise CheckpointError(f"{path}: weights do not match the config: {exc}") from exc
         _check_finite_weights(path, model.state_dict())
         model.metadata = dict(payload.get("metadata", {}))
-        return model.eval()
+        _check_runs(path, model.eval())
+        return model
 
 
 def _unreadable(path: Path, exc: Exception) -> str:
@@ -208,6 +215,39 @@ def _check_finite_weights(path: Path, state: dict[str, Any]) -> None:
     ]
     if flat:
         raise CheckpointError(f"{path}: {', '.join(flat)} must be > 0 (normalisation standard deviations)")
+
+
+def is_file(path: Path) -> bool:
+    """``path.is_file()``, False where the name cannot even be looked up (too long, a NUL byte)."""
+    try:
+        return path.is_file()
+    except (OSError, ValueError):
+        return False
+
+
+def _plain(value: Any) -> bool:
+    """A value a saved config holds: None, a bool, int, float or str, or a list / tuple of them."""
+    if isinstance(value, (list, tuple)):
+        return all(_plain(v) for v in value)
+    return value is None or isinstance(value, (bool, int, float, str))
+
+
+@torch.no_grad()
+def _check_runs(path: Path, model: SequenceModel) -> None:
+    """``CheckpointError`` unless ``model`` predicts two steps at its mean observation and action
+    with finite outputs: a config value of the wrong kind that only the forward pass reads (e.g.
+    ``initial_cov: None``), or weights that overflow, would otherwise load and fail (or send NaN
+    into a controller) at the first use."""
+    norm = model.normalizer
+    obs = norm.obs_mean.detach().reshape(1, 1, -1).repeat(1, 2, 1)
+    act = norm.act_mean.detach().reshape(1, 1, -1).repeat(1, 2, 1)
+    try:
+        out = model(obs, act)
+    except Exception as exc:  # noqa: BLE001 - whatever stops the model from running is a bad file
+        raise CheckpointError(f"{path}: the model does not run ({type(exc).__name__}: {exc})") from exc
+    bad = [name for name, v in out._asdict().items() if isinstance(v, torch.Tensor) and not torch.isfinite(v).all()]
+    if bad:
+        raise CheckpointError(f"{path}: the model's {', '.join(bad)} are not finite at its mean observation and action")
 
 
 def _tuples(config: dict[str, Any]) -> dict[str, Any]:

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import copy
 import math
+import numbers
 import time
 from dataclasses import dataclass, field
 
@@ -54,10 +55,51 @@ class TrainConfig:
     rollout_weight: float = 1.0
 
     def __post_init__(self) -> None:
-        if self.rollout_steps < 0 or not self.rollout_weight >= 0:
+        """Raises ``ValueError`` for a field no training can run with (a ``TypeError`` for a value
+        that is not a number): counts that are not integers (``epochs``, ``batch_size``,
+        ``patience`` >= 1; ``keep_first``, ``rollout_steps`` >= 0; ``seed`` any), an ``lr`` that is
+        not finite and > 0, a ``grad_clip`` or ``max_minutes`` that is not > 0 (inf: no clip, no
+        budget), an ``imputation`` outside [0, 1), weights that are not finite and >= 0."""
+        for name, low in (("epochs", 1), ("batch_size", 1), ("patience", 1), ("keep_first", 0), ("rollout_steps", 0)):
+            _check_count(name, getattr(self, name), low)
+        _check_count("seed", self.seed, None)
+        for field_name, strict, inf_ok in (
+            ("lr", True, False),
+            ("grad_clip", True, True),
+            ("max_minutes", True, True),
+            ("imputation", False, False),
+            ("variance_weight", False, False),
+            ("rollout_weight", False, False),
+        ):
+            value = getattr(self, field_name)
+            number = _real(field_name, value)
+            ok = (number > 0 if strict else number >= 0) and (math.isfinite(number) or (inf_ok and number > 0))
+            if not ok:
+                kind = "finite and " if not inf_ok else ""
+                raise ValueError(f"{field_name} must be {kind}{'>' if strict else '>='} 0, got {value!r:.40}")
+        if not self.imputation < 1:
             raise ValueError(
-                f"rollout_steps and rollout_weight must be >= 0, got {self.rollout_steps}, {self.rollout_weight}"
+                f"imputation must be in [0, 1) (the share of observations hidden), got {self.imputation!r}"
             )
+
+
+def _real(name: str, value: object) -> float:
+    """``value`` as a float (an int beyond the float range as +-inf); ``TypeError`` unless it is a
+    real number (Python or numpy, not a bool)."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
+        raise TypeError(f"{name} must be a number, got {value!r}")
+    try:
+        return float(value)
+    except OverflowError:
+        return -math.inf if str(value).startswith("-") else math.inf
+
+
+def _check_count(name: str, value: object, low: int | None) -> None:
+    """``ValueError`` unless ``value`` is an integer (Python or numpy, not a bool) >= ``low``."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)):
+        raise ValueError(f"{name} must be an integer{'' if low is None else f' >= {low}'}, got {value!r}")
+    if low is not None and value < low:
+        raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
 
 
 @dataclass
