@@ -416,6 +416,14 @@ def card_markdown(card: dict[str, Any]) -> str:
             if card.get("feedforward")
             else []
         ),
+        *(
+            [
+                f"- Model-consistency monitor ({settings_name}, read by `MPC(model)`; "
+                f"`python -m scripts.calibrate_monitor`): {_fmt(card['monitor'])}."
+            ]
+            if card.get("monitor")
+            else []
+        ),
         f"- Rebuild from nothing: `{card['rebuild']}`"
         + (
             f" ({card['rebuild_wall_s'] / 60:.1f} min here"

@@ -120,3 +120,19 @@ def test_the_mpc_reports_the_statistic_and_flags_when_the_robot_stops_doing_what
     quiet = MPC(model, horizon=5, nis_threshold=1e9)
     quiet.act(robot.reset(q0=ref.q[0]), ref.window(0, quiet.lookahead))
     assert quiet.diagnostics["nis_threshold"] == 1e9
+
+
+@pytest.mark.mujoco
+def test_calibrate_monitor_script_dry_run_prints_the_entry_and_writes_nothing(tmp_path, capsys):
+    from learned_models.pretrained import settings_path
+    from scripts import calibrate_monitor
+
+    before = settings_path("hydraulic", "acrkn").read_text()
+    assert calibrate_monitor.main(["--robots", "hydraulic", "--cache", str(tmp_path), "--dry-run"]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith("hydraulic: {") and '"nis_threshold"' in out
+    assert settings_path("hydraulic", "acrkn").read_text() == before
+    entry = calibrate_monitor.calibrate("hydraulic", tmp_path, 0.999, 1.5)  # the collection is cached now
+    assert entry["nis_threshold"] > 0 and "0.999 quantile" in entry["calibration"]
+    with pytest.raises(SystemExit):
+        calibrate_monitor.main(["--robots", "hydraulic", "--factor", "0.5", "--dry-run"])

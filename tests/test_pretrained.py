@@ -139,11 +139,12 @@ def test_carried_settings_update_leaves_the_weights_and_the_rest_of_the_card(tmp
     assert card == json.loads((tmp_path / "hydraulic_acrkn.json").read_text())
     assert card["mpc"] == {"rate_weight": 3.0, "effort_weight": 0.5} and card["feedforward"] is None
     changed = {k for k in card if card[k] != card_before.get(k)}
-    assert changed <= {"mpc", "feedforward", "size_bytes", "rebuild"}
+    assert changed <= {"mpc", "feedforward", "monitor", "size_bytes", "rebuild"}  # (this file has no monitor entry)
     md = (tmp_path / "hydraulic_acrkn.md").read_text().splitlines()
     settings = [line for line in md if line.startswith("- MPC settings (`hydraulic_acrkn.settings.json`")]
     assert settings and settings[0].endswith(": rate_weight 3.0, effort_weight 0.5.")
-    assert [line for line in md if line not in settings] == [line for line in md_before if "- MPC settings" not in line]
+    carried = ("- MPC settings", "- Model-consistency monitor")
+    assert [line for line in md if line not in settings] == [line for line in md_before if not line.startswith(carried)]
     loaded = load_pretrained("hydraulic", directory=tmp_path)
     assert loaded.metadata["mpc"] == {"rate_weight": 3.0, "effort_weight": 0.5}
     assert MPC(loaded).config.rate_weight == 3.0

@@ -6,7 +6,8 @@ runtime settings tuned for it (``<robot>_<kind>.settings.json``) and a model car
 kind are plain names (letters, digits, ``_``, ``-`` and single dots, no path separators, no
 ``..``), so they only ever pick a file of the folder searched; anything else is a
 ``CheckpointError`` that lists the names there. The settings
-file holds ``{"mpc": {<MPCConfig field>: value}, "feedforward": {...}}`` (each entry optional);
+file holds ``{"mpc": {<MPCConfig field>: value}, "feedforward": {...}, "monitor": {"nis_threshold": ...}}``
+(each entry optional);
 :func:`load_pretrained` puts its entries into ``model.metadata``, where ``MPC(model)`` and
 ``InverseFeedForward.for_robot`` read them. Every file here is written by
 ``python -m scripts.make_pretrained``; this module only finds and loads them (it knows nothing
@@ -21,13 +22,13 @@ import re
 from pathlib import Path
 from typing import Any
 
-from learned_models.base import SequenceModel
+from learned_models.base import SequenceModel, is_file
 from learned_models.errors import CheckpointError
 
 PRETRAINED_DIR = Path(__file__).resolve().parent
 REBUILD = "python -m scripts.make_pretrained --robots {robot}"
 # the entries of a settings file, each put into the loaded model's metadata under its name
-SETTINGS_KEYS = ("mpc", "feedforward")
+SETTINGS_KEYS = ("mpc", "feedforward", "monitor")
 _PLAIN = re.compile(r"[A-Za-z0-9_-]+(\.[A-Za-z0-9_-]+)*")
 
 
@@ -85,12 +86,16 @@ def read_settings(path: str | Path) -> dict[str, dict[str, Any]]:
             than :data:`SETTINGS_KEYS`.
     """
     path = Path(path)
-    if not path.is_file():
+    if not is_file(path):
         return {}
     try:
-        settings = json.loads(path.read_text())
-    except json.JSONDecodeError as exc:
+        settings = json.loads(path.read_bytes().decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise CheckpointError(f"settings file {path} is not valid JSON: {exc}") from exc
+    except RecursionError as exc:
+        raise CheckpointError(f"settings file {path} is not valid JSON: nested too deeply") from exc
+    except OSError as exc:
+        raise CheckpointError(f"settings file {path} cannot be read: {exc}") from exc
     if not isinstance(settings, dict) or not all(isinstance(v, dict) for v in settings.values()):
         raise CheckpointError(f'settings file {path} must hold an object of objects, e.g. {{"mpc": {{...}}}}')
     unknown = set(settings) - set(SETTINGS_KEYS)
@@ -116,7 +121,7 @@ def available(directory: str | Path | None = None) -> list[str]:
 def load_card(name: str, kind: str = "acrkn", directory: str | Path | None = None) -> dict[str, Any]:
     """The model card of a shipped checkpoint (data, training command, figures)."""
     path = pretrained_path(name, kind, directory).with_suffix(".json")
-    if not path.is_file():
+    if not is_file(path):
         raise CheckpointError(f"model card not found: {path}; rebuild it with `{REBUILD.format(robot=name)}`")
     return json.loads(path.read_text())
 
@@ -133,7 +138,7 @@ def load_pretrained(name: str, kind: str = "acrkn", directory: str | Path | None
     """
     path = pretrained_path(name, kind, directory)
     rebuild = REBUILD.format(robot=name)
-    if not path.is_file():
+    if not is_file(path):  # (a name too long for the file system is a name that is not there)
         shipped = available(directory)
         names = sorted({s.rsplit("_", 1)[0] for s in shipped})
         if name in names or not names:  # a known robot's file of this kind is missing (or all are): rebuild
