@@ -16,7 +16,10 @@ shipped model's plain MPC (``MPC(model, horizon, solver)``, no supervisor) runs 
   outputs one and ``H`` steps ahead against what the plant then did (the model's k-step error
   along the plan actually flown);
 - ``cost_gap``: the cost of the executed window (measured outputs, same weights) minus the plan's
-  predicted cost, relative (a plan the model rates well and the plant does not).
+  predicted cost, relative (a plan the model rates well and the plant does not);
+- ``nis_mean``: the filter's smoothed normalised innovation statistic (``acrkn_mpc.monitor``) and
+  the first step its mismatch flag is up (``mismatch_at``), beside the first step the joint error
+  passes the demo supervisor's ``enter_error`` (``error_enter_at``): which warns first.
 
 The loss step is the first with joint error above ``--lost-above``; each figure is summarised
 over the tracked part of the run and over the steps just before the loss.
@@ -34,7 +37,7 @@ from typing import Any
 import numpy as np
 
 from acrkn_mpc import MPC, make_reference, make_robot, run_closed_loop
-from acrkn_mpc.demo import DEFAULT_HORIZON
+from acrkn_mpc.demo import DEFAULT_HORIZON, SUPERVISOR
 from learned_models.acrkn_numpy import softmax
 from learned_models.pretrained import load_model, load_pretrained
 
@@ -77,6 +80,8 @@ class Recorder:
                 "coverage": float(np.max(np.abs((np.asarray(obs) - self._mean) / self._std))),
                 "cov": float(belief.cov[:2].sum()),
                 "plan_cov": float(ahead.cov[:2].sum()) if plan is not None else float("nan"),
+                "nis_mean": self.mpc.diagnostics.get("nis_mean"),
+                "mismatch": bool(self.mpc.diagnostics.get("model_mismatch")),
                 "plan": self.mpc.diagnostics.get("predicted_outputs"),
                 "plan_cost": self.mpc.diagnostics.get("cost"),
             }
@@ -133,7 +138,10 @@ def analyse(
         "plan_cov": np.array([r["plan_cov"] for r in recorder.rows]),
         "plan_error_k1": plan_err[:, 0],
         "plan_error_kH": plan_err[:, 1],
+        "nis_mean": np.array([np.nan if r["nis_mean"] is None else r["nis_mean"] for r in recorder.rows]),
     }
+    flagged = np.flatnonzero([r["mismatch"] for r in recorder.rows])
+    entered = np.flatnonzero(err > SUPERVISOR.enter_error)
     summary = {}
     for phase, part in _phases(len(recorder.rows), lost_at).items():
         summary |= {f"{k}_{phase}": float(np.nanmedian(v[part])) if v[part].size else None for k, v in series.items()}
@@ -141,6 +149,9 @@ def analyse(
         "robot": robot_name,
         "seed": seed,
         "lost_at_step": lost_at,
+        "mismatch_at": int(flagged[0]) if flagged.size else None,
+        "error_enter_at": int(entered[0]) if entered.size else None,
+        "nis_threshold": recorder.mpc.tracker.monitor.threshold,
         "steps": len(recorder.rows),
         "rmse": float(result.metrics["rmse"]),
         "max_error": float(result.metrics["max_error"]),
@@ -182,7 +193,7 @@ def plot(runs: list[dict], path: Path) -> None:
 
 
 def markdown(runs: list[dict], args: argparse.Namespace) -> str:
-    cols = ("rho", "plan_error_k1", "plan_error_kH", "cov", "plan_cov", "coverage")
+    cols = ("rho", "plan_error_k1", "plan_error_kH", "cov", "plan_cov", "coverage", "nis_mean")
     lines = [
         "## Why references are lost (diagnosis)",
         "",
@@ -199,16 +210,21 @@ def markdown(runs: list[dict], args: argparse.Namespace) -> str:
         " radius of the learned transition A(z) at the belief; plan error: the plan's joint-position error 1"
         f" and H = {args.horizon} steps ahead against what the plant did (rad); cov: trace of the belief"
         " covariance; plan_cov: its trace after the plan's H predict steps; coverage: largest"
-        " |o - mean| / std under the model's normalisation.",
+        " |o - mean| / std under the model's normalisation; nis_mean: the smoothed innovation statistic."
+        f" Warnings: the first step the error exceeds {SUPERVISOR.enter_error} rad (the supervisor's switch) and"
+        " the first step the model-consistency flag is up (nis_mean above the model's threshold).",
         "",
-        "| seed | lost at step | max error (rad) | " + " | ".join(cols) + " |",
-        "|---|---|---|" + "---|" * len(cols),
+        "| seed | lost at step | error > enter at | mismatch flag at | max error (rad) | " + " | ".join(cols) + " |",
+        "|---|---|---|---|---|" + "---|" * len(cols),
     ]
     for r in runs:
         s = r["summary"]
-        lost = "-" if r["lost_at_step"] is None else str(r["lost_at_step"])
+        step = lambda v: "-" if v is None else str(v)  # noqa: E731
         cells = [f"{_g(s[f'{c}_early'])} -> {_g(s[f'{c}_late'])}" for c in cols]
-        lines.append(f"| {r['seed']} | {lost} | {r['max_error']:.3f} | " + " | ".join(cells) + " |")
+        lines.append(
+            f"| {r['seed']} | {step(r['lost_at_step'])} | {step(r.get('error_enter_at'))} | "
+            f"{step(r.get('mismatch_at'))} | {r['max_error']:.3f} | " + " | ".join(cells) + " |"
+        )
     return "\n".join(lines) + "\n"
 
 

@@ -458,6 +458,10 @@ def test_lost_references_records_the_belief_along_the_loop(tmp_path):
     run = json.loads(out.with_suffix(".json").read_text())["runs"][0]
     assert run["steps"] == 30 and len(run["series"]["rho"]) == 30
     assert all(r > 0 for r in run["series"]["rho"]) and out.with_suffix(".png").is_file()
+    nis = run["series"]["nis_mean"]
+    assert nis[0] is None and all(v > 0 for v in nis[1:])  # (no statistic on the first step)
+    assert run["nis_threshold"] > 0 and "mismatch_at" in run and "error_enter_at" in run
+    assert "mismatch flag at" in out.with_suffix(".md").read_text()
 
     from acrkn_mpc import MPC, load_pretrained
 
@@ -644,3 +648,59 @@ def test_score_checkpoints_scores_every_checkpoint_on_both_splits(tmp_path):
     assert len(rows) == 2 and "test split of a.npz" in rows[0] and "joined test split of the 2 files" in rows[1]
     # copy-last on identical files: the same error on both splits (b's test episodes are a's)
     assert rows[0].split("|")[3:5] == rows[1].split("|")[3:5]
+
+
+def test_robustness_recovery_is_the_first_stretch_back_under_the_nominal_level():
+    from scripts import robustness as rb
+
+    dt = 0.01
+    hold = int(round(rb.RECOVERED_HOLD_S / dt))
+    error = np.concatenate([np.full(50, 0.004), np.full(30, 0.3), np.full(10, 0.005), [0.2], np.full(200, 0.005)])
+    rec = {"error": error.tolist(), "blackout_end": 50}
+    t, after = rb.recovery(rec, nominal_max=0.004, dt=dt)  # level max(0.008, 0.01) = 0.01
+    assert t == pytest.approx((30 + 10 + 1) * dt)  # the first 10 calm steps are cut by the 0.2 spike
+    assert after == pytest.approx(0.005)  # from 1 s after the end (step 150): the spike at 90 is before it
+    assert hold == 20
+    never, _ = rb.recovery({"error": [0.0] * 10 + [1.0] * 50, "blackout_end": 10}, nominal_max=0.0, dt=dt)
+    assert never is None
+
+
+def test_robustness_faulty_wrapper_hides_and_corrupts_exactly_the_steps_asked():
+    from scripts.robustness import ABSURD_VALUE, Faulty
+
+    class Echo:
+        lookahead = 2
+        diagnostics = {"x": 1}
+
+        def reset(self):
+            self.seen = []
+
+        def act(self, obs, reference, valid=True):
+            self.seen.append((obs.copy(), valid))
+            return np.zeros(1)
+
+    inner = Echo()
+    f = Faulty(inner, missing=lambda k: k == 1, absurd=lambda k: k == 2)
+    f.reset()
+    for _ in range(4):
+        f.act(np.ones(3), None, True)
+    (o0, v0), (o1, v1), (o2, v2), (o3, v3) = inner.seen
+    assert v0 and (o0 == 1).all() and not v1 and np.isnan(o1).all()
+    assert v2 and (o2 == ABSURD_VALUE).all() and v3 and (o3 == 1).all()
+    assert f.lookahead == 2 and f.diagnostics == {"x": 1}
+
+
+@pytest.mark.mujoco
+def test_robustness_script_writes_the_table_with_recovery_and_no_invalid_command(tmp_path):
+    from scripts import robustness as rb
+
+    argv = ["--robots", "hydraulic", "--cases", "blackout_10", "absurd", "--controllers", "pd", "--seeds", "4001"]
+    assert rb.main(argv + ["--workers", "1", "--cache", str(tmp_path / "c"), "--out", str(tmp_path)]) == 0
+    doc = json.loads((tmp_path / "robustness.json").read_text())
+    rows = doc["robots"]["hydraulic"]
+    assert list(rows) == ["nominal", "blackout_10", "absurd"]  # (nominal added: recovery is measured against it)
+    pd = rows["blackout_10"]["pd"]
+    assert pd["references"] == 1 and pd["invalid_commands"] == 0 and pd["recovered"] == 1
+    assert pd["recovery_s"] is not None and pd["max_error_after"] >= 0
+    assert rows["absurd"]["pd"]["max_error"] == pytest.approx(rows["nominal"]["pd"]["max_error"], rel=0.2)
+    assert "| blackout_10 |" in (tmp_path / "robustness.md").read_text()
