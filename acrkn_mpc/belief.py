@@ -241,8 +241,12 @@ class BeliefTracker(_Tracked):
 
 def checked_observation(obs: np.ndarray, model) -> np.ndarray:
     """``obs`` as a float64 ``(d_o,)`` vector, or a ``ValueError`` that says what the model
-    expects (an observation of another robot is the usual cause)."""
-    obs = np.asarray(obs, dtype=np.float64)
+    expects (an observation of another robot is the usual cause; one that is not an array of
+    numbers, e.g. a dict, is a ``ValueError`` too, never numpy's ``TypeError``)."""
+    try:
+        obs = np.asarray(obs, dtype=np.float64)
+    except (TypeError, ValueError) as exc:  # (a dict, an object, ragged rows, strings)
+        raise ValueError(f"an observation must be an array of {model.obs_dim} numbers, got {obs!r:.60}") from exc
     if obs.size != model.obs_dim:
         robot = getattr(model, "metadata", {}).get("robot")
         trained = f" (trained on {robot!r})" if robot else ""

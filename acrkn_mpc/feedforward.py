@@ -12,7 +12,15 @@ import torch
 from acrkn_mpc.belief import BeliefTracker, checked_observation
 from acrkn_mpc.inverse_chain import ReferenceInverseChain
 from acrkn_mpc.mpc import model_observation_range
-from controllers import PD, FeedForwardPD, ObservationRange, checked_reference, plausible_observation, reference_outputs
+from controllers import (
+    PD,
+    FeedForwardPD,
+    ObservationRange,
+    check_plausible_reference,
+    checked_reference,
+    plausible_observation,
+    reference_outputs,
+)
 from learned_models.acrkn import ACRKN
 from learned_models.base import SequenceModel
 from sim.protocol import Robot
@@ -51,7 +59,9 @@ class InverseFeedForward:
     :meth:`act` checks its input before the belief, the chain or the term moves: the observation
     is any array with ``d_o`` entries (used raveled; another size is a ``ValueError`` naming what
     the model takes), and the window's first ``lookahead + 1`` rows of ``q``, ``qd``, ``qdd`` must
-    be finite ``(n_joints,)`` rows (else ``controllers.ProblemError``, a ``ValueError``). An
+    be finite ``(n_joints,)`` rows inside :attr:`observation_range` (else
+    ``controllers.ProblemError``, a ``ValueError``: the head reads them as observations, and a
+    finite but absurd row, 1e300 rad, would overflow the belief or the chain for good). An
     observation with an entry that is not finite or lies outside :attr:`observation_range` (the
     PD's, i.e. the robot's with :meth:`for_robot`; else the model's,
     :func:`acrkn_mpc.mpc.model_observation_range`) is a missing sample for the belief and the PD
@@ -172,7 +182,8 @@ class InverseFeedForward:
         t0 = time.perf_counter()
         obs = checked_observation(obs, self.tracker.model)  # both checks before any state moves
         reader = "the inverse chain" if self.chain is not None else "InverseFeedForward"
-        checked_reference(reference, self.lookahead + 1, self._n_joints, reader)
+        rows = checked_reference(reference, self.lookahead + 1, self._n_joints, reader)
+        check_plausible_reference(rows, self.observation_range, reader)  # (the head reads them as observations)
         usable = bool(valid) and plausible_observation(obs, self.observation_range)
         self.rejected_count += bool(valid) and not usable
         valid = usable  # (a refused sample is a missing one for the belief and the PD)

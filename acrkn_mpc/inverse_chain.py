@@ -34,8 +34,9 @@ class ReferenceInverseChain:
         model: a trained ac-RKN with an inverse head.
         low, high: ``(d_a,)`` actuator limits the outputs are clipped to (the chain predicts
             with the clipped action, as a controller would send it).
-        ahead: steps the chain runs past the current control step (the reference window must
-            have ``ahead + 2`` rows).
+        ahead: steps the chain runs past the current control step (it reads ``ahead + 2`` rows of
+            the reference window; a shorter window is padded with its last row, as
+            ``controllers.RecedingHorizonMPC`` pads its output reference).
         keep: how many of its latest outputs :meth:`advance` returns (``1 <= keep``).
         step: the numpy mean step of the model's planning copy, when the caller has it.
     """
@@ -57,8 +58,30 @@ class ReferenceInverseChain:
 
     @property
     def rows_needed(self) -> int:
-        """Reference window rows (``lookahead + 1``) that :meth:`advance` needs."""
+        """Reference window rows (``lookahead + 1``) that :meth:`advance` reads (a shorter window
+        is padded with its last row)."""
         return self.ahead + 2
+
+    def _rows(self, reference: Any) -> tuple[np.ndarray, np.ndarray]:
+        """``q, qd`` of ``reference`` as float64 ``(rows_needed, n)``: its first rows, a shorter
+        window padded by repeating its last row (the end of a reference: it holds there).
+
+        Raises:
+            ValueError: ``q`` or ``qd`` is not a non-empty ``(rows, n)`` array of numbers, or they
+                differ in shape (checked before the chain moves).
+        """
+        try:
+            q, qd = (np.asarray(getattr(reference, f), dtype=np.float64) for f in ("q", "qd"))
+        except (AttributeError, TypeError, ValueError) as exc:
+            raise ValueError(f"the inverse chain needs a reference window with q and qd arrays: {exc}") from exc
+        if q.ndim != 2 or len(q) < 1 or q.shape != qd.shape:
+            raise ValueError(
+                f"the inverse chain needs q and qd of one shape (rows >= 1, n_joints), got {q.shape} and {qd.shape}"
+            )
+        n = self.rows_needed
+        if len(q) < n:
+            q, qd = (np.concatenate([a, np.repeat(a[-1:], n - len(a), 0)]) for a in (q, qd))
+        return q[:n], qd[:n]
 
     def reset(self) -> None:
         self.tracker.reset()
@@ -69,14 +92,11 @@ class ReferenceInverseChain:
     @torch.no_grad()
     def advance(self, reference: Any) -> np.ndarray:
         """Run the chain to ``ahead`` steps past this control step (row 0 of ``reference``, a
-        window with ``q, qd``) and return its latest outputs ``(n, d_a)``, oldest first: up to
-        ``keep`` of them, ending at step ``now + ahead`` (fewer at the start). One call per control step."""
+        window with ``q, qd``; one shorter than :attr:`rows_needed` is padded with its last row)
+        and return its latest outputs ``(n, d_a)``, oldest first: up to ``keep`` of them, ending at
+        step ``now + ahead`` (fewer at the start). One call per control step."""
         model = self.tracker.model
-        q, qd = np.asarray(reference.q), np.asarray(reference.qd)
-        if len(q) < self.rows_needed:
-            raise ValueError(
-                f"the reference window has {len(q)} rows; the inverse chain needs lookahead + 1 = {self.rows_needed}"
-            )
+        q, qd = self._rows(reference)  # (a ValueError here leaves the chain as it was)
         while self._next <= self._step + self.ahead:
             row = self._next - self._step
             self.tracker.update(reference_outputs(q[row : row + 1], qd[row : row + 1], model.obs_dim)[0])

@@ -358,6 +358,7 @@ class MPC(RecedingHorizonMPC):
             fallback=fallback,
             effort_reference=chain,
             jump_threshold=c.jump_threshold,
+            reference_range=self.observation_range,  # (a reference no sensor could report is broken)
         )
 
     def reset(self) -> None:
@@ -369,7 +370,12 @@ class MPC(RecedingHorizonMPC):
     def act(self, obs: np.ndarray, reference: ReferenceWindow, valid: bool = True) -> np.ndarray:
         """As :meth:`controllers.RecedingHorizonMPC.act`; ``diagnostics["rejected_observations"]``
         counts the observations since :meth:`reset` that came with ``valid=True`` and were refused
-        (not finite, or outside :attr:`observation_range`)."""
+        (not finite, or outside :attr:`observation_range`). An observation that is not ``d_o``
+        numbers (another size, a dict, strings) is a ``ValueError``, raised before the belief
+        moves; a reference window shorter than ``horizon + 1`` rows is padded with its last row
+        (for the inverse effort reference too); a reference row outside :attr:`observation_range`
+        (finite but absurd, e.g. 1e300 rad) is a ``controllers.ProblemError``, raised before any
+        state moves (fed to the model, it would overflow the inverse chain for good)."""
         action = super().act(obs, reference, valid)
         self._count_rejected()
         return action

@@ -134,6 +134,44 @@ def plausible_observation(obs: np.ndarray, bounds: ObservationRange | None) -> b
     return obs.shape == low.shape and bool(((obs >= low) & (obs <= high)).all())
 
 
+def check_plausible_reference(
+    rows: dict[str, np.ndarray], bounds: ObservationRange | None, who: str = "the controller"
+) -> None:
+    """``ProblemError`` when a checked reference row asks for an observation outside ``bounds``
+    (the controller's plausible observation range, :func:`observation_range`).
+
+    A learned-model controller feeds reference rows to its model as observations (the inverse
+    head's desired sample, the reference-driven belief): a finite but absurd row (1e300 rad) no
+    sensor could report overflows the network and leaves a NaN state behind, so it is refused,
+    like a NaN row, before the controller changes any state.
+
+    Args:
+        rows: ``{"q", "qd", ...}`` from :func:`checked_reference`, ``(rows, n_joints)`` each.
+        bounds: ``(low, high)`` over ``[q, qd]`` (``2 n_joints`` entries) or over ``q`` alone
+            (``n_joints``); None, or another size: nothing to check here.
+        who: the reader, named in the message.
+    """
+    if bounds is None:
+        return
+    low, high = bounds
+    q, qd = rows["q"], rows["qd"]
+    n = q.shape[-1]
+    if low.size == 2 * n:
+        wanted = np.concatenate([q, qd], axis=-1)
+    elif low.size == n:
+        wanted = q
+    else:
+        return
+    outside = (wanted < low) | (wanted > high)
+    if outside.any():
+        row, j = (int(i) for i in np.argwhere(outside)[0])
+        field, joint = ("q", j) if j < n else ("qd", j - n)
+        raise ProblemError(
+            f"reference {field} row {row} joint {joint + 1}: {wanted[row, j]:.6g} is outside the plausible "
+            f"observation range [{low[j]:.6g}, {high[j]:.6g}] of {who}"
+        )
+
+
 @runtime_checkable
 class Controller(Protocol):
     """A feedback controller the closed-loop runner can drive.

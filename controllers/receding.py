@@ -14,7 +14,13 @@ import numpy as np
 
 from controllers.errors import ControllerError, ProblemError
 from controllers.problem import Bounds, MPCSolution, QuadraticCost, SolveStatus, TrackingCost
-from controllers.protocol import Controller, ReferenceWindow, checked_reference
+from controllers.protocol import (
+    Controller,
+    ObservationRange,
+    ReferenceWindow,
+    check_plausible_reference,
+    checked_reference,
+)
 
 
 def shift_plan(actions: np.ndarray) -> np.ndarray:
@@ -172,7 +178,13 @@ class Solver(Protocol):
 
 
 class EffortReference(Protocol):
-    """The effort term's ``u_ref (H, nu)`` along the reference, advanced once per control step."""
+    """The effort term's ``u_ref (H, nu)`` along the reference, advanced once per control step.
+
+    ``advance`` gets the window's rows :class:`RecedingHorizonMPC` checked (finite ``q``, ``qd``,
+    ``qdd`` of ``1 .. horizon + 1`` rows each, the same count for all three): a shorter window
+    than it reads is to be padded with its last row, as the loop pads the output reference, so
+    that nothing fails after the estimator took the observation in.
+    """
 
     def reset(self) -> None: ...
 
@@ -218,6 +230,10 @@ class RecedingHorizonMPC:
             the estimator's last action).
         effort_reference: optional ``u_ref`` source for the effort term.
         jump_threshold: a reference step larger than this (output units) counts as a jump.
+        reference_range: the plausible observation range ``(low, high)`` (``2 n_joints`` or
+            ``n_joints`` entries, :func:`controllers.check_plausible_reference`): a reference row
+            outside it is a ``ProblemError`` before anything moves (a learned model fed an absurd
+            finite row overflows; e.g. the inverse effort reference's chain); None: finiteness only.
     """
 
     def __init__(
@@ -232,8 +248,10 @@ class RecedingHorizonMPC:
         fallback: Controller | None = None,
         effort_reference: EffortReference | None = None,
         jump_threshold: float = np.inf,
+        reference_range: ObservationRange | None = None,
     ) -> None:
         self.estimator, self.solver, self.weights, self.bounds = estimator, solver, weights, bounds
+        self.reference_range = reference_range
         self.output_dim, self.horizon, self.lookahead = int(output_dim), int(horizon), int(horizon)
         self.warm_start, self.fallback, self.effort_reference = warm_start, fallback, effort_reference
         self.jump_threshold = float(jump_threshold)
@@ -259,10 +277,11 @@ class RecedingHorizonMPC:
     def act(self, obs: np.ndarray, reference: ReferenceWindow, valid: bool = True) -> np.ndarray:
         """The action ``(nu,)`` for the observation ``(d_o,)`` and a reference window with
         ``q, qd, qdd`` of shape ``(horizon + 1, n_joints)`` (a shorter one is padded with its last
-        row); a NaN / inf in the rows read is a ``ProblemError``, raised before any state moves."""
+        row); a NaN / inf in the rows read, or a row outside :attr:`reference_range`, is a
+        ``ProblemError``, raised before any state moves."""
         t0 = time.perf_counter()
-        y_ref, jump = self._take_in(obs, reference, valid)
-        u_ref = None if self.effort_reference is None else self.effort_reference.advance(reference)
+        y_ref, jump, window = self._take_in(obs, reference, valid)
+        u_ref = None if self.effort_reference is None else self.effort_reference.advance(window)
         est = self.estimator
         if not est.ready:  # nothing to plan from yet: hold what the estimator assumes
             self._report(None, t0, False, status="no_observation")
@@ -284,38 +303,46 @@ class RecedingHorizonMPC:
         action = np.asarray(action, dtype=np.float64).reshape(-1)
         if action.shape != self.bounds.action_low.shape or not np.isfinite(action).all():
             raise ProblemError(f"follow needs a finite action of shape {self.bounds.action_low.shape}, got {action}")
-        self._take_in(obs, reference, valid)
+        _, _, window = self._take_in(obs, reference, valid)
         if self.effort_reference is not None:  # it runs along the reference one step per control step
-            self.effort_reference.advance(reference)
+            self.effort_reference.advance(window)
         self.estimator.applied(action)
         self.receding.previous = None
         self._report(None, t0, False, status="followed")
 
-    def _take_in(self, obs: np.ndarray, reference: ReferenceWindow, valid: bool) -> tuple[np.ndarray, bool]:
-        """Give the observation to the estimator; the horizon's output reference and whether it
-        jumped since the last step.
+    def _take_in(
+        self, obs: np.ndarray, reference: ReferenceWindow, valid: bool
+    ) -> tuple[np.ndarray, bool, SimpleNamespace]:
+        """Give the observation to the estimator; the horizon's output reference, whether it
+        jumped since the last step, and the checked rows of the window (``q``, ``qd``, ``qdd``,
+        what the effort reference reads).
 
         Raises:
             ProblemError: the window's ``q``, ``qd`` or ``qdd`` is not ``(rows, n_joints)`` or has
-                NaN / inf in the rows the horizon reads (:func:`controllers.checked_reference`),
-                checked before the estimator or anything else moves.
+                NaN / inf in the rows the horizon reads (:func:`controllers.checked_reference`), a
+                row outside :attr:`reference_range`, or columns that do not match the outputs;
+                all checked before the estimator or anything else moves.
         """
-        rows = checked_reference(reference, self._rows_read(reference), None, type(self).__name__)
+        who = type(self).__name__
+        rows = checked_reference(reference, self._rows_read(reference), None, who)
+        check_plausible_reference(rows, self.reference_range, who)
+        window = SimpleNamespace(**rows)
+        H = self.horizon
+        y_ref = horizon_reference(window, self.output_dim, H)  # (the rows checked)
         self._obs, self._ref, self._valid = obs, reference, valid
         self._fallback_cache = None
         self.estimator.update(obs, valid)
-        H = self.horizon
-        y_ref = horizon_reference(SimpleNamespace(**rows), self.output_dim, H)  # (the rows checked)
         last = self._last_ref
         jump = last is not None and float(np.max(np.abs(y_ref[0] - last))) > self.jump_threshold
         self._last_ref = y_ref[1] if H > 1 else y_ref[0]
-        return y_ref, jump
+        return y_ref, jump, window
 
     def _rows_read(self, reference: ReferenceWindow) -> int:
         """The window rows the horizon reads: ``horizon + 1``, or all of a shorter window (padded
         with its last row); 1 where ``q`` has no rows to count (``checked_reference`` says why)."""
+        q: Any = getattr(reference, "q", None)
         try:
-            shape = np.shape(getattr(reference, "q", None))
+            shape = np.shape(q)
         except (TypeError, ValueError):  # (e.g. ragged rows)
             return 1
         return max(1, min(self.horizon + 1, shape[0])) if shape else 1

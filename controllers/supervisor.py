@@ -18,7 +18,8 @@ plans nothing), so those steps cost the fallback's time and a filter update. A m
 observation keeps the current mode, and so does one that is not plausible (an entry outside the
 declared observation range, :func:`controllers.plausible_observation`): a sensor fault must not
 switch controllers. Row 0 of the reference window is checked
-(:func:`controllers.checked_reference`) before anything moves.
+(:func:`controllers.checked_reference`) before anything moves, and so is that the observation is
+an array of numbers (else ``controllers.ProblemError``, a ``ValueError``).
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ from typing import Any
 
 import numpy as np
 
+from controllers.errors import ProblemError
 from controllers.protocol import (
     ObservationRange,
     ReferenceWindow,
@@ -143,7 +145,10 @@ class Supervisor:
         t0 = time.perf_counter()
         q_ref = checked_reference(reference, 1, None, type(self).__name__)["q"][0]
         where = slice(0, q_ref.size) if self.position_slice is None else self.position_slice
-        flat = np.asarray(obs, dtype=np.float64).reshape(-1)
+        try:
+            flat = np.asarray(obs, dtype=np.float64).reshape(-1)
+        except (TypeError, ValueError) as exc:  # (a dict, an object, ragged rows: refused before anything moves)
+            raise ProblemError(f"observation: expected an array of numbers, got {obs!r:.60}") from exc
         q = flat[where]
         if valid and q.shape == q_ref.shape and plausible_observation(flat, self.observation_range):
             self._update_mode(float(np.max(np.abs(q - q_ref))))

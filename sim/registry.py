@@ -23,9 +23,12 @@ ROBOTS: dict[str, tuple[type, Callable[[Any], MujocoRobot]]] = {
     "hydraulic": (HydraulicConfig, make_hydraulic),
 }
 
-_NON_NEGATIVE = ("payload_kg", "friction_scale", "stiffness_scale")
 #: control period range (s) per robot; the physics step is 1 ms for all
 DT_RANGE = {"panda": (0.001, 0.010), "pam": (0.001, 0.02), "hydraulic": (0.001, 0.02)}
+#: the most physics steps per control step (``dt / timestep``): the default 1 ms physics step
+#: gives 1 to 20; more is a physics step no experiment here needs (1e-6 s would be 10,000 MuJoCo
+#: steps per control step, a run of hours), so it is refused instead of silently crawling
+MAX_SUBSTEPS = 100
 
 
 def robot_config(name: str, **overrides: Any) -> Any:
@@ -74,9 +77,16 @@ def _coerce(key: str, value: Any, default: Any) -> Any:
 
 
 def _check(name: str, cfg: Any) -> None:
-    for key in _NON_NEGATIVE:
-        if getattr(cfg, key) < 0:
-            raise OverrideError(f"{name}: {key} must be >= 0, got {getattr(cfg, key)}")
+    """``OverrideError`` (one line, naming the field) unless every field of ``cfg`` is inside its
+    config's ``RANGES`` (per entry), ``dt`` is a multiple of ``timestep`` within ``DT_RANGE``
+    with at most ``MAX_SUBSTEPS`` physics steps per control step, and (where the config has them)
+    ``joint_low < joint_high`` with ``home`` between them."""
+    for key, allowed in type(cfg).RANGES.items():
+        value = getattr(cfg, key)
+        entries = value if isinstance(value, tuple) else (value,)
+        if not all(v in allowed for v in entries):
+            where = " in every entry" if isinstance(value, tuple) else ""
+            raise OverrideError(f"{name}: {key} must be {allowed}{where}, got {value}")
     n = cfg.dt / cfg.timestep
     low, high = DT_RANGE[name]
     if not (low - 1e-12 <= cfg.dt <= high + 1e-12) or abs(n - round(n)) > 1e-9 or n < 1:
@@ -84,6 +94,24 @@ def _check(name: str, cfg: Any) -> None:
             f"{name}: dt must be a multiple of the physics step {cfg.timestep} s "
             f"between {low} and {high} s, got {cfg.dt}"
         )
+    if round(n) > MAX_SUBSTEPS:
+        raise OverrideError(
+            f"{name}: timestep {cfg.timestep} s gives {round(n)} physics steps per control step (dt {cfg.dt} s); "
+            f"at most {MAX_SUBSTEPS}, i.e. timestep >= dt / {MAX_SUBSTEPS}"
+        )
+    if hasattr(cfg, "joint_low"):
+        lo, hi, home = (np.asarray(getattr(cfg, k)) for k in ("joint_low", "joint_high", "home"))
+        if not (lo < hi).all():
+            j = int(np.flatnonzero(~(lo < hi))[0])
+            raise OverrideError(
+                f"{name}: joint_low must be < joint_high in every joint, got joint {j + 1}: {lo[j]} >= {hi[j]}"
+            )
+        if not ((lo <= home) & (home <= hi)).all():
+            j = int(np.flatnonzero(~((lo <= home) & (home <= hi)))[0])
+            raise OverrideError(
+                f"{name}: home must lie within the joint limits, got joint {j + 1}: {home[j]} "
+                f"outside [{lo[j]}, {hi[j]}]"
+            )
 
 
 def make_robot(name: str, **overrides: Any) -> MujocoRobot:
@@ -97,7 +125,13 @@ def make_robot(name: str, **overrides: Any) -> MujocoRobot:
     Raises:
         UnknownRobotError: ``name`` is not registered (the message lists the known ones).
         OverrideError: an unknown override (the message lists the known ones) or a bad value
-            (not a number, NaN or inf, or out of range).
+            (not a number, NaN or inf, outside the config's ``RANGES``, a ``dt`` / ``timestep``
+            outside ``DT_RANGE`` or over ``MAX_SUBSTEPS``, crossed joint limits or a home outside
+            them, a Panda ``parameters_file`` that is not one); one line naming the field.
     """
     cfg = robot_config(name, **overrides)
-    return ROBOTS[name][1](cfg)
+    try:
+        return ROBOTS[name][1](cfg)
+    except ValueError as exc:  # (MuJoCo's compiler on a model the checks above let through)
+        detail = " ".join(str(exc).split())[:160]
+        raise OverrideError(f"{name}: MuJoCo refused the model of overrides {sorted(overrides)}: {detail}") from exc

@@ -11,8 +11,8 @@ returns a valid result or raises its layer's documented error, never anything el
   built and then works, or is refused with ``ValueError`` (``SimError`` for a robot);
 - a checkpoint loads as a usable model with finite weights or raises ``CheckpointError``, and no
   pickled code runs;
-- a command line the parser refuses exits with status 2 and one error line, no traceback; one
-  the sub-command refuses before starting any work exits with one line.
+- a command line the parser refuses exits with status 2 and one error line, no traceback; so
+  does one the sub-command refuses (its own checks, made before starting any work).
 
 Each property runs twice: a few examples in the default suite (seconds), many in the slow suite
 (``pytest -m slow tests/test_fuzz.py``, over 10,000 inputs in all; ``test_slow_fuzz_total``
@@ -58,7 +58,7 @@ from learned_models.errors import CheckpointError
 from learned_models.pretrained import PRETRAINED_DIR, available, load_model, load_pretrained
 from learned_models.train import TrainConfig
 from sim import Reference, SimError, make_reference, make_robot, reference_from_waypoints
-from sim.registry import ROBOTS
+from sim.registry import MAX_SUBSTEPS, ROBOTS
 
 pytestmark = pytest.mark.mujoco
 
@@ -117,30 +117,9 @@ def _fuzz(name: str, n_examples: int, *strategies: Any):
 
 
 # ============================================================================ known bugs
-# id -> what is wrong (each has a strict xfail test below; the property lets the input through)
-KNOWN_BUGS = {
-    "reference:list_fields": "sim.Reference keeps q / qd / qdd given as lists as lists: window() then raises TypeError",
-    "obs:not_numbers": "MPC, InverseFeedForward and Supervisor raise TypeError for an observation that is a dict or "
-    "another non-array object (PD: ProblemError, documented: ValueError)",
-    "mpc:short_window": "MPC with effort_reference='inverse' (the shipped panda and pam settings): a window shorter "
-    "than horizon + 1 rows, documented as padded, raises the inverse chain's ValueError after the belief moved",
-    "waypoints:hold_s": "reference_from_waypoints: hold_s NaN / inf / 1e300 raises ValueError / OverflowError, a "
-    "negative one is accepted",
-    "waypoints:no_waypoints": "reference_from_waypoints: a (0, n) waypoint array raises IndexError",
-    "waypoints:tiny_speed": "reference_from_waypoints: a tiny speed (1e-300) raises ruckig's RuckigError",
-    "make_reference:seed": "make_reference: a negative, float or str seed raises numpy's ValueError / TypeError",
-    "make_reference:margin": "make_reference: margin 0.5 (a rounding), > 0.5, NaN or inf raises numpy's ValueError / "
-    "OverflowError",
-    "make_reference:hold_s": "make_reference: hold_s NaN / inf raises ValueError / OverflowError, a negative one is "
-    "accepted",
-    "robot:parameters_file": "make_robot: a parameters_file that is not a file raises FileNotFoundError",
-    "robot:timestep": "make_robot: timestep 0 raises ZeroDivisionError; 1e-6 is accepted (thousands of substeps per "
-    "step)",
-    "robot:limits": "make_robot accepts joint_low > joint_high and a home outside the joint limits; joint_low = "
-    "joint_high (pam) raises MuJoCo's ValueError",
-    "robot:non_positive": "make_robot: a zero / negative physical parameter raises ZeroDivisionError or MuJoCo's "
-    "ValueError",
-}
+# id -> what is wrong (each has a strict xfail test below; the property lets the input through).
+# None open: the bugs found so far are fixed, each with a plain regression test in the last section.
+KNOWN_BUGS: dict[str, str] = {}
 
 
 def _known(name: str, bug: str) -> None:
@@ -287,12 +266,8 @@ def observation_cases(draw: Any) -> tuple[str, str, list[Step]]:
         window = ref.window(min(k, len(ref) - 1), lookahead)
         k += obs.entries_ok  # (a refused step does not advance the reference: the twin never sees it)
         valid = draw(st.sampled_from(fs.VALID_FLAGS))
-        not_an_array = not isinstance(obs.value, (np.ndarray, list, tuple, str, type(None)))  # (a dict, an object)
-        known = "obs:not_numbers" if not_an_array and kind not in ("pd", "ct") else None
         expect = "act" if obs.entries_ok else "refuse"
-        steps.append(
-            Step(obs.value, obs.flat, valid, window, expect, OBS_ERROR.get(kind, ValueError), obs.label, known)
-        )
+        steps.append(Step(obs.value, obs.flat, valid, window, expect, OBS_ERROR.get(kind, ValueError), obs.label))
     return name, kind, steps
 
 
@@ -325,20 +300,8 @@ def window_cases(draw: Any) -> tuple[str, str, list[Step]]:
         expect = {True: "act", False: "refuse", None: "either"}[ok]
         obs = typical + np.asarray(draw(st.lists(st.floats(-0.2, 0.2), min_size=typical.size, max_size=typical.size)))
         label = ", ".join(f"{k} {f.label}" for k, f in fields.items())
-        known = _window_known_bug(name, kind, fields)
-        steps.append(Step(obs, obs.copy(), True, fs.make_window(fields), expect, ProblemError, label, known))
+        steps.append(Step(obs, obs.copy(), True, fs.make_window(fields), expect, ProblemError, label))
     return name, kind, steps
-
-
-def _window_known_bug(name: str, kind: str, fields: dict[str, fs.Field]) -> str | None:
-    """The known bug of the MPC's window check a window runs into (the MPC and the supervised MPC)."""
-    if not kind.startswith("mpc") and kind != "sup":
-        return None
-    arrays = [f.value for f in fields.values() if f.present and isinstance(f.value, np.ndarray) and f.value.ndim == 2]
-    effort_inverse = model(name).metadata.get("mpc", {}).get("effort_reference") == "inverse"
-    if effort_inverse and kind != "mpc_ffnn" and any(len(a) < H + 1 for a in arrays):
-        return "mpc:short_window"
-    return None
 
 
 @_profiles("reference_windows")
@@ -434,13 +397,7 @@ def test_reference_is_well_formed_or_a_sim_error(n_examples):
             with pytest.raises(SimError):
                 ref.window(k, lookahead)
             return
-        try:
-            w = ref.window(k, lookahead)
-        except TypeError:
-            if not any(isinstance(case[f], list) for f in ("q", "qd", "qdd")):
-                raise
-            _known("reference_class", "reference:list_fields")
-            return
+        w = ref.window(k, lookahead)
         rows = np.minimum(np.arange(k, k + lookahead + 1), len(ref) - 1)
         for name in ("q", "qd", "qdd"):
             np.testing.assert_array_equal(getattr(w, name), np.asarray(case[name], dtype=np.float64)[rows])
@@ -513,28 +470,14 @@ def test_reference_from_waypoints_is_followable_or_a_sim_error(n_examples):
         r = robot(name)
         shape_ok = wp.ndim == 2 and len(wp) >= 1 and wp.shape[1] == len(r.joint_low) and np.isfinite(wp).all()
         inside = shape_ok and _inside(name, wp)
-        hold_ok = fs.finite_at_least(hold, 0.0) and hold <= 1e3  # (1e300 s of rest is no reference either)
+        # (1e300 s of rest is no reference either: sim.reference.MAX_REFERENCE_SAMPLES caps its length)
+        hold_ok = fs.finite_at_least(hold, 0.0) and hold <= 1e3
         expected = inside and 0 < speed <= 1 and speed > 1e-6 and hold_ok
-        widened = None
-        if inside and 0 < speed <= 1 and not hold_ok:
-            widened = "hold_s"
-        elif wp.ndim == 2 and len(wp) == 0:
-            widened = "no_waypoints"
-        elif inside and 0 < speed <= 1e-6 and hold_ok:
-            widened = "tiny_speed"
         try:
             ref = reference_from_waypoints(r, wp, speed=speed, hold_s=hold)
         except SimError:
             assert not expected, "refused followable waypoints"
             STATS["waypoints"]["refused"] += 1
-            return
-        except Exception:
-            if widened is None:
-                raise
-            _known("waypoints", f"waypoints:{widened}")
-            return
-        if widened is not None and not expected:
-            _known("waypoints", f"waypoints:{widened}")
             return
         assert expected, "accepted waypoints it must refuse"
         check_reference(ref, name, speed, wp[0], wp[-1])
@@ -571,28 +514,14 @@ def test_make_reference_is_followable_or_a_sim_error(n_examples):
         seed = kw.get("seed", 0)
         seed_ok = seed is None or fs.is_count(seed, 0)
         margin = kw.get("margin", 0.15)
-        margin_ok = fs.is_real(margin) and 0 <= margin < 0.5  # (0.5: the middle, refused by a rounding)
+        margin_ok = fs.is_real(margin) and 0 <= margin < 0.5  # (0.5 would leave no range to draw from)
         hold_ok = fs.finite_at_least(kw.get("hold_s", 0.2), 0.0)
         expected = n_ok and speed_ok and seed_ok and margin_ok and hold_ok
-        widened = [
-            bug
-            for bug, ok in (("seed", seed_ok), ("margin", margin_ok), ("hold_s", hold_ok))
-            if not ok and n_ok  # (the seed and margin are used before the speed is checked)
-        ]
         try:
             ref = make_reference(r, **kw)
         except SimError:
             assert not expected, "refused valid arguments"
             STATS["make_reference"]["refused"] += 1
-            return
-        except Exception:
-            if not widened:
-                raise
-            _known("make_reference", f"make_reference:{widened[0]}")
-            return
-        if widened and not expected:
-            assert isinstance(ref, Reference)
-            _known("make_reference", f"make_reference:{widened[0]}")
             return
         assert expected, "accepted arguments it must refuse"
         check_reference(ref, name, speed, r.home, None)
@@ -861,60 +790,33 @@ def robot_cases(draw: Any) -> tuple[Any, dict[str, Any]]:
     return name, overrides
 
 
-def _robot_widened(name: str, overrides: dict[str, Any]) -> str | None:
-    """The known bug an override set runs into (None: the contract holds as documented)."""
-    for key, value in overrides.items():
-        if key == "parameters_file":
-            return "robot:parameters_file"
-        if key in ("joint_low", "joint_high", "home"):  # (crossed limits: accepted, or MuJoCo's ValueError)
-            return "robot:limits"
-        if key == "timestep" and fs.is_real(value) and value <= 0:
-            return "robot:timestep"
-        numbersin = np.asarray(value if isinstance(value, (tuple, list, np.ndarray)) else [value], dtype=object)
-        reals = [v for v in numbersin.ravel() if fs.is_real(v) and math.isfinite(v)]
-        if reals and min(reals) <= 0 and key not in ("dt", "payload_kg", "home", "joint_low"):
-            return "robot:non_positive"
-    return None
-
-
 @_profiles("make_robot")
 def test_make_robot_builds_a_working_robot_or_raises_a_sim_error(n_examples):
     """``make_robot`` with unknown names, unknown overrides and override values of every kind
     (scaled, zero, negative, NaN, inf, strings, wrong lengths, numpy scalars): ``SimError``
-    (``UnknownRobotError``, ``OverrideError``), or a robot that resets to a finite observation
-    and steps (or reports ``SimError``)."""
+    (``UnknownRobotError``, ``OverrideError``), or a robot with ordered joint limits, its home
+    inside them and at most ``MAX_SUBSTEPS`` physics steps per control step, that resets to a
+    finite observation and steps (or reports ``SimError``)."""
 
     @_fuzz("make_robot", n_examples, robot_cases())
     def prop(case):
         name, overrides = case
-        widened = _robot_widened(name, overrides) if name in ROBOTS else None
         try:
             r = make_robot(name, **overrides)
-        except SimError:
+        except SimError as exc:
+            assert "\n" not in str(exc), f"a message of several lines: {exc}"
             STATS["make_robot"]["refused"] += 1
-            return
-        except Exception:
-            if widened is None:
-                raise
-            _known("make_robot", widened)
             return
         assert name in ROBOTS and "bogus" not in overrides, "built a robot from an unknown name or override"
         for key in overrides:
             value = overrides[key]
             assert not (fs.is_real(value) and not math.isfinite(value)), f"accepted {key}={value}"
         STATS["make_robot"]["built"] += 1
-        limits_ok = (
-            (r.joint_low < r.joint_high).all() and (r.home >= r.joint_low).all() and (r.home <= r.joint_high).all()
-        )
-        if not limits_ok:
-            assert {"joint_low", "joint_high", "home"} & set(overrides), "a robot with crossed limits or home outside"
-            _known("make_robot", "robot:limits")
-            return
+        assert (r.joint_low < r.joint_high).all(), "a robot with crossed joint limits"
+        assert ((r.home >= r.joint_low) & (r.home <= r.joint_high)).all(), "a robot whose home is outside its limits"
+        assert 1 <= r.n_substeps <= MAX_SUBSTEPS, f"{r.n_substeps} physics steps per control step"
         obs = np.asarray(r.reset(0))
         assert obs.shape == (r.obs_dim,) and np.isfinite(obs).all(), "a reset to a non-finite observation"
-        if r.n_substeps > 50:
-            _known("make_robot", "robot:timestep")
-            return
         try:
             obs = r.step((r.action_low + r.action_high) / 2)
         except SimError:
@@ -1265,24 +1167,31 @@ def checked_argv(draw: Any) -> list[str]:
 
 
 @_profiles("cli_checks")
-def test_cli_checks_after_parsing_refuse_with_one_line_before_any_work(n_examples):
+def test_cli_checks_after_parsing_refuse_with_a_usage_error_before_any_work(n_examples):
     """Command lines the parser accepts but the sub-command refuses (a k-step horizon longer than
-    the window, MPC-collection flags without ``--mpc-model``, PD-collection flags with it): one
-    line, no traceback, before any data is read or any episode runs."""
+    the window, MPC-collection flags without ``--mpc-model``, PD-collection flags with it): a usage
+    error like the parser's own (exit status 2, nothing on stdout, the usage and one
+    ``acrkn-mpc CMD: error: ...`` line naming a flag, no traceback), before any data is read or any
+    episode runs."""
 
     @_fuzz("cli_checks", n_examples, checked_argv())
     def prop(argv):
         with no_work():
             code, out, err = run_cli(argv)
-        assert isinstance(code, str) and code.strip() and "\n" not in code, f"{argv}: exit {code!r}"
-        assert "--" in code, f"the message names no flag: {code!r}"
-        assert out == "" and err == "", (out, err)
+        assert code == 2, f"{argv}: exit {code!r}: {err[-300:]}"
+        assert out == "" and "Traceback" not in err
+        lines = [line for line in err.splitlines() if line.strip()]
+        assert lines and lines[0].startswith(f"usage: acrkn-mpc {argv[0]} "), lines[:1]
+        assert re.match(rf"^acrkn-mpc {argv[0]}: error: \S", lines[-1]), f"last stderr line {lines[-1:]}"
+        assert sum(": error:" in line for line in lines) == 1
+        assert "--" in lines[-1], f"the message names no flag: {lines[-1]!r}"
         STATS["cli_checks"]["refused"] += 1
 
     prop()
 
 
-# ============================================================================ the known bugs, one test each
+# ============================================================================ the bugs found, one test each
+# (each was a strict xfail of KNOWN_BUGS while it was open; an open one gets ``@_xfail(id)``)
 def _xfail(bug: str):
     return pytest.mark.xfail(strict=True, reason=KNOWN_BUGS[bug])
 
@@ -1292,12 +1201,12 @@ def _window(name: str, rows: int) -> SimpleNamespace:
     return SimpleNamespace(q=w.q.copy(), qd=w.qd.copy(), qdd=w.qdd.copy())
 
 
-@_xfail("obs:not_numbers")
 @pytest.mark.parametrize("kind", ["mpc", "ff", "sup"])
 @pytest.mark.parametrize("obs", [{"q": 0.0}, object()], ids=["dict", "object"])
-def test_known_bug_an_observation_that_is_not_an_array_is_a_value_error(kind, obs):
+def test_an_observation_that_is_not_an_array_is_a_value_error(kind, obs):
+    """(Was numpy's TypeError from MPC, InverseFeedForward and Supervisor; PD's was ProblemError.)"""
     c = controller("hydraulic", kind)
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="array of"):
         c.act(obs, _window("hydraulic", c.lookahead + 1))
 
 
@@ -1323,92 +1232,92 @@ def test_mpc_window_with_q_and_qd_of_other_lengths_acts_or_refuses_before_moving
         np.testing.assert_array_equal(mpc.tracker.state(), state)
 
 
-@_xfail("mpc:short_window")
 @pytest.mark.parametrize("name", ["panda", "pam"])
-def test_known_bug_mpc_with_the_inverse_effort_reference_pads_a_short_window(name):
+def test_mpc_with_the_inverse_effort_reference_pads_a_short_window(name):
+    """(Was the inverse chain's ValueError, after the belief had moved.)"""
     mpc = controller(name, "mpc")
+    assert mpc.config.effort_reference == "inverse"
     assert_command(mpc.act(typical_obs(name), _window(name, 2)), name)
 
 
-@_xfail("reference:list_fields")
-def test_known_bug_a_reference_built_from_lists_gives_windows():
+def test_a_reference_built_from_lists_gives_windows():
+    """(Was a TypeError from window(): the lists were stored as they came.)"""
     ref = Reference(t=[0.0, 0.01], q=[[0.0], [1.0]], qd=[[0.0], [0.0]], qdd=[[0.0], [0.0]], dt=0.01)
     np.testing.assert_array_equal(ref.window(1, 1).q, [[1.0], [1.0]])
 
 
-@_xfail("waypoints:hold_s")
 @pytest.mark.parametrize("hold", [fs.NAN, fs.INF, -1.0, 1e300])
-def test_known_bug_reference_from_waypoints_refuses_a_bad_hold_with_a_sim_error(hold):
+def test_reference_from_waypoints_refuses_a_bad_hold_with_a_sim_error(hold):
+    """(NaN / inf / 1e300 were ValueError / OverflowError, -1 was accepted.)"""
     r = robot("hydraulic")
-    with pytest.raises(SimError):
+    with pytest.raises(SimError, match="hold_s"):
         reference_from_waypoints(r, np.vstack([r.home, r.home + 0.1]), hold_s=hold)
 
 
-@_xfail("waypoints:no_waypoints")
-def test_known_bug_reference_from_no_waypoints_is_a_sim_error():
-    with pytest.raises(SimError):
+def test_reference_from_no_waypoints_is_a_sim_error():
+    """(Was an IndexError.)"""
+    with pytest.raises(SimError, match="W >= 1"):
         reference_from_waypoints(robot("hydraulic"), np.zeros((0, 3)))
 
 
-@_xfail("waypoints:tiny_speed")
-def test_known_bug_reference_from_waypoints_at_a_tiny_speed_is_a_sim_error():
+def test_reference_from_waypoints_at_a_tiny_speed_is_a_sim_error():
+    """(Was ruckig's RuckigError.)"""
     r = robot("hydraulic")
     with pytest.raises(SimError):
         reference_from_waypoints(r, np.vstack([r.home, r.home + 0.1]), speed=1e-300)
 
 
-@_xfail("make_reference:seed")
 @pytest.mark.parametrize("seed", [-1, 1.5, "a"])
-def test_known_bug_make_reference_refuses_a_bad_seed_with_a_sim_error(seed):
-    with pytest.raises(SimError):
+def test_make_reference_refuses_a_bad_seed_with_a_sim_error(seed):
+    """(Was numpy's ValueError / TypeError.)"""
+    with pytest.raises(SimError, match="seed"):
         make_reference(robot("hydraulic"), seed=seed)
 
 
-@_xfail("make_reference:margin")
 @pytest.mark.parametrize("margin", [0.5, 0.6, fs.NAN, fs.INF])
-def test_known_bug_make_reference_takes_margin_half_and_refuses_more_with_a_sim_error(margin):
-    try:
-        ref = make_reference(robot("panda"), margin=margin)
-    except SimError:
-        assert not margin <= 0.5, "margin 0.5 (every waypoint in the middle of its range) refused"
-    else:
-        assert margin <= 0.5, f"margin {margin} accepted"
-        assert _inside("panda", ref.q)
+def test_make_reference_refuses_a_margin_outside_zero_to_a_half_with_a_sim_error(margin):
+    """(Was numpy's ValueError / OverflowError; 0.5 would leave no range to draw from.)"""
+    with pytest.raises(SimError, match=r"margin must be a fraction of the joint range in \[0, 0\.5\)"):
+        make_reference(robot("panda"), margin=margin)
+    assert _inside("panda", make_reference(robot("panda"), margin=0.49).q)
 
 
-@_xfail("make_reference:hold_s")
 @pytest.mark.parametrize("hold", [fs.NAN, fs.INF, -1.0])
-def test_known_bug_make_reference_refuses_a_bad_hold_with_a_sim_error(hold):
-    with pytest.raises(SimError):
+def test_make_reference_refuses_a_bad_hold_with_a_sim_error(hold):
+    """(NaN / inf were ValueError / OverflowError, -1 was accepted.)"""
+    with pytest.raises(SimError, match="hold_s"):
         make_reference(robot("hydraulic"), hold_s=hold)
 
 
-@_xfail("robot:parameters_file")
-@pytest.mark.parametrize("value", ["nope.json", 5])
-def test_known_bug_make_robot_refuses_a_missing_parameters_file_with_a_sim_error(value):
-    with pytest.raises(SimError):
+@pytest.mark.parametrize("value", ["nope.json", 5, ""])
+def test_make_robot_refuses_a_missing_parameters_file_with_a_sim_error(value):
+    """(Was FileNotFoundError / IsADirectoryError.)"""
+    with pytest.raises(SimError, match="parameters_file"):
         make_robot("panda", parameters_file=value)
 
 
-@_xfail("robot:timestep")
 @pytest.mark.parametrize("timestep", [0.0, 1e-6])
-def test_known_bug_make_robot_refuses_a_zero_or_tiny_physics_step(timestep):
-    with pytest.raises(SimError):
+def test_make_robot_refuses_a_zero_or_tiny_physics_step(timestep):
+    """(0 was a ZeroDivisionError; 1e-6 was accepted: 5,000 physics steps per control step.)"""
+    with pytest.raises(SimError, match="timestep"):
         make_robot("panda", timestep=timestep)
 
 
-@_xfail("robot:limits")
 @pytest.mark.parametrize(
-    "overrides",
-    [{"joint_low": (2.0,) * 4}, {"joint_low": (1.5, 1.2, 1.5, 1.5)}, {"home": (5.0,) * 4}],
+    ("overrides", "field"),
+    [
+        ({"joint_low": (2.0,) * 4}, "joint_low"),
+        ({"joint_low": (1.5, 1.2, 1.5, 1.5)}, "joint_low"),
+        ({"home": (5.0,) * 4}, "home"),
+    ],
     ids=["crossed", "equal", "home"],
 )
-def test_known_bug_make_robot_refuses_crossed_limits_and_a_home_outside(overrides):
-    with pytest.raises(SimError):
+def test_make_robot_refuses_crossed_limits_and_a_home_outside(overrides, field):
+    """(Crossed limits and a home outside were accepted; equal limits were MuJoCo's ValueError.)"""
+    with pytest.raises(SimError, match=field):
         make_robot("pam", **overrides)
 
 
-@_xfail("robot:non_positive")
 @pytest.mark.parametrize(
     ("name", "overrides"),
     [
@@ -1417,8 +1326,10 @@ def test_known_bug_make_robot_refuses_crossed_limits_and_a_home_outside(override
         ("hydraulic", {"no_load_speed": (0.0,) * 3}),
     ],
 )
-def test_known_bug_make_robot_refuses_non_positive_physical_parameters_with_a_sim_error(name, overrides):
-    with pytest.raises(SimError):
+def test_make_robot_refuses_non_positive_physical_parameters_with_a_sim_error(name, overrides):
+    """(Were MuJoCo's ValueError and a ZeroDivisionError.)"""
+    (field,) = overrides
+    with pytest.raises(SimError, match=f"{field} must be > 0"):
         make_robot(name, **overrides)
 
 
@@ -1441,19 +1352,16 @@ CLI_LATE = {
     "collect --open-loop-share 2": ["collect", "--open-loop-share", "2"],
     "collect --speed 0 5": ["collect", "--speed", "0", "5"],
 }
-KNOWN_BUGS["cli:late_checks"] = (
-    "acrkn-mpc train takes negative / zero layer sizes (type=int) and collect takes NaN, negative and out-of-range "
-    "excitation values (type=float): the mistake surfaces after the data is read or during the collection, "
-    "not as a usage error"
-)
 
 
-@_xfail("cli:late_checks")
 @pytest.mark.parametrize("argv", list(CLI_LATE.values()), ids=list(CLI_LATE))
-def test_known_bug_cli_refuses_bad_sizes_and_excitation_before_any_work(argv):
+def test_cli_refuses_bad_sizes_and_excitation_before_any_work(argv):
+    """(Were type=int / type=float: the mistake surfaced after the data was read or during the
+    collection, not as a usage error.)"""
     with no_work():
         code, out, err = run_cli(argv)
     assert code == 2 and USAGE_LINE.match(err.splitlines()[-1]), (code, err[-300:])
+    assert argv[1] in err.splitlines()[-1]
 
 
 # ============================================================================ the slow run's total

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import torch
 
-from acrkn_mpc import MPC, InverseFeedForward
+from acrkn_mpc import MPC, InverseFeedForward, MPCConfig
 from acrkn_mpc.belief import BeliefTracker
 from acrkn_mpc.cli import main as cli_main
 from acrkn_mpc.mpc import NORMALISER_SIGMAS, model_observation_range
@@ -354,6 +354,66 @@ def test_mpc_refuses_a_non_finite_reference_row_before_its_belief_moves(field, r
     np.testing.assert_array_equal(mpc.act(GOOD[2], _window(H + 1)), clean.act(GOOD[2], _window(H + 1)))
 
 
+# ---------------------------------------------------------------- observations that are not arrays
+
+
+NOT_NUMBERS = ({"q": 0.0}, object(), [[0.0] * (D_O - 1), [0.0]], ["x"] * D_O)
+
+
+@pytest.mark.parametrize("obs", NOT_NUMBERS, ids=["dict", "object", "ragged", "strings"])
+def test_mpc_and_feedforward_refuse_an_observation_that_is_not_numbers_with_a_value_error(obs):
+    """A dict or an object was numpy's TypeError from the belief's conversion (the docs promise a
+    ValueError, as for the wrong size); the refusal leaves no trace."""
+    controllers = {
+        "mpc": (MPC(_model(), horizon=3), MPC(_model(), horizon=3)),
+        "ff": (_feedforward("robot", True), _feedforward("robot", True)),
+    }
+    for seen, twin in controllers.values():
+        seen.act(GOOD[0], _window(4))
+        twin.act(GOOD[0], _window(4))
+        with pytest.raises(ValueError, match="observation"):
+            seen.act(obs, _window(4))
+        np.testing.assert_array_equal(seen.act(GOOD[1], _window(4)), twin.act(GOOD[1], _window(4)))
+
+
+@pytest.mark.parametrize("obs", NOT_NUMBERS, ids=["dict", "object", "ragged", "strings"])
+def test_supervisor_refuses_an_observation_that_is_not_numbers_before_anyone_acts(obs):
+    primary, fallback = _Recorder(1.0), _Recorder(-1.0)
+    sup = Supervisor(primary, fallback)
+    with pytest.raises(ProblemError, match="observation: expected an array of numbers"):
+        sup.act(obs, _window(2))
+    assert primary.calls == [] and fallback.calls == [] and sup.switches == 0
+
+
+# ---------------------------------------------------------------- absurd reference rows
+
+
+@pytest.mark.parametrize("value", [1e6, 1e308, -float(np.finfo(np.float64).max)])
+@pytest.mark.parametrize("kind", ["mpc_inverse_effort", "mpc", "ff_robot", "ff_reference"])
+def test_a_reference_row_outside_the_observation_range_is_refused_before_anything_moves(kind, value):
+    """A finite but absurd reference row (found by the fuzz suite once a short window was padded):
+    fed to the model as an observation (the inverse chain's belief, the head's desired sample) it
+    overflowed to NaN for good, and every later step failed; now it is a ProblemError before any
+    state moves, and the steps after it are those of a controller that never saw it."""
+
+    def build():
+        if kind.startswith("mpc"):
+            effort = "inverse" if kind == "mpc_inverse_effort" else "zero"
+            return MPC(_model(), config=MPCConfig(horizon=3, effort_reference=effort, effort_weight=1.0))
+        return _feedforward(kind.split("_")[1], with_range=False)
+
+    seen, twin = build(), build()
+    rows = seen.lookahead + 1
+    for c in (seen, twin):
+        c.act(GOOD[0], _window(rows))
+    bad = _window(rows)
+    bad.q[-1, 0] = value  # (the last row read: the chain's and the head's)
+    with pytest.raises(ProblemError, match="outside the plausible observation range"):
+        seen.act(GOOD[1], bad)
+    for k in (1, 2):
+        np.testing.assert_array_equal(seen.act(GOOD[k], _window(rows)), twin.act(GOOD[k], _window(rows)))
+
+
 # ---------------------------------------------------------------- references against the joint limits
 
 
@@ -367,8 +427,8 @@ def test_a_reference_beyond_the_joint_limits_is_refused_where_it_meets_the_robot
     far[1, 0] = robot.joint_high[0] + 11.0
     with pytest.raises(SimError, match=r"waypoint row 1 joint 1: 13\.897.* rad is outside panda's joint limits"):
         reference_from_waypoints(robot, far)
-    with pytest.raises(SimError, match="outside panda's joint limits"):
-        make_reference(robot, n_waypoints=2, seed=0, margin=-0.5)
+    with pytest.raises(SimError, match=r"margin must be a fraction of the joint range in \[0, 0\.5\)"):
+        make_reference(robot, n_waypoints=2, seed=0, margin=-0.5)  # (it would put waypoints past the limits)
     edge = make_reference(robot, n_waypoints=3, seed=0, margin=0.0)  # up to the limits: fine
     ref = make_reference(robot, n_waypoints=1, seed=0)
     q = ref.q.copy()

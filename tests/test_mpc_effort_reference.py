@@ -111,6 +111,43 @@ def test_a_dominant_effort_term_makes_the_plan_the_feed_forward(solver):
             np.testing.assert_allclose(mpc.receding.previous.actions, target[k : k + H], atol=1e-3)
 
 
+@pytest.mark.parametrize("rows", [1, 2, H])
+def test_a_window_shorter_than_the_horizon_is_padded_for_the_chain_as_for_the_outputs(rows):
+    """A short window (the end of a reference) is padded with its last row, as documented for the
+    MPC; the inverse chain raised its own ValueError on it, after the belief had moved."""
+    model, steps = _model(), 3
+    q, qd = _trajectory(steps)
+    config = MPCConfig(horizon=H, effort_reference="inverse", effort_weight=1.0)
+    short, padded = MPC(model, config=config), MPC(model, config=config)
+    costs_short, costs_padded = _recorded_costs(short), _recorded_costs(padded)
+    for k in range(steps):
+        w = _window(q, qd, k)
+        cut = SimpleNamespace(q=w.q[:rows], qd=w.qd[:rows], qdd=w.qdd[:rows])
+        by_hand = SimpleNamespace(
+            **{f: np.concatenate([a, np.repeat(a[-1:], H + 1 - rows, 0)]) for f, a in vars(cut).items()}
+        )
+        obs = np.concatenate([q[k], qd[k]])
+        np.testing.assert_array_equal(short.act(obs, cut), padded.act(obs, by_hand))
+    for a, b in zip(costs_short, costs_padded, strict=True):
+        np.testing.assert_array_equal(a.u_ref, b.u_ref)
+
+
+def test_the_chain_pads_a_short_window_and_refuses_a_broken_one_before_it_moves():
+    from acrkn_mpc.inverse_chain import ReferenceInverseChain
+
+    model = _model()
+    q, qd = _trajectory(2)
+    chain, twin = (ReferenceInverseChain(model, LOW, HIGH, ahead=2, keep=3) for _ in range(2))
+    assert chain.rows_needed == 4
+    one_row = SimpleNamespace(q=q[:1], qd=qd[:1])
+    by_hand = SimpleNamespace(q=np.repeat(q[:1], 4, 0), qd=np.repeat(qd[:1], 4, 0))
+    np.testing.assert_array_equal(chain.advance(one_row), twin.advance(by_hand))
+    for broken in (SimpleNamespace(q=q[:0], qd=qd[:0]), SimpleNamespace(q=q[:3], qd=qd[:2]), SimpleNamespace(q=q[:3])):
+        with pytest.raises(ValueError, match="inverse chain needs"):
+            chain.advance(broken)
+    np.testing.assert_array_equal(chain.advance(_window(q, qd, 1)), twin.advance(_window(q, qd, 1)))
+
+
 def test_effort_reference_checks():
     with pytest.raises(ValueError, match="effort_reference must be one of"):
         MPCConfig(effort_reference="ff")

@@ -113,3 +113,89 @@ def test_a_reference_of_inconsistent_shapes_or_a_bad_window_index_is_refused():
     for k, lookahead in ((-1, 1), (0, -1), (1.5, 1)):
         with pytest.raises(SimError, match="must be an integer >= 0"):
             ref.window(k, lookahead)
+
+
+def test_a_reference_of_lists_is_stored_as_float_arrays():
+    """Lists (and int arrays) are converted where the reference is built: window() indexed the
+    lists with an array and raised TypeError."""
+    ref = Reference(t=[0, 1], q=[[0], [1]], qd=np.zeros((2, 1), dtype=int), qdd=[[0.0], [0.0]], dt=np.float32(0.5))
+    for name in ("t", "q", "qd", "qdd"):
+        arr = getattr(ref, name)
+        assert isinstance(arr, np.ndarray) and arr.dtype == np.float64, name
+    assert type(ref.dt) is float and ref.dt == 0.5
+    np.testing.assert_array_equal(ref.window(1, 2).q, [[1.0], [1.0], [1.0]])
+    with pytest.raises(sim.SimError, match="reference q: expected an array of numbers"):
+        Reference(t=[0.0, 1.0], q=[["a"], ["b"]], qd=[[0.0], [0.0]], qdd=[[0.0], [0.0]], dt=0.5)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        ({"hold_s": float("nan")}, "hold_s must be a finite number of seconds >= 0"),
+        ({"hold_s": float("inf")}, "hold_s must be a finite number of seconds >= 0"),
+        ({"hold_s": -1.0}, "hold_s must be a finite number of seconds >= 0"),
+        ({"hold_s": "0.2"}, "hold_s must be a finite number of seconds >= 0"),
+        ({"hold_s": 1e300}, "over 1000000 samples"),
+        ({"hold_s": 5000.0}, "over 1000000 samples"),  # (3 holds of 5000 s at 10 ms: 1.5 million samples)
+        ({"speed": 1e-300}, "speed must be a fraction in .* above 1e-06"),
+        ({"speed": 1e-5}, "Ruckig found no trajectory"),  # (its calculation fails on such limits)
+        ({"speed": 0.0}, "speed must be a fraction in"),
+        ({"speed": "fast"}, "speed must be a fraction in"),
+    ],
+)
+def test_reference_from_waypoints_refuses_bad_holds_speeds_and_absurd_lengths(kwargs, message):
+    """Each was another exception (ValueError, OverflowError, RuckigError, TypeError) or, for a
+    negative hold, a reference; a length cap (``MAX_REFERENCE_SAMPLES``) keeps a huge hold or a
+    tiny speed from allocating an absurd reference; a speed not above ``MIN_SPEED`` is refused
+    even where no segment would need Ruckig (a single waypoint)."""
+    wp = np.array([[0.0, 0.0], [0.2, 0.1], [0.0, 0.0]])
+    with pytest.raises(sim.SimError, match=message):
+        reference_from_waypoints(_Limits(), wp, **kwargs)
+    assert sim.reference.MAX_REFERENCE_SAMPLES == 1_000_000
+    if "speed" in kwargs and kwargs["speed"] == 1e-300:
+        with pytest.raises(sim.SimError, match=message):
+            reference_from_waypoints(_Limits(), wp[:1], **kwargs)
+    long = reference_from_waypoints(_Limits(), wp, hold_s=100.0)  # 5 min: a long soak is fine
+    assert len(long) > 30_000 and np.isfinite(long.q).all()
+
+
+def test_reference_from_no_waypoints_is_refused():
+    with pytest.raises(sim.SimError, match=r"waypoints must be finite \(W, 2\) with W >= 1, got \(0, 2\)"):
+        reference_from_waypoints(_Limits(), np.zeros((0, 2)))
+    with pytest.raises(sim.SimError, match="waypoints must be finite"):
+        reference_from_waypoints(_Limits(), [[0.0, "x"]])
+
+
+@pytest.mark.mujoco
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        ({"seed": -1}, "seed must be an integer >= 0 or None"),
+        ({"seed": 1.5}, "seed must be an integer >= 0 or None"),
+        ({"seed": "a"}, "seed must be an integer >= 0 or None"),
+        ({"seed": True}, "seed must be an integer >= 0 or None"),
+        ({"margin": 0.5}, r"margin must be a fraction of the joint range in \[0, 0\.5\)"),
+        ({"margin": 0.6}, r"margin must be a fraction of the joint range in \[0, 0\.5\)"),
+        ({"margin": float("nan")}, r"margin must be a fraction of the joint range in \[0, 0\.5\)"),
+        ({"margin": -0.1}, r"margin must be a fraction of the joint range in \[0, 0\.5\)"),
+        ({"hold_s": float("nan")}, "hold_s must be a finite number of seconds >= 0"),
+        ({"hold_s": -1.0}, "hold_s must be a finite number of seconds >= 0"),
+        ({"speed": 1.5}, "speed must be a fraction in"),
+    ],
+)
+def test_make_reference_refuses_bad_seeds_margins_and_holds(kwargs, message):
+    """Seeds and margins were numpy's errors (or, for a negative hold, a reference)."""
+    robot = make_robot("hydraulic")
+    with pytest.raises(sim.SimError, match=message):
+        make_reference(robot, n_waypoints=2, **kwargs)
+
+
+@pytest.mark.mujoco
+def test_make_reference_takes_numpy_seeds_none_and_a_margin_just_below_a_half():
+    robot = make_robot("hydraulic")
+    a, b = make_reference(robot, 2, seed=np.int64(3)), make_reference(robot, 2, seed=3)
+    np.testing.assert_array_equal(a.q, b.q)
+    assert len(make_reference(robot, 2, seed=None)) > 2
+    mid = (robot.joint_low + robot.joint_high) / 2
+    narrow = make_reference(robot, 2, seed=0, margin=0.49)
+    assert np.abs(narrow.q[-1] - mid).max() <= 0.01 * (robot.joint_high - robot.joint_low).max() + 1e-9

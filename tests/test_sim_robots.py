@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
@@ -220,3 +222,79 @@ def test_sim_imports_no_other_layer():
     )
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert done.returncode == 0, done.stdout + done.stderr
+
+
+@pytest.mark.parametrize(
+    ("name", "overrides", "message"),
+    [
+        ("panda", {"timestep": 0.0}, "timestep must be > 0"),  # (was a ZeroDivisionError)
+        ("panda", {"timestep": 1e-6}, "5000 physics steps per control step"),  # (was accepted)
+        ("pam", {"dt": 0.02, "timestep": 0.0001}, "200 physics steps per control step"),
+        ("pam", {"joint_low": (2.0,) * 4}, "joint_low must be < joint_high in every joint, got joint 1"),
+        ("pam", {"joint_low": (1.5, 1.2, 1.5, 1.5)}, "joint_low must be < joint_high"),  # (MuJoCo's ValueError)
+        ("pam", {"home": (5.0,) * 4}, r"home must lie within the joint limits, got joint 1: 5.0 outside \[-1.5, 1.5\]"),
+        ("hydraulic", {"joint_high": (0.0, -2.0, 1.0)}, "home must lie within the joint limits"),
+        ("pam", {"link_mass": (-1.0,) * 4}, "link_mass must be > 0 in every entry"),  # (MuJoCo's ValueError)
+        ("pam", {"link_length": (0.0,) * 4}, "link_length must be > 0 in every entry"),  # (MuJoCo's ValueError)
+        ("pam", {"co_contraction": 1.5}, r"co_contraction must be in \[0, 1\]"),
+        ("hydraulic", {"no_load_speed": (0.0,) * 3}, "no_load_speed must be > 0"),  # (was a ZeroDivisionError)
+        ("hydraulic", {"deadzone": 1.0}, r"deadzone must be in \[0, 1\)"),
+        ("hydraulic", {"coulomb": (-1.0, 1.0, 1.0)}, "coulomb must be >= 0 in every entry"),
+        ("panda", {"lag_s": 0.0}, "lag_s must be > 0"),
+        ("panda", {"pd_kp": (-1.0,) * 7}, "pd_kp must be >= 0"),
+    ],
+)
+def test_out_of_range_physical_overrides_are_one_line_override_errors_naming_the_field(name, overrides, message):
+    """Zero / negative physical parameters, crossed joint limits, a home outside them and a
+    physics step far below the control period: each was accepted, or another exception
+    (ZeroDivisionError, MuJoCo's ValueError); now an OverrideError of one line."""
+    with pytest.raises(OverrideError, match=message) as err:
+        make_robot(name, **overrides)
+    assert "\n" not in str(err.value)
+    with pytest.raises(OverrideError, match=message):
+        sim.robot_config(name, **overrides)  # (checked before anything is built)
+
+
+def test_the_substep_cap_and_the_field_ranges_leave_the_usual_overrides_alone():
+    from sim.registry import MAX_SUBSTEPS
+
+    assert make_robot("pam", dt=0.02, timestep=0.0005).n_substeps == 40
+    assert make_robot("hydraulic", dt=0.01, timestep=0.0001).n_substeps == MAX_SUBSTEPS == 100
+    make_robot("pam", friction_scale=0.0, stiffness_scale=0.0, payload_kg=2.0, co_contraction=0.0)
+    make_robot("hydraulic", deadzone=0.0, backlash_rad=0.0, joint_low=(-0.3, -2.4, -1.5), home=(-0.3, -2.4, -1.5))
+
+
+@pytest.mark.parametrize("value", ["nope.json", 5, ""])
+def test_a_panda_parameters_file_that_cannot_be_read_is_an_override_error(value):
+    """It was FileNotFoundError / IsADirectoryError."""
+    with pytest.raises(OverrideError, match="parameters_file .* cannot be read"):
+        make_robot("panda", parameters_file=value)
+
+
+def test_a_panda_parameters_file_of_other_contents_is_an_override_error(tmp_path):
+    """Other JSON was a KeyError; limits that cross were accepted."""
+    other = tmp_path / "other.json"
+    other.write_text('{"links": {}}')
+    with pytest.raises(OverrideError, match="is not a Panda parameter file"):
+        make_robot("panda", parameters_file=str(other))
+    from sim.robots import panda
+
+    params = json.loads(panda.ASSET.read_text())
+    params["joints"][0]["limit"]["lower"] = params["joints"][0]["limit"]["upper"]
+    crossed = tmp_path / "crossed.json"
+    crossed.write_text(json.dumps(params))
+    with pytest.raises(OverrideError, match="lower < upper"):
+        make_robot("panda", parameters_file=str(crossed))
+
+
+def test_a_model_mujoco_refuses_is_an_override_error(monkeypatch):
+    """A last guard: MuJoCo's compiler error on a model the field checks let through is one line."""
+    from sim import registry
+
+    def refused(cfg):
+        raise ValueError("Error: something MuJoCo dislikes\nElement name 'link1'")
+
+    monkeypatch.setitem(registry.ROBOTS, "pam", (registry.ROBOTS["pam"][0], refused))
+    with pytest.raises(OverrideError, match=r"pam: MuJoCo refused the model of overrides \['payload_kg'\]") as err:
+        make_robot("pam", payload_kg=1.0)
+    assert "\n" not in str(err.value)

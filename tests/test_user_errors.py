@@ -3,6 +3,7 @@ or a safe action; never a bare numpy traceback or a silently changed setting."""
 
 from __future__ import annotations
 
+import re
 from types import SimpleNamespace
 
 import numpy as np
@@ -174,6 +175,18 @@ def test_load_pretrained_suggests_the_name_for_a_typo_and_a_rebuild_for_a_missin
         (["train", "--ks", "0"], "--ks: expected an integer >= 1, got 0"),
         (["evaluate", "x.pt", "--ks", "-2"], "--ks: expected an integer >= 1"),
         (["bench", "--warmup", "-5"], "--warmup: expected an integer >= 0, got -5"),
+        # (these passed the parser and failed after the data was read or during the collection)
+        (["train", "--encoder", "-5"], "--encoder: expected an integer >= 1, got -5"),
+        (["train", "--decoder", "0"], "--decoder: expected an integer >= 1, got 0"),
+        (["train", "--control-hidden", "120", "-1"], "--control-hidden: expected an integer >= 1, got -1"),
+        (["train", "--split-seed", "-1"], "--split-seed: expected an integer >= 0, got -1"),
+        (["collect", "--noise-frac", "nan"], "--noise-frac: expected a finite number >= 0, got 'nan'"),
+        (["collect", "--noise-frac", "-1"], "--noise-frac: expected a finite number >= 0, got '-1'"),
+        (["collect", "--noise-cutoff-hz", "-5"], "--noise-cutoff-hz: expected a finite number > 0, got '-5'"),
+        (["collect", "--open-loop-share", "2"], "--open-loop-share: expected a number in [0, 1], got '2'"),
+        (["collect", "--speed", "0", "5"], "--speed: expected a number in (0, 1], got '0'"),
+        (["collect", "--seed", "-1"], "--seed: expected an integer >= 0, got -1"),
+        (["demo", "--seed", "-1"], "--seed: expected an integer >= 0, got -1"),
     ],
 )
 def test_cli_rejects_out_of_range_numbers_with_a_usage_error(argv, message, capsys):
@@ -184,15 +197,56 @@ def test_cli_rejects_out_of_range_numbers_with_a_usage_error(argv, message, caps
 
 
 @pytest.mark.parametrize("command", [["train"], ["evaluate", "x.pt"]])
-def test_a_k_step_horizon_longer_than_the_window_is_refused_before_any_data_is_read(command, monkeypatch):
+def test_a_k_step_horizon_longer_than_the_window_is_refused_before_any_data_is_read(command, monkeypatch, capsys):
+    """A usage error as the parser's own (exit 2, the usage, one prefixed line); it was exit 1 with
+    a bare message."""
     import learned_models.data
 
     def never(*args, **kwargs):
         raise AssertionError("the data was read before the arguments were checked")
 
     monkeypatch.setattr(learned_models.data, "load_dataset", never)
-    with pytest.raises(SystemExit, match=r"--ks 500 needs --window of at least 505.*got --window 40"):
+    with pytest.raises(SystemExit) as exc:
         cli_main([*command, "--ks", "1", "500", "--window", "40"])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert err.startswith("usage: acrkn-mpc ") and "Traceback" not in err
+    assert re.fullmatch(
+        rf"acrkn-mpc {command[0]}: error: --ks 500 needs --window of at least 505.*got --window 40",
+        err.splitlines()[-1],
+    )
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["collect", "--references", "3"], "--references, --run-steps and --mpc need --mpc-model"),
+        (["collect", "--mpc", "horizon=3"], "--references, --run-steps and --mpc need --mpc-model"),
+        (["collect", "--mpc-model", "m.pt", "--start", "random"], "--start is for PD collections"),
+        (["collect", "--mpc-model", "m.pt", "--override", "payload_kg=1"], "no --override, --open-loop-share"),
+        (["collect", "--mpc-model", "m.pt", "--open-loop-share", "0.5"], "no --override, --open-loop-share"),
+        (["collect", "--override", "payload_kg"], "--override expects KEY=VALUE, got 'payload_kg'"),
+        (["collect", "--speed", "0.5", "0.2"], "--speed LO HI needs LO <= HI, got 0.5 0.2"),
+    ],
+)
+def test_collect_flags_that_do_not_go_together_are_usage_errors_before_any_episode(argv, message, capsys, monkeypatch):
+    """Checked after parsing, reported as the parser reports: exit 2, one ``acrkn-mpc collect:
+    error:`` line (they were exit 1 with a bare message); no episode runs, no model is read."""
+    import acrkn_mpc.mpc_collect
+    import learned_models.pretrained
+    import sim
+
+    def never(*args, **kwargs):
+        raise AssertionError("the collection started before the flags were checked")
+
+    for module, name in ((sim, "collect_episodes"), (acrkn_mpc.mpc_collect, "collect_mpc_episodes")):
+        monkeypatch.setattr(module, name, never)
+    monkeypatch.setattr(learned_models.pretrained, "load_model", never)
+    with pytest.raises(SystemExit) as exc:
+        cli_main(argv)
+    assert exc.value.code == 2
+    last = capsys.readouterr().err.splitlines()[-1]
+    assert last.startswith("acrkn-mpc collect: error: ") and message in last
 
 
 def test_collect_override_with_a_word_for_a_number_is_one_line_not_a_traceback(capsys):

@@ -13,11 +13,11 @@ import importlib
 import sys
 from types import ModuleType
 
-from acrkn_mpc.cli.common import HelpFormatter, add_parser, positive_int
+from acrkn_mpc.cli.common import HelpFormatter, UsageError, add_parser, positive_int
 
 COMMANDS = ("demo", "collect", "train", "evaluate", "bench")
 
-__all__ = ["COMMANDS", "build_parser", "main", "positive_int"]
+__all__ = ["COMMANDS", "UsageError", "build_parser", "main", "positive_int"]
 
 
 def _command(name: str) -> ModuleType:
@@ -46,17 +46,32 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     """Parse ``argv`` (default: ``sys.argv[1:]``) and run the sub-command; returns the exit code.
 
-    A user's mistake the library reports (a ``ModelError``, ``SimError`` or ``ControllerError``)
-    prints one line on stderr and returns 1, without a traceback.
+    A usage error, the parser's or a :class:`~acrkn_mpc.cli.common.UsageError` of a
+    sub-command's own checks (made before any work), prints the sub-command's usage and one
+    ``acrkn-mpc CMD: error: ...`` line on stderr and exits with status 2 (``SystemExit``). A
+    user's mistake the library reports during the work (a ``ModelError``, ``SimError`` or
+    ``ControllerError``) prints one line on stderr and returns 1, without a traceback.
     """
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
     try:
         return int(_command(args.command).run(args) or 0)
+    except UsageError as exc:
+        _subparser(parser, args.command).error(str(exc))  # (exits 2)
+        raise AssertionError("argparse's error() returned") from exc
     except Exception as exc:
         if not _is_user_error(exc):
             raise
         print(f"acrkn-mpc {args.command}: error: {exc}", file=sys.stderr)
         return 1
+
+
+def _subparser(parser: argparse.ArgumentParser, name: str) -> argparse.ArgumentParser:
+    """The parser of sub-command ``name`` (its usage and ``prog``, ``acrkn-mpc NAME``)."""
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            return action.choices[name]
+    raise KeyError(name)
 
 
 # The layers' user-error bases: an error of a layer the command never imported cannot occur, so

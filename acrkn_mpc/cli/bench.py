@@ -47,7 +47,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--solvers", nargs="+", default=list(SOLVERS), choices=SOLVERS, help="MPC solvers to time")
     p.add_argument("--steps", type=positive_int, default=100, help="timed control steps per horizon and solver")
     p.add_argument("--warmup", type=nonnegative_int, default=5, help="untimed first steps")
-    p.add_argument("--seed", type=int, default=1, help="reference seed")
+    p.add_argument("--seed", type=nonnegative_int, default=1, help="reference seed")
     p.add_argument("--json", type=writable_file, default=None, help="also write the rows as JSON (default: no JSON)")
 
 

@@ -7,7 +7,17 @@ import argparse
 import json
 from typing import Any
 
-from acrkn_mpc.cli.common import ROBOTS, positive_int, writable_output
+from acrkn_mpc.cli.common import (
+    ROBOTS,
+    UsageError,
+    nonnegative_float,
+    nonnegative_int,
+    positive_float,
+    positive_fraction,
+    positive_int,
+    share,
+    writable_output,
+)
 
 HELP = "collect episodes from a simulated robot"
 # Defaults of sim.collect.CollectConfig (PD) and acrkn_mpc.mpc_collect.MPCCollectConfig
@@ -33,7 +43,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--robot", default="panda", choices=ROBOTS, help="simulated robot")
     parser.add_argument("--episodes", type=positive_int, default=10, help="number of episodes")
     parser.add_argument("--steps", type=positive_int, default=1000, help="control steps per episode")
-    parser.add_argument("--seed", type=int, default=0, help="master seed")
+    parser.add_argument("--seed", type=nonnegative_int, default=0, help="master seed")
     parser.add_argument("--out", type=writable_output, default="data", help="output directory (or a .npz file)")
     parser.add_argument("--workers", type=positive_int, default=1, help="parallel processes")
     parser.add_argument(
@@ -45,20 +55,26 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     # excitation (sim.collect.CollectConfig); unset flags keep its defaults
     parser.add_argument(
-        "--noise-frac", type=float, help=f"command noise std, share of the half action range {_default('noise_frac')}"
+        "--noise-frac",
+        type=nonnegative_float,
+        help=f"command noise std, share of the half action range, >= 0 {_default('noise_frac')}",
     )
     parser.add_argument(
-        "--noise-cutoff-hz", type=float, help=f"low-pass cutoff of the command noise (Hz) {_default('noise_cutoff_hz')}"
+        "--noise-cutoff-hz",
+        type=positive_float,
+        help=f"low-pass cutoff of the command noise (Hz), > 0 {_default('noise_cutoff_hz')}",
     )
     parser.add_argument(
-        "--open-loop-share", type=float, help=f"share of open-loop segments, PD only {_default('open_loop_share')}"
+        "--open-loop-share",
+        type=share,
+        help=f"share of open-loop segments in [0, 1], PD only {_default('open_loop_share')}",
     )
     parser.add_argument(
         "--speed",
-        type=float,
+        type=positive_fraction,
         nargs=2,
         metavar=("LO", "HI"),
-        help=f"reference speed range, share of the limits {_default('speed')}",
+        help=f"reference speed range, shares of the limits in (0, 1], LO <= HI {_default('speed')}",
     )
     parser.add_argument(
         "--start",
@@ -89,12 +105,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
 
 
-def _overrides(items: list[str]) -> dict:
+def _overrides(items: list[str], flag: str = "--override") -> dict:
     out = {}
     for item in items:
         key, sep, value = item.partition("=")
         if not sep:
-            raise SystemExit(f"--override expects KEY=VALUE, got {item!r}")
+            raise UsageError(f"{flag} expects KEY=VALUE, got {item!r}")
         try:
             out[key] = json.loads(value)
         except json.JSONDecodeError:  # a word: make_robot says whether the field takes one
@@ -109,10 +125,10 @@ def _run_mpc(args: argparse.Namespace, excitation: dict) -> int:
     from learned_models.pretrained import load_model
 
     if args.override or args.open_loop_share is not None:
-        raise SystemExit("--mpc-model collects on the nominal robot in closed loop: no --override, --open-loop-share")
+        raise UsageError("--mpc-model collects on the nominal robot in closed loop: no --override, --open-loop-share")
     excitation.pop("open_loop_share", None)
     sizes = {k: v for k, v in (("references", args.references), ("steps", args.run_steps)) if v is not None}
-    config = MPCCollectConfig(**excitation, **sizes, mpc=_overrides(args.mpc))
+    config = MPCCollectConfig(**excitation, **sizes, mpc=_overrides(args.mpc, "--mpc"))
     out = Path(args.out)
     if out.suffix != ".npz":
         kind = load_model(args.mpc_model).metadata.get("model_name", "model")
@@ -124,10 +140,13 @@ def _run_mpc(args: argparse.Namespace, excitation: dict) -> int:
 
 
 def run(args: argparse.Namespace) -> int:
-    """Collect and print the written path."""
+    """Collect and print the written path (the flags' combinations checked first: a
+    :class:`~acrkn_mpc.cli.common.UsageError` before any episode runs)."""
     from sim import collect_episodes
     from sim.collect import CollectConfig
 
+    if args.speed is not None and args.speed[0] > args.speed[1]:
+        raise UsageError(f"--speed LO HI needs LO <= HI, got {args.speed[0]:g} {args.speed[1]:g}")
     excitation: dict[str, Any] = {
         k: v
         for k, v in (
@@ -140,10 +159,10 @@ def run(args: argparse.Namespace) -> int:
     }
     if args.mpc_model:
         if args.start is not None:
-            raise SystemExit("--start is for PD collections; --mpc-model runs start at home")
+            raise UsageError("--start is for PD collections; --mpc-model runs start at home")
         return _run_mpc(args, excitation)
     if args.references is not None or args.run_steps is not None or args.mpc:
-        raise SystemExit("--references, --run-steps and --mpc need --mpc-model")
+        raise UsageError("--references, --run-steps and --mpc need --mpc-model")
     path = collect_episodes(
         args.robot,
         args.episodes,

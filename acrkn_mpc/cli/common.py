@@ -31,6 +31,13 @@ PAM_ACTION_INPUTS = ("pressure", "action", "action_cumsum")
 SOLVERS = ("ilqr", "qp")
 
 
+class UsageError(Exception):
+    """A mistake in the command line that only a sub-command's ``run`` can see (two flags that
+    do not go together, a k-step horizon longer than the window), raised before any work starts.
+    ``acrkn_mpc.cli.main`` reports it as argparse reports its own: the sub-command's usage and
+    one ``acrkn-mpc CMD: error: ...`` line on stderr, exit status 2."""
+
+
 def _int_at_least(text: str, low: int) -> int:
     try:
         value = int(text)
@@ -47,7 +54,8 @@ def positive_int(text: str) -> int:
 
 
 def nonnegative_int(text: str) -> int:
-    """An argparse ``type`` for counts that may be zero (untimed warm-up steps): an integer >= 0."""
+    """An argparse ``type`` for counts that may be zero (untimed warm-up steps) and for numpy
+    seeds (``default_rng`` and ``SeedSequence`` take no negative one): an integer >= 0."""
     return _int_at_least(text, 0)
 
 
@@ -69,11 +77,36 @@ def positive_float(text: str) -> float:
     return value
 
 
+def nonnegative_float(text: str) -> float:
+    """An argparse ``type`` for an amount that may be zero (a noise level): a finite number >= 0."""
+    value = _finite(text, "a finite number >= 0")
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"expected a finite number >= 0, got {text!r}")
+    return value
+
+
 def fraction(text: str) -> float:
     """An argparse ``type`` for a share that must leave something: a number in [0, 1)."""
     value = _finite(text, "a number in [0, 1)")
     if not 0 <= value < 1:
         raise argparse.ArgumentTypeError(f"expected a number in [0, 1), got {text!r}")
+    return value
+
+
+def share(text: str) -> float:
+    """An argparse ``type`` for a share that may be all or nothing (of segments): a number in [0, 1]."""
+    value = _finite(text, "a number in [0, 1]")
+    if not 0 <= value <= 1:
+        raise argparse.ArgumentTypeError(f"expected a number in [0, 1], got {text!r}")
+    return value
+
+
+def positive_fraction(text: str) -> float:
+    """An argparse ``type`` for a share of a limit that must move something (a reference speed,
+    of the velocity / acceleration / jerk limits): a number in (0, 1]."""
+    value = _finite(text, "a number in (0, 1]")
+    if not 0 < value <= 1:
+        raise argparse.ArgumentTypeError(f"expected a number in (0, 1], got {text!r}")
     return value
 
 

@@ -7,7 +7,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from acrkn_mpc.cli.common import ROBOTS, SOLVERS, positive_int, writable_folder
+from acrkn_mpc.cli.common import ROBOTS, SOLVERS, nonnegative_int, positive_int, writable_folder
 
 HELP = "closed-loop tracking demo on a shipped pretrained model"
 
@@ -51,7 +51,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         metavar="NAME",
         help="controllers to compare, in table order (names below)",
     )
-    p.add_argument("--seed", type=int, default=1, help="seed of the Ruckig reference (and of the reset)")
+    p.add_argument("--seed", type=nonnegative_int, default=1, help="seed of the Ruckig reference (and of the reset)")
     p.add_argument("--waypoints", type=positive_int, default=3, help="waypoints of the reference")
     p.add_argument(
         "--horizon",

@@ -12,7 +12,9 @@ from typing import Any
 from acrkn_mpc.cli.common import (
     MODEL_NAMES,
     PAM_ACTION_INPUTS,
+    UsageError,
     fraction,
+    nonnegative_int,
     positive_float,
     positive_int,
     writable_file,
@@ -31,7 +33,7 @@ def add_data_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--action-input", default="pressure", choices=PAM_ACTION_INPUTS, help="PAM only: the model's input")
     p.add_argument("--window", type=positive_int, default=40, help="window length (steps)")
-    p.add_argument("--split-seed", type=int, default=0, help="seed of the by-episode 70/10/20 split")
+    p.add_argument("--split-seed", type=nonnegative_int, default=0, help="seed of the by-episode 70/10/20 split")
     p.add_argument("--ks", type=positive_int, nargs="+", default=[1, 3, 5, 10], help="k-step horizons to score")
     p.add_argument("--threads", type=positive_int, default=1, help="torch threads (1 is fastest for these models)")
 
@@ -42,10 +44,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     add_data_arguments(p)
     p.add_argument("--lod", type=positive_int, default=30, help="latent observation dimension")
     p.add_argument("--num-basis", type=positive_int, default=15, help="number of basis transition matrices")
-    p.add_argument("--encoder", type=int, nargs="+", default=[120], help="encoder hidden layers")
-    p.add_argument("--decoder", type=int, nargs="+", default=[120], help="decoder hidden layers")
+    p.add_argument("--encoder", type=positive_int, nargs="+", default=[120], help="encoder hidden layer widths")
+    p.add_argument("--decoder", type=positive_int, nargs="+", default=[120], help="decoder hidden layer widths")
     p.add_argument(
-        "--control-hidden", type=int, nargs="+", default=[120, 120, 120], help="action network hidden layers"
+        "--control-hidden",
+        type=positive_int,
+        nargs="+",
+        default=[120, 120, 120],
+        help="action network hidden layer widths",
     )
     p.add_argument("--epochs", type=positive_int, default=40, help="most training epochs")
     p.add_argument("--batch-size", type=positive_int, default=64, help="windows per batch")
@@ -101,13 +107,14 @@ def run(args: argparse.Namespace) -> int:
 
 
 def check_ks(args: argparse.Namespace) -> None:
-    """``SystemExit`` with one line when a k-step horizon does not fit the window (``--ks`` and
-    ``--window``), so that the mistake shows before the training, not after it."""
+    """A :class:`~acrkn_mpc.cli.common.UsageError` (exit 2, one line) when a k-step horizon does
+    not fit the window (``--ks`` and ``--window``), so that the mistake shows before the data is
+    read and the training runs, not after them."""
     from learned_models.evaluate import MIN_CONTEXT
 
     longest = max(args.ks)
     if longest > args.window - MIN_CONTEXT:
-        raise SystemExit(
+        raise UsageError(
             f"--ks {longest} needs --window of at least {longest + MIN_CONTEXT} "
             f"({MIN_CONTEXT} observed steps before the horizon), got --window {args.window}"
         )

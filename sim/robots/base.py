@@ -10,6 +10,7 @@ linear in ``x``: ``obs = C x``.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
@@ -31,6 +32,47 @@ _UNSTABLE = (mujoco.mjtWarning.mjWARN_BADQACC, mujoco.mjtWarning.mjWARN_BADQVEL,
 # 40 x its velocity limit, while a sensor fault (1e6 rad) lies far outside either.
 OBSERVATION_POSITION_MARGIN = float(np.pi)
 OBSERVATION_VELOCITY_FACTOR = 100.0
+
+
+@dataclass(frozen=True)
+class FieldRange:
+    """The values one field of a robot config may take, per entry of a per-joint tuple, in the
+    field's own units (``make_robot`` refuses an override outside it with an ``OverrideError``).
+
+    Attributes:
+        low, high: the bounds (``-inf`` / ``inf``: none).
+        low_open, high_open: the bound itself is excluded (``> 0`` rather than ``>= 0``).
+    """
+
+    low: float = -math.inf
+    high: float = math.inf
+    low_open: bool = False
+    high_open: bool = False
+
+    def __contains__(self, value: float) -> bool:
+        above = value > self.low if self.low_open else value >= self.low
+        below = value < self.high if self.high_open else value <= self.high
+        return above and below
+
+    def __str__(self) -> str:
+        if math.isinf(self.high):
+            return f"{'>' if self.low_open else '>='} {self.low:g}"
+        return f"in {'(' if self.low_open else '['}{self.low:g}, {self.high:g}{')' if self.high_open else ']'}"
+
+
+#: a mass, a length, a time constant, a force: zero or less is no physical part
+POSITIVE = FieldRange(0.0, low_open=True)
+#: a friction, a damping, an inertia, a scale, a gain: zero switches the effect off
+NON_NEGATIVE = FieldRange(0.0)
+#: the ranges of the fields every robot config has (its ``RANGES`` adds its own)
+COMMON_RANGES: dict[str, FieldRange] = {
+    "timestep": POSITIVE,
+    "payload_kg": NON_NEGATIVE,
+    "friction_scale": NON_NEGATIVE,
+    "stiffness_scale": NON_NEGATIVE,
+    "pd_kp": NON_NEGATIVE,
+    "pd_kd": NON_NEGATIVE,
+}
 
 
 @dataclass(frozen=True)

@@ -18,11 +18,12 @@ The nominal model's static map: ``tau = K (u - qd / w_max)`` (no deadzone, lag o
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import ClassVar
 
 import mujoco
 import numpy as np
 
-from sim.robots.base import MujocoRobot, RobotSpec
+from sim.robots.base import COMMON_RANGES, NON_NEGATIVE, POSITIVE, FieldRange, MujocoRobot, RobotSpec
 from sim.robots.mjcf import fmt, header, inertial, point_mass
 
 
@@ -40,7 +41,30 @@ class HydraulicConfig:
         backlash_rad: half-width of the backlash slack (rad).
         stall_torque: actuator torque at full valve and zero speed (Nm).
         no_load_speed: speed at full valve and zero load (rad/s).
+        stop_timeconst_s: time constant of the backlash end stops (s).
+        link_length, link_mass, armature: geometry (m), masses (kg), reflected inertia (kg m^2).
+        coulomb (Nm), viscous (Nm s/rad), slack_damping (Nm s/rad): friction and damping.
+        joint_low, joint_high: joint limits (rad), ``joint_low < joint_high``; home: the reset
+            pose (rad), inside them.
+
+    ``RANGES`` says what each numeric field may be (per entry); ``make_robot`` checks it and the
+    joint limits.
     """
+
+    RANGES: ClassVar[dict[str, FieldRange]] = COMMON_RANGES | {
+        "deadzone": FieldRange(0.0, 1.0, high_open=True),  # (a share of the range; 1 closes the valve)
+        "valve_s": POSITIVE,
+        "backlash_rad": NON_NEGATIVE,
+        "stop_timeconst_s": POSITIVE,
+        "stall_torque": POSITIVE,
+        "no_load_speed": POSITIVE,
+        "link_length": POSITIVE,
+        "link_mass": POSITIVE,
+        "armature": NON_NEGATIVE,
+        "coulomb": NON_NEGATIVE,
+        "viscous": NON_NEGATIVE,
+        "slack_damping": NON_NEGATIVE,
+    }
 
     dt: float = 0.01
     timestep: float = 0.001

@@ -15,11 +15,12 @@ bias_i)``, evaluated at the current observation.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import ClassVar
 
 import mujoco
 import numpy as np
 
-from sim.robots.base import MujocoRobot, RobotSpec
+from sim.robots.base import COMMON_RANGES, NON_NEGATIVE, POSITIVE, FieldRange, MujocoRobot, RobotSpec
 from sim.robots.mjcf import fmt, header, inertial, point_mass
 
 AXES = ("0 0 1", "0 1 0", "0 1 0", "0 1 0")
@@ -40,7 +41,24 @@ class PamConfig:
         link_length, link_mass: geometry and masses of links 1-4 (m, kg).
         moment_arm: muscle moment arms (m); peak_force: muscle peak forces (N).
         coulomb (Nm), viscous (Nm s/rad), stiffness (Nm/rad): unmodelled joint effects.
+        joint_low, joint_high: joint limits (rad), ``joint_low < joint_high``; home: the reset
+            pose (rad), inside them.
+
+    ``RANGES`` says what each numeric field may be (per entry); ``make_robot`` checks it and the
+    joint limits.
     """
+
+    RANGES: ClassVar[dict[str, FieldRange]] = COMMON_RANGES | {
+        "activation_s": POSITIVE,
+        "co_contraction": FieldRange(0.0, 1.0),  # (a mean excitation, and excitations are in [0, 1])
+        "link_length": POSITIVE,
+        "link_mass": POSITIVE,
+        "moment_arm": POSITIVE,
+        "peak_force": POSITIVE,
+        "coulomb": NON_NEGATIVE,
+        "viscous": NON_NEGATIVE,
+        "stiffness": NON_NEGATIVE,
+    }
 
     dt: float = 0.01
     timestep: float = 0.001

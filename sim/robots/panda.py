@@ -20,10 +20,12 @@ import json
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any, ClassVar
 
 import numpy as np
 
-from sim.robots.base import MujocoRobot, RobotSpec
+from sim.errors import OverrideError
+from sim.robots.base import COMMON_RANGES, NON_NEGATIVE, POSITIVE, FieldRange, MujocoRobot, RobotSpec
 from sim.robots.mjcf import fmt, header, inertial, point_mass, quat_from_rpy
 
 ASSET = Path(__file__).resolve().parents[1] / "assets" / "panda_parameters.json"
@@ -62,7 +64,19 @@ class PandaConfig:
         spring_damping: damping of the spring (Nm s/rad).
         coulomb: Coulomb friction torque (Nm).
         viscous: viscous friction (Nm s/rad).
+        parameters_file: the JSON of kinematics, inertials and joint limits (an existing file).
+
+    ``RANGES`` says what each numeric field may be (per entry); ``make_robot`` checks it.
     """
+
+    RANGES: ClassVar[dict[str, FieldRange]] = COMMON_RANGES | {
+        "lag_s": POSITIVE,
+        "armature": NON_NEGATIVE,
+        "stiffness": NON_NEGATIVE,
+        "spring_damping": NON_NEGATIVE,
+        "coulomb": NON_NEGATIVE,
+        "viscous": NON_NEGATIVE,
+    }
 
     dt: float = 0.005
     timestep: float = 0.001
@@ -157,11 +171,42 @@ class Panda(MujocoRobot):
     ee_site = "ee"
 
 
+def load_parameters(path: str | Path) -> dict[str, Any]:
+    """The Panda parameter file at ``path`` (see :func:`find_parameters`), checked.
+
+    Raises:
+        OverrideError: no such file, unreadable, not JSON, or without the links and the seven
+            joints (with limits ``lower < upper`` around the home pose) the model is built from;
+            one line naming ``parameters_file``.
+    """
+    try:
+        params = json.loads(Path(path).read_text())
+        joints = {j["name"]: j for j in params["joints"]}
+        params["links"]["panda_link0"]  # noqa: B018  (present, or the KeyError below)
+        lims = [joints[f"panda_joint{i}"]["limit"] for i in range(1, 8)]
+        low, high = (np.array([float(lim[k]) for lim in lims]) for k in ("lower", "upper"))
+        velocity = np.array([float(lim["velocity"]) for lim in lims])
+    except OSError as exc:
+        raise OverrideError(f"panda: parameters_file {str(path)!r} cannot be read ({exc.strerror or exc})") from exc
+    except (ValueError, TypeError, KeyError, IndexError) as exc:
+        raise OverrideError(
+            f"panda: parameters_file {str(path)!r} is not a Panda parameter file ({type(exc).__name__}: {exc})"
+        ) from exc
+    if not (np.isfinite(low).all() and np.isfinite(high).all() and (low < high).all()):
+        raise OverrideError(f"panda: parameters_file {str(path)!r}: joint limits must be finite with lower < upper")
+    if not ((low <= np.array(HOME)) & (np.array(HOME) <= high)).all():
+        raise OverrideError(f"panda: parameters_file {str(path)!r}: the home pose {HOME} is outside its joint limits")
+    if not (np.isfinite(velocity).all() and (velocity > 0).all()):
+        raise OverrideError(f"panda: parameters_file {str(path)!r}: joint velocity limits must be finite and > 0")
+    return params
+
+
 def make_panda(cfg: PandaConfig) -> Panda:
-    """Build the Panda plant and its nominal model from a config."""
+    """Build the Panda plant and its nominal model from a config (``OverrideError`` for a
+    parameter file that is not one, :func:`load_parameters`)."""
     import mujoco
 
-    params = json.loads(Path(cfg.parameters_file).read_text())
+    params = load_parameters(cfg.parameters_file)
     nominal_cfg = PandaConfig(dt=cfg.dt, timestep=cfg.timestep, parameters_file=cfg.parameters_file)
     model = mujoco.MjModel.from_xml_string(build_mjcf(cfg, params, "plant"))
     nominal = tuple(
