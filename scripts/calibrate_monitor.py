@@ -18,10 +18,11 @@ import json
 from pathlib import Path
 
 from acrkn_mpc.monitor import calibrate_nis_threshold
-from experiments.pipeline import _collect
+from experiments.pipeline import collection_name
 from experiments.pretrained import PRETRAINED_SPECS
 from learned_models.data import load_episodes, split_episodes
 from learned_models.pretrained import load_pretrained, read_settings, settings_path
+from sim.collect import CollectConfig, collect_episodes
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -31,7 +32,9 @@ def calibrate(robot: str, cache: Path, quantile: float, factor: float) -> dict:
     spec = PRETRAINED_SPECS[robot]
     folder = cache / robot
     folder.mkdir(parents=True, exist_ok=True)
-    data, _ = _collect(spec, folder, spec.data_seed, spec.collect, progress=True)
+    data = folder / collection_name(spec.robot, spec.data_seed, spec.episodes, spec.steps, spec.collect)
+    if not data.is_file():  # (the recipe's own first collection, as the pipeline makes it)
+        collect_episodes(spec.robot, spec.episodes, spec.steps, spec.data_seed, data, progress=True, config=spec.collect or CollectConfig())
     test = split_episodes(load_episodes(data), seed=0).test
     cal = calibrate_nis_threshold(load_pretrained(robot), test, quantile=quantile, factor=factor)
     return {

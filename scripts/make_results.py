@@ -21,6 +21,7 @@ table can be regenerated without rerunning the others:
         --out docs/results/mpc_optimality_grid                        # mpc_optimality_grid.*
     python -m scripts.lost_references --robot panda --seeds 60 61 65 75 76 \
         --out docs/results/lost_references                            # lost_references.*
+    python -m scripts.robustness                      # docs/results/robustness.{md,json}
     python -m scripts.make_results                    # docs/RESULTS.md
 """
 
@@ -45,6 +46,7 @@ ORDER = [
     "mpc_timing",
     "mpc_optimality",
     "mpc_optimality_grid",
+    "robustness",
 ]
 
 HEADER = """# Results
