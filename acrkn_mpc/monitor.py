@@ -40,7 +40,11 @@ class ConsistencyMonitor:
     def __init__(self, threshold: float | None = None, smoothing_steps: int = NIS_SMOOTHING_STEPS) -> None:
         if threshold is not None and not (np.isfinite(threshold) and threshold > 0):
             raise ValueError(f"nis threshold must be a finite number > 0 or None, got {threshold!r}")
-        if isinstance(smoothing_steps, bool) or not isinstance(smoothing_steps, (int, np.integer)) or smoothing_steps < 1:
+        if (
+            isinstance(smoothing_steps, bool)
+            or not isinstance(smoothing_steps, (int, np.integer))
+            or smoothing_steps < 1
+        ):
             raise ValueError(f"smoothing_steps must be an integer >= 1, got {smoothing_steps!r}")
         self.threshold = None if threshold is None else float(threshold)
         self.alpha = 1.0 / float(smoothing_steps)
@@ -55,7 +59,9 @@ class ConsistencyMonitor:
         the average is kept as it was)."""
         self.nis = None if nis is None or not np.isfinite(nis) else float(nis)
         if self.nis is not None:
-            self.nis_mean = self.nis if self.nis_mean is None else self.nis_mean + self.alpha * (self.nis - self.nis_mean)
+            self.nis_mean = (
+                self.nis if self.nis_mean is None else self.nis_mean + self.alpha * (self.nis - self.nis_mean)
+            )
 
     @property
     def mismatch(self) -> bool:

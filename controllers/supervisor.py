@@ -70,7 +70,8 @@ class SupervisorConfig:
     def __post_init__(self) -> None:
         if not (np.isfinite(self.enter_error) and 0.0 < self.leave_error <= self.enter_error):
             raise ValueError(
-                f"0 < leave_error <= enter_error (finite) expected, got leave {self.leave_error}, enter {self.enter_error}"
+                "0 < leave_error <= enter_error (finite) expected, "
+                f"got leave {self.leave_error}, enter {self.enter_error}"
             )
         for name in ("leave_steps", "fallback_patience"):
             value = getattr(self, name)

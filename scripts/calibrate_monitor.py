@@ -34,7 +34,15 @@ def calibrate(robot: str, cache: Path, quantile: float, factor: float) -> dict:
     folder.mkdir(parents=True, exist_ok=True)
     data = folder / collection_name(spec.robot, spec.data_seed, spec.episodes, spec.steps, spec.collect)
     if not data.is_file():  # (the recipe's own first collection, as the pipeline makes it)
-        collect_episodes(spec.robot, spec.episodes, spec.steps, spec.data_seed, data, progress=True, config=spec.collect or CollectConfig())
+        collect_episodes(
+            spec.robot,
+            spec.episodes,
+            spec.steps,
+            spec.data_seed,
+            data,
+            progress=True,
+            config=spec.collect or CollectConfig(),
+        )
     test = split_episodes(load_episodes(data), seed=0).test
     cal = calibrate_nis_threshold(load_pretrained(robot), test, quantile=quantile, factor=factor)
     return {

@@ -32,6 +32,7 @@ from __future__ import annotations
 import argparse
 import json
 import platform
+import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
@@ -136,7 +137,9 @@ def run_case(robot_name: str, case: str, controller_name: str, seed: int, waypoi
     error = np.abs(q - ref.q[: len(q)]).max(axis=1)
     actions = result.actions
     low, high = np.asarray(plant.action_low), np.asarray(plant.action_high)
-    invalid = int((~np.isfinite(actions).all(axis=1) | (actions < low).any(axis=1) | (actions > high).any(axis=1)).sum())
+    invalid = int(
+        (~np.isfinite(actions).all(axis=1) | (actions < low).any(axis=1) | (actions > high).any(axis=1)).sum()
+    )
     rec = {
         "robot": robot_name,
         "case": case,
@@ -147,7 +150,9 @@ def run_case(robot_name: str, case: str, controller_name: str, seed: int, waypoi
         "max_error": float(np.max(error)),
         "invalid_commands": invalid,
         "finite": bool(result.metrics["finite"]),
-        "rejected_observations": inner.diagnostics.get("rejected_observations") if hasattr(inner, "diagnostics") else None,
+        "rejected_observations": inner.diagnostics.get("rejected_observations")
+        if hasattr(inner, "diagnostics")
+        else None,
         "wall_s": time.perf_counter() - t0,
         "code": code_version(),
     }
@@ -276,7 +281,11 @@ def main(argv=None) -> int:
     from acrkn_mpc import make_robot
     from scripts.machine_info import cpu_text
 
-    cases = list(dict.fromkeys(["nominal", *args.cases])) if any(c.startswith("blackout") for c in args.cases) else args.cases
+    cases = (
+        list(dict.fromkeys(["nominal", *args.cases]))
+        if any(c.startswith("blackout") for c in args.cases)
+        else args.cases
+    )
     jobs = []
     for robot in args.robots:
         for case in cases:
@@ -294,9 +303,11 @@ def main(argv=None) -> int:
         for rec in tqdm(pool.map(_job, jobs), total=len(jobs), unit="run"):
             records.append(rec)
     dt = {robot: make_robot(robot).dt for robot in args.robots}
+    given = argv if argv is not None else sys.argv[1:]
     doc = {
-        "command": "python -m scripts.robustness " + " ".join(argv if argv is not None else __import__("sys").argv[1:]),
-        "machine": f"{platform.machine()} ({cpu_text()}), torch {torch.__version__}, python {platform.python_version()}",
+        "command": " ".join(["python -m scripts.robustness", *given]),
+        "machine": f"{platform.machine()} ({cpu_text()}), torch {torch.__version__}, "
+        f"python {platform.python_version()}",
         "seeds": args.seeds,
         "lost_above": LOST_ABOVE,
         "robots": summarise(records, dt),

@@ -92,8 +92,15 @@ def main(argv=None) -> int:
     base = args.base or pretrained_path(args.robot, "acrkn")
     bound = None if args.no_bound else args.norm_bound
     stage = default_stage(
-        args.robot, args.epochs, args.horizon, bound, args.mpc_seed, tuple(args.earlier_data),
-        args.rollout_steps, args.references, args.max_obs_z,
+        args.robot,
+        args.epochs,
+        args.horizon,
+        bound,
+        args.mpc_seed,
+        tuple(args.earlier_data),
+        args.rollout_steps,
+        args.references,
+        args.max_obs_z,
     )
     trained = stabilise(spec, base, stage, args.cache / args.robot)
     args.out.mkdir(parents=True, exist_ok=True)
