@@ -97,6 +97,9 @@ def run_demo(config: DemoConfig, log=print) -> dict[str, Any]:
     )
     results, rows = {}, {}
     for name in config.controllers:
+        if name == "pd_acrkn_ff" and not getattr(model.config, "inverse", False):
+            log(f"  {LABELS[name]}: skipped (the model has no inverse head; train --model acrkn_inverse for one)")
+            continue
         controller = make_demo_controller(name, robot, model, horizon, config.solver)
         label = LABELS[name] + (f" ({config.solver}, horizon {horizon})" if name.startswith("mpc") else "")
         t0 = time.perf_counter()

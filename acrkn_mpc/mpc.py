@@ -299,7 +299,9 @@ class MPC(RecedingHorizonMPC):
             settings the model carries, else ``MPCConfig``'s; the demo plans
             ``acrkn_mpc.demo.DEFAULT_HORIZON`` steps).
         config: full settings (``horizon``/``solver``/``warm_start`` override it when given);
-            default: the settings the model carries (:func:`model_mpc_config`).
+            default: the settings the model carries (:func:`model_mpc_config`), with
+            ``warm_start="shift"`` for a model without an inverse head when neither its settings
+            nor the arguments name a warm start (asking for "inverse" on such a model is an error).
         action_low, action_high: ``(d_a,)`` actuator limits (default: ``model.metadata``).
         fallback: optional controller used when a solve fails and no previous plan exists.
         observation_low, observation_high: ``(d_o,)`` the plausible observation range
@@ -329,6 +331,10 @@ class MPC(RecedingHorizonMPC):
     ) -> None:
         parts = _parts_of(model)  # (a TypeError before its config or metadata is read)
         base = config or model_mpc_config(model)
+        has_head = bool(getattr(getattr(model, "config", None), "inverse", False))
+        carried = (getattr(model, "metadata", {}).get("mpc") or {}).keys()
+        if config is None and warm_start is None and not has_head and "warm_start" not in carried:
+            base = config_with(base, warm_start="shift")  # (the default guess needs a head the model lacks)
         self.config = c = config_with(base, horizon=horizon, solver=solver, warm_start=warm_start)
         for field in ("warm_start", "effort_reference"):
             if getattr(c, field) == "inverse" and not getattr(model.config, "inverse", False):

@@ -85,3 +85,23 @@ def test_demo_runs_the_mpc_with_a_computed_torque_fallback_on_request(tmp_path):
     assert rows["mpc_ct_fallback"]["label"] == "ac-RKN MPC, computed-torque fallback (ilqr, horizon 15)"
     assert rows["mpc"]["max_error"] < SUPERVISOR.enter_error
     assert rows["mpc_ct_fallback"]["rmse"] == rows["mpc"]["rmse"]
+
+
+def test_demo_on_a_model_without_inverse_head_skips_the_inverse_row_and_runs_the_mpc(tmp_path):
+    from learned_models.base import SequenceModel
+    from learned_models.pretrained import load_pretrained
+    from learned_models.registry import ModelSizes, build_model
+
+    shipped = load_pretrained("hydraulic")
+    model = build_model("acrkn", shipped.obs_dim, shipped.act_dim, ModelSizes(lod=8, num_basis=3))
+    model.normalizer.load_state_dict(shipped.normalizer.state_dict())
+    model.metadata.update({k: shipped.metadata[k] for k in ("robot", "dt", "action_low", "action_high")})
+    path = tmp_path / "plain.pt"
+    model.save(path)
+    assert not SequenceModel.load(path).config.inverse
+    lines: list[str] = []
+    config = DemoConfig(robot="hydraulic", n_steps=20, out=tmp_path, video=False, model=path)
+    summary = run_demo(config, log=lines.append)
+    assert list(summary["rows"]) == ["pd", "pd_rbd_ff", "mpc"]
+    assert any("skipped (the model has no inverse head" in line for line in lines)
+    assert summary["rows"]["mpc"]["diverged"] is None

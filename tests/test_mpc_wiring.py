@@ -324,8 +324,9 @@ def test_mpc_plans_on_an_ffnn_model_too():
         a = mpc.act(np.zeros(2 * N_J) if k != 1 else np.full(2 * N_J, np.nan), _reference(6, 0.5))
         assert np.isfinite(a).all() and np.all(np.abs(a) <= 1.0)
     assert mpc.diagnostics["missing_observations"] == 1
+    assert MPC(model, horizon=6).config.warm_start == "shift"  # (the default guess needs a head it lacks)
     with pytest.raises(ValueError, match="inverse head"):
-        MPC(model, horizon=6)  # the default warm start needs an inverse head
+        MPC(model, horizon=6, warm_start="inverse")
 
 
 @pytest.mark.parametrize(("sizes", "relu_last"), [((16, 9), False), ((12, 20, 8), True), ((5,), False)])
@@ -525,3 +526,17 @@ def test_a_bounded_transition_reaches_every_numeric_mirror():
     got = NumpyFilter.to_torch(belief)
     for a, e in zip((*got.latent, got.mem), (*b.latent, b.mem), strict=True):
         np.testing.assert_allclose(a.reshape(-1).numpy(), e.reshape(-1).numpy(), rtol=1e-10, atol=1e-12)
+
+
+def test_a_model_without_inverse_head_plans_from_the_shifted_plan_unless_asked_otherwise():
+    model = _model("acrkn")  # (the default family of `acrkn-mpc train`)
+    assert not model.config.inverse
+    mpc = MPC(model, horizon=4)
+    assert mpc.config.warm_start == "shift"
+    window = SimpleNamespace(q=np.zeros((5, N_J)), qd=np.zeros((5, N_J)), qdd=np.zeros((5, N_J)))
+    assert np.isfinite(mpc.act(np.zeros(2 * N_J), window)).all()
+    with pytest.raises(ValueError, match="inverse head"):
+        MPC(model, horizon=4, warm_start="inverse")
+    with pytest.raises(ValueError, match="inverse head"):
+        MPC(model, config=MPCConfig(horizon=4))  # a config that asks for it (the default field) is kept
+    assert MPC(_model("acrkn_inverse"), horizon=4).config.warm_start == "inverse"
