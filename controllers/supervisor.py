@@ -15,7 +15,8 @@ every step, so that its own state (a PD's held observation, an inverse model's b
 current; on the fallback's steps the primary only follows (``primary.follow(obs, reference,
 valid, action)``: its state estimate takes in the observation and the action really sent, and it
 plans nothing), so those steps cost the fallback's time and a filter update. A missing
-observation keeps the current mode, and so does one that is not plausible (an entry outside the
+observation keeps the current mode (unless most recent ones were missing: then the primary acts,
+``max_missing_share``), and so does one that is not plausible (an entry outside the
 declared observation range, :func:`controllers.plausible_observation`): a sensor fault must not
 switch controllers. Row 0 of the reference window is checked
 (:func:`controllers.checked_reference`) before anything moves, and so is that the observation is
@@ -25,6 +26,7 @@ an array of numbers (else ``controllers.ProblemError``, a ``ValueError``).
 from __future__ import annotations
 
 import time
+from collections import deque
 from dataclasses import dataclass
 from typing import Any
 
@@ -58,6 +60,11 @@ class SupervisorConfig:
             (until :meth:`Supervisor.reset`) the fallback is taken only above ``distrust_factor``
             x that mean error and never on a mismatch flag. None: stay until the error is back.
         distrust_factor: see ``fallback_patience`` (>= 1).
+        max_missing_share: while more than this share of the last ``missing_window``
+            observations were missing (or implausible), the primary acts (a fallback in charge
+            hands back, and none is taken): a feedback fallback acts on a held observation, a
+            learned-model MPC predicts through the gap. None: no such rule.
+        missing_window: the steps that share is taken over (>= 1).
     """
 
     enter_error: float = 0.03
@@ -66,6 +73,8 @@ class SupervisorConfig:
     on_mismatch: bool = False
     fallback_patience: int | None = 50
     distrust_factor: float = 2.0
+    max_missing_share: float | None = 0.5
+    missing_window: int = 20
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.enter_error) and 0.0 < self.leave_error <= self.enter_error):
@@ -73,7 +82,9 @@ class SupervisorConfig:
                 "0 < leave_error <= enter_error (finite) expected, "
                 f"got leave {self.leave_error}, enter {self.enter_error}"
             )
-        for name in ("leave_steps", "fallback_patience"):
+        if self.max_missing_share is not None and not 0.0 <= self.max_missing_share < 1.0:
+            raise ValueError(f"max_missing_share must be in [0, 1) or None, got {self.max_missing_share!r}")
+        for name in ("leave_steps", "fallback_patience", "missing_window"):
             value = getattr(self, name)
             if value is None and name == "fallback_patience":
                 continue
@@ -140,6 +151,7 @@ class Supervisor:
         self._trust_mismatch = self.config.on_mismatch
         self._entry_error = 0.0
         self._stretch: list[float] = []  # the fallback's errors since the switch (or the last check)
+        self._recent: deque[bool] = deque(maxlen=self.config.missing_window)  # missing, per step
         self.diagnostics: dict[str, Any] = {}
 
     def act(self, obs: np.ndarray, reference: ReferenceWindow, valid: bool = True) -> np.ndarray:
@@ -151,7 +163,11 @@ class Supervisor:
         except (TypeError, ValueError) as exc:  # (a dict, an object, ragged rows: refused before anything moves)
             raise ProblemError(f"observation: expected an array of numbers, got {obs!r:.60}") from exc
         q = flat[where]
-        if valid and q.shape == q_ref.shape and plausible_observation(flat, self.observation_range):
+        usable = bool(valid) and q.shape == q_ref.shape and plausible_observation(flat, self.observation_range)
+        self._recent.append(not usable)
+        if self._starved():
+            self.in_fallback, self._calm = False, 0
+        elif usable:
             self._update_mode(float(np.max(np.abs(q - q_ref))))
         backup = np.asarray(self.fallback.act(obs, reference, valid), dtype=np.float64)
         if self.in_fallback:
@@ -168,6 +184,12 @@ class Supervisor:
             "supervisor_gave_up": self.gave_up,
         }
         return action
+
+    def _starved(self) -> bool:
+        """Whether more than ``max_missing_share`` of the last ``missing_window`` observations
+        were missing (judged once that many steps have passed)."""
+        share, window = self.config.max_missing_share, self.config.missing_window
+        return share is not None and len(self._recent) == window and sum(self._recent) > share * window
 
     def _mismatch(self) -> bool:
         """Whether the primary's last diagnostics flag a model mismatch (False without one)."""

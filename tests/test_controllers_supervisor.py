@@ -206,3 +206,22 @@ def test_on_mismatch_hands_over_on_the_models_flag_before_the_error_grows_and_ba
 def test_config_refuses_infinite_thresholds_and_bad_patience(kwargs):
     with pytest.raises(ValueError):
         SupervisorConfig(**kwargs)
+
+
+def test_when_most_recent_observations_are_missing_the_primary_acts():
+    cfg = SupervisorConfig(leave_steps=3, max_missing_share=0.5, missing_window=4, fallback_patience=None)
+    sup = Supervisor(Constant(1.0), Constant(-1.0), cfg)
+    sent = [sup.act(_obs(0.1), _window())[0] for _ in range(4)]  # error: the fallback from the first step
+    assert sent == [-1, -1, -1, -1]
+    # two missing of the last four: not more than half, the mode is kept; a third: the primary acts
+    sent = [sup.act(_obs(0.1), _window(), valid=v)[0] for v in (False, False, False)]
+    assert sent == [-1, -1, 1] and not sup.in_fallback
+    # while starved even a large error does not hand over (three of the last four missing);
+    # with two of four it does again
+    assert sup.act(_obs(0.5), _window())[0] == 1
+    assert sup.act(_obs(0.5), _window())[0] == -1
+    never = Supervisor(Constant(1.0), Constant(-1.0), SupervisorConfig(max_missing_share=None, missing_window=4))
+    never.act(_obs(0.1), _window())
+    assert [never.act(_obs(0.1), _window(), valid=False)[0] for _ in range(6)] == [-1] * 6
+    with pytest.raises(ValueError, match="max_missing_share"):
+        SupervisorConfig(max_missing_share=1.0)
