@@ -17,6 +17,10 @@ shipped model's plain MPC (``MPC(model, horizon, solver)``, no supervisor) runs 
   along the plan actually flown);
 - ``cost_gap``: the cost of the executed window (measured outputs, same weights) minus the plan's
   predicted cost, relative (a plan the model rates well and the plant does not);
+- ``data_distance`` (with ``--data``): the nearest-neighbour distance of the observation to the
+  observations of those episode files, in the 14 (or ``d_o``) dimensions normalised by their own
+  spread (the model's normaliser is fitted on the first data set alone, so ``coverage`` can be
+  large where the union of the data is near);
 - ``nis_mean``: the filter's smoothed normalised innovation statistic (``acrkn_mpc.monitor``) and
   the first step its mismatch flag is up (``mismatch_at``), beside the first step the joint error
   passes the demo supervisor's ``enter_error`` (``error_enter_at``): which warns first.
@@ -43,6 +47,29 @@ from learned_models.pretrained import load_model, load_pretrained
 
 BEFORE = 30  # the steps just before the loss ("late")
 SETTLE = 100  # steps skipped at the start (the first plan settles)
+
+
+class DataIndex:
+    """Nearest-neighbour distances to the observations of episode files (normalised by their
+    own mean and std per entry)."""
+
+    def __init__(self, paths: list[Path]) -> None:
+        from scipy.spatial import cKDTree
+
+        from learned_models.data import load_episodes
+
+        obs = np.concatenate([np.concatenate(load_episodes(p).obs) for p in paths]).astype(np.float64)
+        self.mean, self.std = obs.mean(0), np.maximum(obs.std(0), 1e-12)
+        self.size = len(obs)
+        self.tree = cKDTree((obs - self.mean) / self.std)
+
+    def distance(self, obs: np.ndarray) -> np.ndarray:
+        """``(K,)`` distances of ``obs (K, d_o)`` (NaN rows: NaN)."""
+        obs = np.asarray(obs, dtype=np.float64)
+        out = np.full(len(obs), np.nan)
+        ok = np.isfinite(obs).all(axis=1)
+        out[ok] = self.tree.query((obs[ok] - self.mean) / self.std)[0]
+        return out
 
 
 class Recorder:
@@ -118,8 +145,10 @@ def analyse(
     lost_above: float,
     steps: int | None = None,
     checkpoint: Path | None = None,
+    data: DataIndex | None = None,
 ) -> dict:
-    """One closed loop of the plain MPC on the shipped model (or ``checkpoint``), recorded."""
+    """One closed loop of the plain MPC on the shipped model (or ``checkpoint``), recorded;
+    ``data``: the training observations to measure ``data_distance`` against."""
     robot = make_robot(robot_name)
     ref = make_reference(robot, n_waypoints=waypoints, seed=seed)
     model = load_model(checkpoint) if checkpoint else load_pretrained(robot_name)
@@ -140,6 +169,8 @@ def analyse(
         "plan_error_kH": plan_err[:, 1],
         "nis_mean": np.array([np.nan if r["nis_mean"] is None else r["nis_mean"] for r in recorder.rows]),
     }
+    if data is not None:
+        series["data_distance"] = data.distance(result.obs[: len(recorder.rows)])
     flagged = np.flatnonzero([r["mismatch"] for r in recorder.rows])
     entered = np.flatnonzero(err > SUPERVISOR.enter_error)
     summary = {}
@@ -194,6 +225,8 @@ def plot(runs: list[dict], path: Path) -> None:
 
 def markdown(runs: list[dict], args: argparse.Namespace) -> str:
     cols = ("rho", "plan_error_k1", "plan_error_kH", "cov", "plan_cov", "coverage", "nis_mean")
+    if runs and "data_distance_early" in runs[0]["summary"]:
+        cols += ("data_distance",)
     lines = [
         "## Why references are lost (diagnosis)",
         "",
@@ -210,7 +243,9 @@ def markdown(runs: list[dict], args: argparse.Namespace) -> str:
         " radius of the learned transition A(z) at the belief; plan error: the plan's joint-position error 1"
         f" and H = {args.horizon} steps ahead against what the plant did (rad); cov: trace of the belief"
         " covariance; plan_cov: its trace after the plan's H predict steps; coverage: largest"
-        " |o - mean| / std under the model's normalisation; nis_mean: the smoothed innovation statistic."
+        " |o - mean| / std under the model's normalisation; nis_mean: the smoothed innovation statistic;"
+        " data_distance (with --data): nearest-neighbour distance to those files' observations, normalised"
+        " by their spread."
         f" Warnings: the first step the error exceeds {SUPERVISOR.enter_error} rad (the supervisor's switch) and"
         " the first step the model-consistency flag is up (nis_mean above the model's threshold).",
         "",
@@ -243,12 +278,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--model", type=Path, default=None, help="ac-RKN checkpoint (default: the shipped one)")
     p.add_argument("--out", type=Path, required=True, help="output path without suffix (.json, .md, .png)")
     p.add_argument("--steps", type=int, default=None, help="stop after N control steps (tests; default: all)")
+    p.add_argument("--data", type=Path, nargs="+", default=None, help="episode files for data_distance (default: none)")
     args = p.parse_args(argv)
     args.horizon = args.horizon or DEFAULT_HORIZON[args.robot]
+    data = DataIndex(args.data) if args.data else None
     runs = []
     for seed in args.seeds:
         run = analyse(
-            args.robot, seed, args.horizon, args.solver, args.waypoints, args.lost_above, args.steps, args.model
+            args.robot, seed, args.horizon, args.solver, args.waypoints, args.lost_above, args.steps, args.model, data
         )
         print(f"seed {seed}: max error {run['max_error']:.3f} rad, lost at {run['lost_at_step']}, {run['summary']}")
         runs.append(run)
@@ -256,7 +293,12 @@ def main(argv: list[str] | None = None) -> int:
     args.out.with_suffix(".json").write_text(
         json.dumps(
             {
-                "command": vars(args) | {"out": str(args.out), "model": str(args.model) if args.model else None},
+                "command": vars(args)
+                | {
+                    "out": str(args.out),
+                    "model": str(args.model) if args.model else None,
+                    "data": [str(d) for d in args.data] if args.data else None,
+                },
                 "runs": runs,
             }
         )

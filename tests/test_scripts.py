@@ -463,6 +463,21 @@ def test_lost_references_records_the_belief_along_the_loop(tmp_path):
     assert run["nis_threshold"] > 0 and "mismatch_at" in run and "error_enter_at" in run
     assert "mismatch flag at" in out.with_suffix(".md").read_text()
 
+    from sim.collect import collect_episodes
+
+    data = tmp_path / "d.npz"
+    collect_episodes("hydraulic", 3, 40, 0, data, progress=False)
+    assert (
+        lr.main(["--robot", "hydraulic", "--seeds", "1", "--steps", "20", "--out", str(out), "--data", str(data)]) == 0
+    )
+    run = json.loads(out.with_suffix(".json").read_text())["runs"][0]
+    assert len(run["series"]["data_distance"]) == 20 and all(d >= 0 for d in run["series"]["data_distance"])
+    assert "data_distance" in out.with_suffix(".md").read_text()
+    index = lr.DataIndex([data])
+    ep = np.load(data)["obs"][:5]
+    np.testing.assert_allclose(index.distance(ep), 0.0, atol=1e-9)  # (a training observation is its own neighbour)
+    assert np.isnan(index.distance(np.full((1, ep.shape[1]), np.nan)))[0]
+
     from acrkn_mpc import MPC, load_pretrained
 
     mpc = MPC(load_pretrained("hydraulic"), horizon=4)
