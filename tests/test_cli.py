@@ -122,3 +122,21 @@ def test_the_package_resolves_every_public_name_lazily():
 
     with pytest.raises(AttributeError, match="no attribute 'nonexistent'"):
         acrkn_mpc.nonexistent  # noqa: B018
+
+
+@pytest.mark.mujoco
+def test_train_budget_is_epochs_and_patience_not_minutes(tmp_path, capsys):
+    from acrkn_mpc.cli import main
+    from learned_models.base import SequenceModel
+    from sim.collect import collect_episodes
+
+    data = tmp_path / "d.npz"
+    collect_episodes("hydraulic", 6, 60, 0, data, progress=False)
+    small = ["--lod", "4", "--num-basis", "2", "--encoder", "8", "--decoder", "8", "--control-hidden", "8"]
+    out = tmp_path / "m.pt"
+    argv = ["train", "--data", str(data), "--window", "20", "--ks", "1", "--epochs", "3", "--patience", "1", *small]
+    assert main([*argv, "--out", str(out)]) == 0
+    train = SequenceModel.load(out).metadata["train"]
+    assert (train["epochs"], train["patience"], train["max_minutes"]) == (3, 1, None)
+    assert train["stopped_by"] in ("epochs", "patience") and train["epochs_run"] <= 3
+    assert "stopped by" in capsys.readouterr().out

@@ -59,7 +59,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--imputation", type=fraction, default=0.75, help="share of observations marked missing during training"
     )
-    p.add_argument("--max-minutes", type=positive_float, default=5.0, help="wall-clock limit of the training")
+    p.add_argument(
+        "--patience", type=positive_int, default=8, help="stop after this many epochs without a validation improvement"
+    )
+    p.add_argument(
+        "--max-minutes",
+        type=positive_float,
+        default=None,
+        help="optional wall-clock limit of the training (the budget is --epochs and --patience, so that a run does "
+        "not depend on the machine's speed; default: none)",
+    )
     p.add_argument("--seed", type=int, default=0, help="torch seed")
     p.add_argument("--out", type=writable_file, default="runs/model.pt", help="checkpoint to write")
 
@@ -89,7 +98,8 @@ def run(args: argparse.Namespace) -> int:
         batch_size=args.batch_size,
         lr=args.lr,
         imputation=args.imputation,
-        max_minutes=args.max_minutes,
+        patience=args.patience,
+        max_minutes=float("inf") if args.max_minutes is None else args.max_minutes,
         seed=args.seed,
     )
     t0 = time.perf_counter()
@@ -146,6 +156,9 @@ def _metadata(args: argparse.Namespace, result: Any, score: Any, episodes: Any) 
             "epochs_run": result.epochs_run,
             "stopped_by": result.stopped_by,
             "seconds": result.seconds,
+            "epochs": args.epochs,
+            "patience": args.patience,
+            "max_minutes": args.max_minutes,
         },
         "test_rmse": {str(k): v for k, v in score.rmse.items()},
         "command": "acrkn-mpc train " + " ".join(sys.argv[2:]),
