@@ -63,7 +63,9 @@ class SupervisorConfig:
         max_missing_share: while more than this share of the last ``missing_window``
             observations were missing (or implausible), the primary acts (a fallback in charge
             hands back, and none is taken): a feedback fallback acts on a held observation, a
-            learned-model MPC predicts through the gap. None: no such rule.
+            learned-model MPC predicts through the gap. A blackout (``missing_window`` or more
+            missing in a row) is not counted once it has ended: samples then come every step
+            and the fallback may take over at once. None: no such rule.
         missing_window: the steps that share is taken over (>= 1).
     """
 
@@ -152,6 +154,7 @@ class Supervisor:
         self._entry_error = 0.0
         self._stretch: list[float] = []  # the fallback's errors since the switch (or the last check)
         self._recent: deque[bool] = deque(maxlen=self.config.missing_window)  # missing, per step
+        self._gap = 0  # missing observations in a row up to now
         self.diagnostics: dict[str, Any] = {}
 
     def act(self, obs: np.ndarray, reference: ReferenceWindow, valid: bool = True) -> np.ndarray:
@@ -164,6 +167,9 @@ class Supervisor:
             raise ProblemError(f"observation: expected an array of numbers, got {obs!r:.60}") from exc
         q = flat[where]
         usable = bool(valid) and q.shape == q_ref.shape and plausible_observation(flat, self.observation_range)
+        if usable and self._gap >= self.config.missing_window:
+            self._recent.clear()  # a blackout just ended: samples come every step again
+        self._gap = 0 if usable else self._gap + 1
         self._recent.append(not usable)
         if self._starved():
             self.in_fallback, self._calm = False, 0

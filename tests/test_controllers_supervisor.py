@@ -225,3 +225,11 @@ def test_when_most_recent_observations_are_missing_the_primary_acts():
     assert [never.act(_obs(0.1), _window(), valid=False)[0] for _ in range(6)] == [-1] * 6
     with pytest.raises(ValueError, match="max_missing_share"):
         SupervisorConfig(max_missing_share=1.0)
+
+
+def test_after_a_blackout_the_fallback_may_take_over_at_once():
+    cfg = SupervisorConfig(leave_steps=3, max_missing_share=0.5, missing_window=4, fallback_patience=None)
+    sup = Supervisor(Constant(1.0), Constant(-1.0), cfg)
+    assert [sup.act(_obs(0.0), _window())[0] for _ in range(4)] == [1] * 4
+    assert [sup.act(_obs(0.0), _window(), valid=False)[0] for _ in range(6)] == [1] * 6  # a blackout
+    assert sup.act(_obs(0.5), _window())[0] == -1  # (the window is not full of the blackout any more)
