@@ -41,6 +41,11 @@ from controllers.protocol import (
     plausible_observation,
 )
 
+# Missing observations in a row, in units of ``missing_window``, that make a blackout rather than
+# dropout: at 80 % random dropout a run of 20 missing samples comes every ~100 steps, one of 100
+# practically never (0.8^100 = 2e-10).
+BLACKOUT_WINDOWS = 5
+
 
 @dataclass(frozen=True)
 class SupervisorConfig:
@@ -63,9 +68,9 @@ class SupervisorConfig:
         max_missing_share: while more than this share of the last ``missing_window``
             observations were missing (or implausible), the primary acts (a fallback in charge
             hands back, and none is taken): a feedback fallback acts on a held observation, a
-            learned-model MPC predicts through the gap. A blackout (``missing_window`` or more
-            missing in a row) is not counted once it has ended: samples then come every step
-            and the fallback may take over at once. None: no such rule.
+            learned-model MPC predicts through the gap. A blackout (:data:`BLACKOUT_WINDOWS` x
+            ``missing_window`` or more missing in a row) is not counted once it has ended: samples
+            then come every step and the fallback may take over at once. None: no such rule.
         missing_window: the steps that share is taken over (>= 1).
     """
 
@@ -167,7 +172,7 @@ class Supervisor:
             raise ProblemError(f"observation: expected an array of numbers, got {obs!r:.60}") from exc
         q = flat[where]
         usable = bool(valid) and q.shape == q_ref.shape and plausible_observation(flat, self.observation_range)
-        if usable and self._gap >= self.config.missing_window:
+        if usable and self._gap >= BLACKOUT_WINDOWS * self.config.missing_window:
             self._recent.clear()  # a blackout just ended: samples come every step again
         self._gap = 0 if usable else self._gap + 1
         self._recent.append(not usable)

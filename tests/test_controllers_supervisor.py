@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from controllers import PD, Supervisor, SupervisorConfig
+from controllers.supervisor import BLACKOUT_WINDOWS
 from sim import make_reference, make_robot, run_closed_loop
 
 N = 2
@@ -231,5 +232,9 @@ def test_after_a_blackout_the_fallback_may_take_over_at_once():
     cfg = SupervisorConfig(leave_steps=3, max_missing_share=0.5, missing_window=4, fallback_patience=None)
     sup = Supervisor(Constant(1.0), Constant(-1.0), cfg)
     assert [sup.act(_obs(0.0), _window())[0] for _ in range(4)] == [1] * 4
-    assert [sup.act(_obs(0.0), _window(), valid=False)[0] for _ in range(6)] == [1] * 6  # a blackout
+    gap = BLACKOUT_WINDOWS * 4
+    assert [sup.act(_obs(0.0), _window(), valid=False)[0] for _ in range(gap - 1)] == [1] * (gap - 1)
+    assert sup.act(_obs(0.5), _window())[0] == 1  # a gap shorter than a blackout still counts: starved
+    sup.reset()
+    [sup.act(_obs(0.0), _window(), valid=False) for _ in range(gap)]  # a blackout
     assert sup.act(_obs(0.5), _window())[0] == -1  # (the window is not full of the blackout any more)
