@@ -155,7 +155,7 @@ def analyse(
     recorder = Recorder(MPC(model, horizon=horizon, solver=solver))
     result = run_closed_loop(robot, recorder, ref, seed=seed, record_states=False, n_steps=steps)
     n = robot.n_joints
-    err = np.abs(result.obs[:, :n] - ref.q[: len(result.obs), :n]).max(axis=1)  # (K + 1,)
+    err = result.joint_error()  # (K + 1,)
     over = np.flatnonzero(err > lost_above)
     lost_at = int(over[0]) if over.size else None
     plan_err = _plan_errors(recorder.rows, result.obs, n, horizon)

@@ -133,8 +133,7 @@ def run_case(robot_name: str, case: str, controller_name: str, seed: int, waypoi
     noise = NOISE_STD if case == "noise" else 0.0
     t0 = time.perf_counter()
     result = run_closed_loop(plant, controller, ref, seed=seed, drop_rate=drop, obs_noise_std=noise)
-    q = result.obs[:, plant.position_slice]
-    error = np.abs(q - ref.q[: len(q)]).max(axis=1)
+    error = result.joint_error()
     actions = result.actions
     low, high = np.asarray(plant.action_low), np.asarray(plant.action_high)
     invalid = int(
@@ -146,8 +145,8 @@ def run_case(robot_name: str, case: str, controller_name: str, seed: int, waypoi
         "controller": controller_name,
         "seed": seed,
         "steps": len(actions),
-        "rmse": float(np.sqrt(np.mean(error**2))),
-        "max_error": float(np.max(error)),
+        "rmse": float(result.metrics["rmse"]),  # (over all joints and steps, as every table of the project)
+        "max_error": float(result.metrics["max_error"]),
         "invalid_commands": invalid,
         "finite": bool(result.metrics["finite"]),
         "rejected_observations": inner.diagnostics.get("rejected_observations")

@@ -269,7 +269,7 @@ def run_one(robot_name: str, name: str, seed: int, models: dict, args, perturbed
         "wall_s": time.perf_counter() - t0,
         "code": code_version(),
         "fallback_steps": getattr(controller, "fallback_steps", None),
-        "error": (_joint_error(robot, result).tolist() if seed == args.seeds[0] and not perturbed else None),
+        "error": (result.joint_error().tolist() if seed == args.seeds[0] and not perturbed else None),
     }
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(rec))
@@ -313,12 +313,6 @@ def _fallback_fields(recs: list[dict], seeds: list[int]) -> dict:
         "fallback_seeds": [s for s, n in zip(seeds, steps, strict=True) if n],
         "supervisor": SUPERVISOR.__dict__,
     }
-
-
-def _joint_error(robot, result) -> np.ndarray:
-    """Max joint error per recorded step (rad), ``(K + 1,)``."""
-    q = result.obs[:, robot.position_slice]
-    return np.abs(q - result.reference.q[: len(q)]).max(axis=1)
 
 
 def plot_errors(robot: str, records: dict, dt: float, path: Path) -> None:

@@ -50,6 +50,12 @@ class ClosedLoopResult:
     model: Any = field(default=None, repr=False)
     position_slice: slice = field(default_factory=lambda: slice(None))
 
+    def joint_error(self) -> np.ndarray:
+        """The largest joint position error ``max_j |q_j - q_ref_j|`` per recorded step (rad),
+        ``(K + 1,)``: the tracking error over time; its maximum is ``metrics["max_error"]``."""
+        q = self.obs[:, self.position_slice]
+        return np.abs(q - self.reference.q[: len(q)]).max(axis=1)
+
     def plot(self, path: str | Path) -> Path:
         """Reference vs actual per joint, tracking error and commands (PNG, matplotlib Agg)."""
         from sim.plots import plot_result

@@ -108,6 +108,7 @@ def test_metrics_on_a_hand_checkable_case():
     # obs 0 equals the reference; obs 1..10 are off by (0.3, -0.4): squared error 0.25 per step
     assert m["rmse"] == pytest.approx(np.sqrt(10 * 0.25 / (11 * 2)))
     assert m["max_error"] == pytest.approx(0.4)
+    np.testing.assert_allclose(res.joint_error(), [0.0] + [0.4] * 10)  # the larger joint's error per step
     assert m["solve_ms_p50"] == pytest.approx(50.0) and m["missed_period_share"] == 0.0
     assert m["joint_limit_violations"] == 0 and m["finite"] and m["limit_hits"] == 0
     assert np.isnan(m["ee_rmse_mm"]) and ctrl.calls[0][2] == (3, 2)
