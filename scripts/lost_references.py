@@ -176,6 +176,9 @@ def analyse(
     summary = {}
     for phase, part in _phases(len(recorder.rows), lost_at).items():
         summary |= {f"{k}_{phase}": float(np.nanmedian(v[part])) if v[part].size else None for k, v in series.items()}
+    if data is not None:  # (how far the tracked part itself strays: its 95th percentile)
+        early = series["data_distance"][_phases(len(recorder.rows), lost_at)["early"]]
+        summary["data_distance_p95_early"] = float(np.nanpercentile(early, 95)) if early.size else None
     return {
         "robot": robot_name,
         "seed": seed,

@@ -467,12 +467,12 @@ def test_lost_references_records_the_belief_along_the_loop(tmp_path):
 
     data = tmp_path / "d.npz"
     collect_episodes("hydraulic", 3, 40, 0, data, progress=False)
-    assert (
-        lr.main(["--robot", "hydraulic", "--seeds", "1", "--steps", "20", "--out", str(out), "--data", str(data)]) == 0
-    )
+    argv = ["--robot", "hydraulic", "--seeds", "1", "--steps", "260", "--out", str(out), "--data", str(data)]
+    assert lr.main(argv) == 0  # (260 steps: a tracked part, steps 100-110, to summarise)
     run = json.loads(out.with_suffix(".json").read_text())["runs"][0]
-    assert len(run["series"]["data_distance"]) == 20 and all(d >= 0 for d in run["series"]["data_distance"])
+    assert len(run["series"]["data_distance"]) == 260 and all(d >= 0 for d in run["series"]["data_distance"])
     assert "data_distance" in out.with_suffix(".md").read_text()
+    assert run["summary"]["data_distance_p95_early"] >= run["summary"]["data_distance_early"]
     index = lr.DataIndex([data])
     ep = np.load(data)["obs"][:5]
     np.testing.assert_allclose(index.distance(ep), 0.0, atol=1e-9)  # (a training observation is its own neighbour)
