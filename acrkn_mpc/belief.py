@@ -53,6 +53,7 @@ class _Tracked:
 
     observed: bool
     missing_count: int
+    rejected_count: int
     consecutive_missing: int
     restarted: bool
     monitor: ConsistencyMonitor  # the model-consistency statistic (never flags without a NIS)
@@ -77,13 +78,15 @@ class _Tracked:
     def report(self) -> dict[str, Any]:
         """What the controller adds to its diagnostics each step: ``missing_observations`` (all
         since the reset), ``consecutive_missing`` (in a row up to this step), ``belief_stale``
-        (:attr:`stale`) and ``belief_restarted`` (this step's observation restarted the
-        estimate after a stale stretch)."""
+        (:attr:`stale`), ``belief_restarted`` (this step's observation restarted the
+        estimate after a stale stretch) and ``rejected_observations`` (since the reset: those
+        that came with ``valid=True`` and were refused, not finite or implausible)."""
         return {
             "missing_observations": self.missing_count,
             "consecutive_missing": self.consecutive_missing,
             "belief_stale": self.stale,
             "belief_restarted": self.restarted,
+            "rejected_observations": self.rejected_count,
             **self.monitor.report(),
         }
 
@@ -180,6 +183,7 @@ class BeliefTracker(_Tracked):
         self._started = False
         self.observed = False  # True once a usable observation was filtered in
         self.missing_count = 0
+        self.rejected_count = 0  # observations that came with valid=True and were refused
         self.consecutive_missing = 0
         self.restarted = False  # this step's observation restarted a stale belief
 
@@ -195,6 +199,7 @@ class BeliefTracker(_Tracked):
         obs = checked_observation(obs, self.model)
         usable = bool(valid) and plausible_observation(obs, self.observation_range)
         self.rejected = bool(valid) and not usable
+        self.rejected_count += self.rejected
         self.restarted = usable and self.stale
         predicted = self._started and not self.restarted  # (else the prior is the initial belief)
         if self.restarted:
@@ -292,6 +297,7 @@ class ObservationTracker(_Tracked):
         self.last_action = self.initial_action.copy()
         self.observed = False  # True once a usable observation came in
         self.missing_count = 0
+        self.rejected_count = 0  # observations that came with valid=True and were refused
         self.consecutive_missing = 0
         self.restarted = False
 
@@ -299,6 +305,7 @@ class ObservationTracker(_Tracked):
         obs = checked_observation(obs, self.dynamics.model)
         usable = bool(valid) and plausible_observation(obs, self.observation_range)
         self.rejected = bool(valid) and not usable
+        self.rejected_count += self.rejected
         self.restarted = usable and self.stale
         self._count(usable)
         if usable:

@@ -37,7 +37,6 @@ from controllers import (
     ObservationRange,
     QPConfig,
     RecedingHorizonMPC,
-    ReferenceWindow,
     Solver,
     TrackingCost,
     WarmStart,
@@ -291,6 +290,15 @@ def _not_a_model(model: Any) -> str:
 class MPC(RecedingHorizonMPC):
     """MPC on a trained ac-RKN (``from acrkn_mpc import MPC``).
 
+    Input checks of :meth:`act` / :meth:`follow`: an observation that is not ``d_o`` numbers
+    (another size, a dict, strings) is a ``ValueError``, raised before the belief moves; one with
+    an entry outside :attr:`observation_range` (or not finite) is a missing sample, counted in
+    ``diagnostics["rejected_observations"]`` when it came with ``valid=True``; a reference window
+    shorter than ``horizon + 1`` rows is padded with its last row (for the inverse effort
+    reference too); a reference row outside :attr:`observation_range` (finite but absurd, e.g.
+    1e300 rad) is a ``controllers.ProblemError``, raised before any state moves (fed to the
+    model, it would overflow the inverse chain for good).
+
     Args:
         model: a trained :class:`~learned_models.acrkn.ACRKN` (or, as the "MPC on another
             learned model" baseline, a :class:`~learned_models.baselines.FFNN`); its metadata
@@ -366,34 +374,6 @@ class MPC(RecedingHorizonMPC):
             jump_threshold=c.jump_threshold,
             reference_range=self.observation_range,  # (a reference no sensor could report is broken)
         )
-
-    def reset(self) -> None:
-        """As :meth:`controllers.RecedingHorizonMPC.reset`; the count of rejected observations
-        starts again."""
-        super().reset()
-        self.rejected_count = 0
-
-    def act(self, obs: np.ndarray, reference: ReferenceWindow, valid: bool = True) -> np.ndarray:
-        """As :meth:`controllers.RecedingHorizonMPC.act`; ``diagnostics["rejected_observations"]``
-        counts the observations since :meth:`reset` that came with ``valid=True`` and were refused
-        (not finite, or outside :attr:`observation_range`). An observation that is not ``d_o``
-        numbers (another size, a dict, strings) is a ``ValueError``, raised before the belief
-        moves; a reference window shorter than ``horizon + 1`` rows is padded with its last row
-        (for the inverse effort reference too); a reference row outside :attr:`observation_range`
-        (finite but absurd, e.g. 1e300 rad) is a ``controllers.ProblemError``, raised before any
-        state moves (fed to the model, it would overflow the inverse chain for good)."""
-        action = super().act(obs, reference, valid)
-        self._count_rejected()
-        return action
-
-    def follow(self, obs: np.ndarray, reference: ReferenceWindow, valid: bool, action: np.ndarray) -> None:
-        """As :meth:`controllers.RecedingHorizonMPC.follow`, counting as :meth:`act`."""
-        super().follow(obs, reference, valid, action)
-        self._count_rejected()
-
-    def _count_rejected(self) -> None:
-        self.rejected_count += bool(self.tracker.rejected)
-        self.diagnostics["rejected_observations"] = self.rejected_count
 
     def _inverse_guess(self, y_ref: np.ndarray) -> np.ndarray:
         """The inverse head's rollout along the reference from the current belief."""
