@@ -12,6 +12,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from learned_models import acrkn_kernels
 from learned_models.acrkn import ACRKN
 from learned_models.banded import band_to_dense
 
@@ -77,11 +78,28 @@ def _row_band(A_k: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return cols, vals.reshape(K, n * w)
 
 
+def _kernel_mlp(layers) -> tuple[tuple[np.ndarray, ...], tuple[np.ndarray, ...], np.ndarray]:
+    """An MLP's layers as the compiled kernels take them: tuples of ``W``, of ``b``, the ReLU flags."""
+    return (
+        tuple(np.ascontiguousarray(W) for W, _, _ in layers),
+        tuple(np.ascontiguousarray(b) for _, b, _ in layers),
+        np.array([relu for _, _, relu in layers], dtype=np.bool_),
+    )
+
+
 class NumpyACRKNStep:
     """``step(x (B, nx), u (B, d_a)) -> (B, nx)`` on numpy float64 copies of the weights, and
-    :meth:`rollout` of whole action sequences."""
+    :meth:`rollout` of whole action sequences.
 
-    def __init__(self, model: ACRKN) -> None:
+    Args:
+        model: the trained ac-RKN (its weights are copied).
+        compiled: run :meth:`__call__` and :meth:`rollout` as the numba kernels of
+            :mod:`learned_models.acrkn_kernels` (the same numbers to rounding); None = wherever
+            they are available and support the model's control kind (action-only MLP or none).
+            False runs the numpy reference.
+    """
+
+    def __init__(self, model: ACRKN, compiled: bool | None = None) -> None:
         n = 2 * model.config.lod
         self.n = n
         norm = model.normalizer
@@ -113,6 +131,27 @@ class NumpyACRKNStep:
             (W, b, relu), *rest = self.control
             scale = 1.0 / self.act_std
             self._control_folded = [(W * scale[:, None], b - (self.act_mean * scale) @ W, relu), *rest]
+        supported = self.control_kind in (None, "nonlinear")
+        if compiled and not (supported and acrkn_kernels.compiled_available()):
+            raise ValueError(
+                "compiled=True needs numba (see learned_models.acrkn_kernels) and an action-only control "
+                f"model or none, got control kind {self.control_kind!r}"
+            )
+        # the switch the tests and benchmarks flip (True only where the kernels' arguments exist)
+        self.compiled = bool(supported and acrkn_kernels.compiled_available()) if compiled is None else compiled
+        if supported and acrkn_kernels.compiled_available():
+            none = ((np.zeros((1, 1)),), (np.zeros(1),), np.zeros(1, dtype=np.bool_))
+            kernel_ctrl = _kernel_mlp(self._control_folded) if self.control_kind == "nonlinear" else none
+            self._kernel_args = (
+                n,
+                np.ascontiguousarray(self.coef_W),
+                np.ascontiguousarray(self.coef_b),
+                np.ascontiguousarray(self.cols),
+                np.ascontiguousarray(self.band_vals),
+                self.control_kind is not None,
+                *kernel_ctrl,
+                *_kernel_mlp(self._decoder_folded),
+            )
 
     def _control(self, z: np.ndarray, u_n: np.ndarray) -> np.ndarray:
         """``b`` of the linear and locally linear control models (the MLP runs folded)."""
@@ -128,6 +167,8 @@ class NumpyACRKNStep:
         np.einsum("bnw,bnw->bn", A_rows, np.take(z, self.cols, axis=1), out=out)
 
     def __call__(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        if self.compiled:
+            return acrkn_kernels.acrkn_step(np.ascontiguousarray(x), np.ascontiguousarray(u), *self._kernel_args)
         n = self.n
         z = x[:, :n]
         out = np.empty(x.shape)
@@ -146,6 +187,8 @@ class NumpyACRKNStep:
         state, and an action-only control model does not depend on it either, so only the latent
         recursion runs in the loop; the control model and the decoder each run once over the
         whole horizon, and the memory is their running sum."""
+        if self.compiled:
+            return acrkn_kernels.acrkn_rollout(np.ascontiguousarray(x0), np.ascontiguousarray(us), *self._kernel_args)
         B, T, _ = us.shape
         n = self.n
         if self.control_kind == "nonlinear":

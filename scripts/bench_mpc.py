@@ -377,8 +377,20 @@ def bench_horizon(model, dyn, H: int, args, rows: list, details: list) -> None:
         if not times:  # a reference solver that did not run (not installed, or not at this horizon)
             continue
         p50, p99 = percentiles(times)
+        own = name in ("ilqr", "qp")  # the project's solvers; the others are references
+        iterations = {"ilqr": args.ilqr_iterations, "qp": args.sqp_iterations}.get(name)
         rows.append(
-            dict(robot="panda", horizon=H, lod=SIZES.lod, solver=name, p50_ms=p50, p99_ms=p99, cost=costs[name][-1])
+            dict(
+                robot="panda",
+                horizon=H,
+                lod=SIZES.lod,
+                solver=name,
+                p50_ms=p50,
+                p99_ms=p99,
+                cost=costs[name][-1],
+                compiled=bool(own and dyn.numpy_step.compiled),
+                iterations=iterations,
+            )
         )
     print(
         "  "
@@ -466,11 +478,16 @@ def write_markdown(path: Path, rows, rat, details, args, machine_str, command) -
         + "`cost` = one shared evaluation (`controllers.evaluate_cost` on the nonlinear rollout of each "
         "solver's plan) on the last sampled problem (the one IPOPT solves; every solver, same problem).",
         "",
-        "| horizon | solver | p50 (ms) | p99 (ms) | cost |",
-        "|---|---|---|---|---|",
+        "| horizon | solver | compiled model step | iterations | p50 (ms) | p99 (ms) | cost |",
+        "|---|---|---|---|---|---|---|",
     ]
     for r in rows:
-        lines.append(f"| {r['horizon']} | {r['solver']} | {r['p50_ms']:.2f} | {r['p99_ms']:.2f} | {r['cost']:.6g} |")
+        its = "" if r.get("iterations") is None else r["iterations"]
+        compiled = "yes" if r.get("compiled") else "no"
+        lines.append(
+            f"| {r['horizon']} | {r['solver']} | {compiled} | {its} | {r['p50_ms']:.2f} | {r['p99_ms']:.2f} "
+            f"| {r['cost']:.6g} |"
+        )
     lines += ["", "Ratios (same run; time ratios of p50; cost ratios = median over the sampled problems):", ""]
     for item in rat:
         lines.append(
@@ -560,6 +577,7 @@ def main(argv=None) -> None:
     p.add_argument("--ipopt-max-iter", type=int, default=250, help="the shipped table's")
     p.add_argument("--converged-iterations", type=int, default=100, help="iLQR iterations of the converged run")
     p.add_argument("--no-mpc-pytorch", action="store_true")
+    p.add_argument("--no-compiled", action="store_true", help="the numpy model step instead of the numba kernels")
     p.add_argument("--no-ipopt", action="store_true", help="no IPOPT (neither plain nor by continuation)")
     add_continuation_arguments(p)
     p.add_argument("--seed", type=int, default=0)
@@ -574,6 +592,8 @@ def main(argv=None) -> None:
     torch.set_num_threads(1)
     model = make_model(args.seed)
     dyn = ACRKNDynamics(model)
+    if args.no_compiled:
+        dyn.numpy_step.compiled = False
     rows, details = [], []
     for H in args.horizons:
         print(f"horizon {H}", flush=True)
