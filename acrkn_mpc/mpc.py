@@ -72,7 +72,8 @@ class MPCConfig:
             the co-contraction, hardly moves the joint), the plan then keeps the head's choice
             instead of whatever its first plan started from.
         rate_limit: hard bound on ``|u_k - u_{k-1}|`` per control step (the first step against
-            the last applied action) as a share of each action's half range; None = no bound.
+            the last applied action) as a share of each action's half range, one share for all
+            actions or one per action; None = no bound.
             A learned model knows little about fast torque changes its data never had, and a
             plan that uses them can chatter; a tight bound can itself destabilise the loop, so
             the shipped models use a ``rate_weight`` instead (docs/notebook/).
@@ -96,7 +97,7 @@ class MPCConfig:
     effort_weight: float = 1e-2
     effort_reference: str = "zero"
     rate_weight: float = 1e-1
-    rate_limit: float | None = None
+    rate_limit: float | tuple[float, ...] | None = None
     max_iterations: int = 1
     sqp_iterations: int = 1
     qp_max_iterations: int = 200
@@ -114,8 +115,15 @@ class MPCConfig:
             value = getattr(self, field)
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
                 raise ValueError(f"{field} must be an integer >= 1, got {value!r}")
-        if self.rate_limit is not None and not self.rate_limit > 0:
-            raise ValueError(f"rate_limit must be > 0 (share of the half action range) or None, got {self.rate_limit}")
+        if self.rate_limit is not None:
+            shares = np.atleast_1d(np.asarray(self.rate_limit, dtype=np.float64))
+            if shares.ndim != 1 or not shares.size or not (np.isfinite(shares) & (shares > 0)).all():
+                raise ValueError(
+                    "rate_limit must be a share of the half action range > 0 (one, or one per action) or None, "
+                    f"got {self.rate_limit!r}"
+                )
+            if isinstance(self.rate_limit, list):  # (from JSON settings: frozen and hashable like the rest)
+                object.__setattr__(self, "rate_limit", tuple(float(v) for v in self.rate_limit))
         for field in ("position_weight", "velocity_weight", "terminal_factor", "effort_weight", "rate_weight"):
             value = getattr(self, field)
             if not (np.isfinite(value) and value >= 0):  # a negative weight makes the cost unbounded below
@@ -140,8 +148,13 @@ def without_inverse_effort(settings: dict[str, Any]) -> dict[str, Any]:
 def action_bounds(config: MPCConfig, low: np.ndarray, high: np.ndarray) -> Bounds:
     """The hard actuator bounds, with ``config.rate_limit`` as a per-step rate bound (shared by
     :class:`MPC` and the oracle MPC)."""
-    rate = None if config.rate_limit is None else config.rate_limit * (np.asarray(high) - np.asarray(low)) / 2
-    return Bounds(low, high, rate_max=rate)
+    if config.rate_limit is None:
+        return Bounds(low, high)
+    half = (np.asarray(high, dtype=np.float64) - np.asarray(low, dtype=np.float64)) / 2
+    shares = np.asarray(config.rate_limit, dtype=np.float64)
+    if shares.ndim == 1 and shares.shape != half.shape:
+        raise ValueError(f"rate_limit has {shares.size} shares for {half.size} actions")
+    return Bounds(low, high, rate_max=shares * half)
 
 
 def model_mpc_config(model: Any) -> MPCConfig:

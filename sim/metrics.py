@@ -65,27 +65,49 @@ def tracking_metrics(
     return out
 
 
-def action_rate_metrics(actions: np.ndarray, action_low: np.ndarray, action_high: np.ndarray) -> dict[str, float]:
+#: a command change within this share of the rate limit above it is rounding, not a violation
+RATE_TOLERANCE = 1e-9
+
+
+def action_rate_metrics(
+    actions: np.ndarray, action_low: np.ndarray, action_high: np.ndarray, rate_limit: np.ndarray | None = None
+) -> dict[str, float]:
     """How much the command changes from one control step to the next (chatter), as a share of
-    each actuator's half range ``(high - low) / 2``.
+    each actuator's half range ``(high - low) / 2``, and against the actuators' rate limit.
 
     Args:
         actions: the controller's commands ``(T, d_a)``; clipped to the limits first, as the robot
             applies them.
         action_low, action_high: the actuator limits ``(d_a,)``.
+        rate_limit: the largest accepted change per step ``(d_a,)`` (action units,
+            ``robot.action_rate_limit``), or None.
 
     Returns:
         ``action_rate_rms``: RMS of ``(u_k - u_{k-1}) / half range`` over all steps and actuators;
         ``action_rate_max``: its largest magnitude (1 = half the range in one step). NaN for fewer
-        than two finite commands.
+        than two finite commands. With a ``rate_limit`` also ``rate_violations``, the steps on
+        which some actuator's change exceeds its limit (an int), and ``rate_limit_ratio_max``, the
+        largest ``|u_k - u_{k-1}| / rate_limit`` (above 1 is a violation); the first command is
+        not compared with anything (the runner does not know the command before it).
     """
     low, high = np.asarray(action_low, dtype=np.float64), np.asarray(action_high, dtype=np.float64)
     u = np.clip(np.asarray(actions, dtype=np.float64), low, high)
     u = u[np.all(np.isfinite(u), axis=1)]
+    out: dict[str, float] = {"action_rate_rms": float("nan"), "action_rate_max": float("nan")}
+    if rate_limit is not None:
+        out |= {"rate_violations": 0, "rate_limit_ratio_max": float("nan")}
     if len(u) < 2:
-        return {"action_rate_rms": float("nan"), "action_rate_max": float("nan")}
-    du = np.diff(u, axis=0) / ((high - low) / 2.0)
-    return {"action_rate_rms": float(np.sqrt(np.mean(du**2))), "action_rate_max": float(np.max(np.abs(du)))}
+        return out
+    step = np.diff(u, axis=0)
+    du = step / ((high - low) / 2.0)
+    out |= {"action_rate_rms": float(np.sqrt(np.mean(du**2))), "action_rate_max": float(np.max(np.abs(du)))}
+    if rate_limit is not None:
+        ratio = np.abs(step) / np.asarray(rate_limit, dtype=np.float64)
+        out |= {
+            "rate_violations": int(np.count_nonzero((ratio > 1.0 + RATE_TOLERANCE).any(axis=1))),
+            "rate_limit_ratio_max": float(ratio.max()),
+        }
+    return out
 
 
 def kstep_rmse(

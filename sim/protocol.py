@@ -57,6 +57,9 @@ class Robot(Protocol):
     observation_high: np.ndarray
     limit_hits: int
     last_torque: np.ndarray  # mean applied joint torque over the last step, (n_joints,)
+    # Optional (read with getattr, not part of the isinstance check): ``action_rate_limit``, the
+    # largest command change per control step the actuators accept, (d_a,) in action units; the
+    # runner then counts the steps that exceed it (sim.metrics.action_rate_metrics).
 
     @property
     def nominal(self) -> NominalDynamics:

@@ -233,7 +233,8 @@ def _result(
     metrics: dict[str, Any] = tracking_metrics(
         q, q_ref, robot.joint_low, robot.joint_high, solve, robot.dt, int(robot.limit_hits), error is None, ee, ee_ref
     )
-    metrics.update(action_rate_metrics(actions, robot.action_low, robot.action_high))
+    rate_limit = getattr(robot, "action_rate_limit", None)  # (optional in the Robot protocol)
+    metrics.update(action_rate_metrics(actions, robot.action_low, robot.action_high, rate_limit))
     metrics["error"] = error
     return ClosedLoopResult(
         robot=str(getattr(robot, "name", "robot")),

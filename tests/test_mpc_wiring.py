@@ -234,6 +234,29 @@ def test_mpc_rate_limit_bounds_every_action_change_and_binds(solver):
         MPCConfig(rate_limit=0.0)
 
 
+def test_mpc_rate_limit_takes_one_share_per_action():
+    """``rate_limit=(0.02, 0.08)``: each action within its own share of its half range (2), both
+    bounds binding; a share count that does not match the actions is an error."""
+    from acrkn_mpc.mpc import MPCConfig
+
+    model = _model()
+    model.metadata.update(action_low=[-2.0] * N_J, action_high=[2.0] * N_J)
+    mpc = MPC(model, config=MPCConfig(horizon=8, rate_limit=[0.02, 0.08]))
+    assert mpc.config.rate_limit == (0.02, 0.08)  # (a JSON list kept as a tuple)
+    obs, prev, moves = np.zeros(2 * N_J), np.zeros(N_J), []
+    for _ in range(8):
+        a = mpc.act(obs, _reference(8, 2.0), valid=True)
+        moves.append(np.abs(a - prev))
+        prev, obs = a, obs + 0.01
+    largest = np.max(moves, axis=0)
+    np.testing.assert_allclose(largest, [0.04, 0.16], atol=1e-6)
+    assert (largest <= np.array([0.04, 0.16]) + 1e-9).all()
+    with pytest.raises(ValueError, match="3 shares for 2 actions"):
+        MPC(model, config=MPCConfig(horizon=8, rate_limit=(0.1, 0.1, 0.1)))
+    with pytest.raises(ValueError, match="rate_limit"):
+        MPCConfig(rate_limit=(0.1, float("nan")))
+
+
 def test_mpc_input_checks():
     with pytest.raises(ValueError, match="inverse head"):
         MPC(_model("acrkn"), horizon=5, warm_start="inverse")

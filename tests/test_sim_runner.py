@@ -122,6 +122,19 @@ def test_metrics_on_a_hand_checkable_case():
     assert big.metrics["joint_limit_violations"] == 10 and big.metrics["limit_hits"] == 4
     # the rate is of the commands as applied: clipped at 1.5 from step 5 on, 5 of 9 changes remain
     assert big.metrics["action_rate_rms"] == pytest.approx(np.sqrt(5 * (0.05 / 1.5) ** 2 / 18))
+    assert "rate_violations" not in m  # the fake robot states no rate limit
+
+
+def test_rate_violations_count_the_steps_over_the_robots_rate_limit():
+    """Commands ``ref.q[k + 1] + offset``: joint 0 moves 0.05 a step; a limit of 0.04 is broken on
+    every one of the 9 changes between its 10 commands, 0.05 (to rounding) and 0.06 on none."""
+    ref = _line_reference()
+    robot = _FakeRobot()
+    for limit, expected, ratio in ((0.04, 9, 1.25), (0.05, 0, 1.0), (0.06, 0, 0.05 / 0.06)):
+        robot.action_rate_limit = np.array([limit, 1.0])
+        m = run_closed_loop(robot, _Offset(np.array([0.3, -0.4])), ref).metrics
+        assert m["rate_violations"] == expected, limit
+        assert m["rate_limit_ratio_max"] == pytest.approx(ratio)
 
 
 def test_divergence_is_recorded_not_raised():

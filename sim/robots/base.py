@@ -94,6 +94,8 @@ class RobotSpec:
         motor_dofs: per joint, the dof index where the actuator torque acts.
         parameters: every physical parameter (JSON-serialisable), for metadata.
         init_noise: std of the random perturbation of the reset pose (rad).
+        action_rate_limit: the largest command change per control step the actuators accept
+            (action units per step), (d_a,); None = none stated.
     """
 
     name: str
@@ -113,6 +115,7 @@ class RobotSpec:
     motor_dofs: tuple[int, ...]
     parameters: dict[str, Any] = field(default_factory=dict)
     init_noise: float = 0.01
+    action_rate_limit: np.ndarray | None = None
 
 
 def _float_copy(value: np.ndarray) -> np.ndarray:
@@ -167,6 +170,8 @@ class MujocoRobot:
         self.action_names = spec.action_names
         self.action_low = _float_copy(spec.action_low)
         self.action_high = _float_copy(spec.action_high)
+        # (d_a,) largest accepted command change per step, or None (see RobotSpec)
+        self.action_rate_limit = None if spec.action_rate_limit is None else _float_copy(spec.action_rate_limit)
         self.joint_low = _float_copy(spec.joint_low)
         self.joint_high = _float_copy(spec.joint_high)
         self.velocity_limit = _float_copy(spec.velocity_limit)
@@ -353,6 +358,7 @@ class MujocoRobot:
             "action_names": list(self.action_names),
             "action_low": self.action_low.tolist(),
             "action_high": self.action_high.tolist(),
+            "action_rate_limit": None if self.action_rate_limit is None else self.action_rate_limit.tolist(),
             "joint_low": self.joint_low.tolist(),
             "joint_high": self.joint_high.tolist(),
             "velocity_limit": self.velocity_limit.tolist(),

@@ -206,6 +206,8 @@ def make_hydraulic(cfg: HydraulicConfig) -> Hydraulic:
         action_low=-np.ones(3),
         action_high=np.ones(3),
         action_names=tuple(f"valve{j}" for j in range(1, 4)),
+        # a full swing (-1 to 1) in one spool time constant: a faster current the spool cannot follow
+        action_rate_limit=np.full(3, min(2.0, 2.0 * cfg.dt / cfg.valve_s)),
         link_qpos=tuple((2 * j, 2 * j + 1) for j in range(3)),
         motor_dofs=tuple(2 * j for j in range(3)),
         parameters={k: (list(v) if isinstance(v, tuple) else v) for k, v in cfg.__dict__.items()}

@@ -213,6 +213,8 @@ def make_pam(cfg: PamConfig) -> Pam:
         action_low=np.zeros(8),
         action_high=np.ones(8),
         action_names=tuple(f"m{j}_{t}" for j in range(1, 5) for t in ("pos", "neg")),
+        # the full range in one activation time constant: a faster command the muscle cannot follow
+        action_rate_limit=np.full(8, min(1.0, cfg.dt / cfg.activation_s[0])),
         link_qpos=tuple((j,) for j in range(4)),
         motor_dofs=tuple(range(4)),
         parameters={k: (list(v) if isinstance(v, tuple) else v) for k, v in cfg.__dict__.items()}

@@ -33,6 +33,9 @@ SHARED = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "panda
 ENV_VAR = "ACRKN_PANDA_PARAMETERS"
 
 TORQUE_LIMIT = (87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0)
+# Nm/s, every joint: the torque rate a real Panda accepts (libfranka's kMaxTorqueRate, checked
+# by its rate limiter; faster changes stop the robot), 5 Nm per 5 ms control step.
+TORQUE_RATE_LIMIT = 1000.0
 # Franka datasheet joint-space limits (rad/s^2, rad/s^3), used for references.
 ACC_LIMIT = (15.0, 7.5, 10.0, 12.5, 15.0, 20.0, 20.0)
 JERK_LIMIT = (7500.0, 3750.0, 5000.0, 6250.0, 7500.0, 10000.0, 10000.0)
@@ -227,6 +230,7 @@ def make_panda(cfg: PandaConfig) -> Panda:
         action_low=-np.array(TORQUE_LIMIT),
         action_high=np.array(TORQUE_LIMIT),
         action_names=tuple(f"tau{i}" for i in range(1, 8)),
+        action_rate_limit=np.full(7, TORQUE_RATE_LIMIT * cfg.dt),
         link_qpos=tuple((2 * i, 2 * i + 1) for i in range(7)),
         motor_dofs=tuple(2 * i for i in range(7)),
         parameters=_parameters(cfg),
