@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -39,11 +40,12 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def parse_setting(text: str) -> dict:
-    """``"rate_weight=100,solver=qp"`` -> ``{"rate_weight": 100.0, "solver": "qp"}`` (``-``: {})."""
+    """``"rate_weight=100,solver=qp"`` -> ``{"rate_weight": 100.0, "solver": "qp"}`` (``-``: {});
+    a value may be a JSON list (``rate_limit=[0.05,0.4]``): items split at commas before a name."""
     if text.strip() == "-":
         return {}
     out = {}
-    for item in text.split(","):
+    for item in re.split(r",(?=\s*[A-Za-z_]\w*\s*=)", text):
         key, sep, value = item.partition("=")
         if not sep:
             raise SystemExit(f"--set expects field=value[,field=value], got {item!r}")
@@ -98,9 +100,11 @@ def main(argv=None) -> int:
         largest = max(m["action_rate_max"] for m in metrics)  # the largest single change, any reference
         worst = max(m["max_error"] for m in metrics)
         lost = [s for s, m in zip(args.seeds, metrics, strict=True) if m["max_error"] > args.fail_above]
+        # steps beyond the robot's actuator rate limit (sim.metrics), summed over the references
+        over = sum(m.get("rate_violations", 0) for m in metrics)
         print(
             f"  {name:32s} mean {np.mean(rmse):.4f} rad ({per}), median {np.median(rmse):.4f}, command change rms "
-            f"{rate:.4f} (largest {largest:.2f}), max error {worst:.4f} rad, above {args.fail_above:g} on "
+            f"{rate:.4f} (largest {largest:.2f}, {over} steps over the rate limit), max error {worst:.4f} rad, above {args.fail_above:g} on "
             f"{len(lost)} of {len(metrics)} {lost}, {time.perf_counter() - t0:.0f} s",
             flush=True,
         )

@@ -227,6 +227,19 @@ def test_tune_mpc_script_runs_each_variant():
     assert "above 0.004 on 2 of 2 [11, 12]" in pd, pd
 
 
+def test_tune_mpc_settings_take_json_lists():
+    from scripts.tune_mpc import parse_setting
+
+    assert parse_setting("rate_limit=[0.05, 0.4],rate_weight=1000,solver=qp") == {
+        "rate_limit": [0.05, 0.4],
+        "rate_weight": 1000,
+        "solver": "qp",
+    }
+    assert parse_setting("-") == {}
+    with pytest.raises(SystemExit, match="field=value"):
+        parse_setting("rate_weight")
+
+
 def test_tracking_page_says_where_a_k_step_mean_is_a_few_diverged_windows():
     import importlib
 
