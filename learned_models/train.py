@@ -1,20 +1,27 @@
 """Training: Adam, gradient-norm clipping, imputation masking, early stopping on validation,
-the best checkpoint kept (really the best), a progress bar with the running losses."""
+the best checkpoint kept (really the best), a progress bar with the running losses; on any
+torch device, data-parallel over ``torchrun`` processes (:mod:`learned_models.distributed`), and
+resumable from a per-epoch state file."""
 
 from __future__ import annotations
 
-import copy
 import math
 import numbers
+import os
 import time
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
 
 import numpy as np
 import torch
 from tqdm.auto import tqdm
 
+from learned_models import distributed
 from learned_models.base import SequenceModel, SequenceOutput
-from learned_models.errors import TrainingDiverged
+from learned_models.errors import CheckpointError, TrainingDiverged
+
+#: what a resume file holds; another version is refused, not guessed at
+RESUME_FORMAT = "acrkn-train-resume-1"
 
 
 @dataclass(frozen=True)
@@ -209,60 +216,178 @@ def train_model(
     val: tuple[np.ndarray, np.ndarray],
     config: TrainConfig = TrainConfig(),
     fit_normalizer: bool = True,
+    device: str | torch.device = "cpu",
+    resume: str | Path | None = None,
 ) -> TrainResult:
     """Train ``model`` in place on windows ``(obs (N, T, d_o), act (N, T, d_a))``; on return the
-    model holds the weights of the epoch with the lowest validation loss.
+    model holds the weights of the epoch with the lowest validation loss (on the CPU).
+
+    Args:
+        model, train, val, config: what to train on what, how.
+        fit_normalizer: fit the model's normaliser on ``train`` first.
+        device: where the model and the data live while training ("cpu", "cuda", ...).
+        resume: a state file written after every epoch (model, optimiser, random state, best
+            weights, history). If it exists when training starts, the run goes on from the
+            epoch after the one it holds, with the same result as a run that was never
+            interrupted; it is kept after the run.
+
+    Inside a ``torch.distributed`` process group every process must call this with the same
+    arguments: each trains on its share of every batch and the gradients are averaged
+    (:mod:`learned_models.distributed`); only rank 0 shows progress and writes ``resume``.
 
     Raises:
         TrainingDiverged: a batch's loss is NaN or infinite (before its step spoils the weights).
+        CheckpointError: ``resume`` holds another run (other data shapes, config or model).
 
     Models without parameters (copy-last) only get their normaliser fitted.
     """
     if fit_normalizer:
         model.normalizer.fit(*train)
-    gen = torch.Generator().manual_seed(config.seed)
-    obs, act = (torch.as_tensor(x) for x in train)
-    v_obs, v_act = (torch.as_tensor(x) for x in val)
+    device = torch.device(device)
+    model.to(device)
+    gen = torch.Generator().manual_seed(config.seed)  # (on the CPU: the same draws on every device)
+    obs, act = (torch.as_tensor(x).to(device) for x in train)
+    v_obs, v_act = (torch.as_tensor(x).to(device) for x in val)
     v_valid = _valid_for(
         model, (v_obs.shape[0], v_obs.shape[1]), config, torch.Generator().manual_seed(10_000 + config.seed)
-    )
+    ).to(device)
     params = [p for p in model.parameters() if p.requires_grad]
     start = time.perf_counter()
     if not params:
         val_loss = evaluate_loss(model, v_obs, v_act, v_valid, config=config)
+        model.to("cpu")
         return TrainResult(0, val_loss, 0, time.perf_counter() - start, "no_parameters", [(0, math.nan, val_loss)])
     opt = torch.optim.Adam(params, lr=config.lr)
-    best = (math.inf, -1, copy.deepcopy(model.state_dict()))
+    best = (math.inf, -1, _cpu_state(model))
     history: list[tuple[int, float, float]] = []
-    stopped_by = "epochs"
-    bar = tqdm(range(config.epochs), desc=f"train {model.model_type}", disable=not config.progress, leave=False)
+    fingerprint = _fingerprint(model, obs, act, v_obs, config)
+    resume_path = None if resume is None else Path(resume)
+    spent = 0.0  # seconds of the epochs a resume file holds
+    if resume_path is not None and resume_path.exists():
+        best, history, spent = _load_resume(resume_path, fingerprint, model, opt, gen)
+    rank, _ = distributed.world()
+    ended = _stop_reason(history, best[1], config, spent)  # (a resumed run that had already ended)
+    stopped_by = ended or "epochs"
+    first = config.epochs if ended else len(history)
+    bar = tqdm(
+        range(first, config.epochs),
+        desc=f"train {model.model_type}",
+        disable=not config.progress or rank != 0,
+        leave=False,
+        initial=len(history),
+        total=config.epochs,
+    )
     for epoch in bar:
-        train_loss = _train_epoch(model, opt, obs, act, config, gen)
+        train_loss = _train_epoch(model, opt, obs, act, config, gen, params)
         val_loss = evaluate_loss(model, v_obs, v_act, v_valid, config=config)
         history.append((epoch, train_loss, val_loss))
         if val_loss < best[0]:
-            best = (val_loss, epoch, copy.deepcopy(model.state_dict()))
+            best = (val_loss, epoch, _cpu_state(model))
         bar.set_postfix(train=f"{train_loss:.4f}", val=f"{val_loss:.4f}", best=f"{best[0]:.4f}@{best[1]}")
-        if epoch - best[1] >= config.patience:
-            stopped_by = "early_stopping"
-            break
-        if time.perf_counter() - start > 60 * config.max_minutes:
-            stopped_by = "time_budget"
+        elapsed = spent + time.perf_counter() - start
+        if resume_path is not None and rank == 0:
+            _save_resume(resume_path, fingerprint, model, opt, gen, best, history, elapsed)
+        reason = _stop_reason(history, best[1], config, elapsed)
+        if reason is not None:
+            stopped_by = reason
             break
     bar.close()
+    model.to("cpu")
     model.load_state_dict(best[2])
     model.eval()
-    return TrainResult(best[1], best[0], len(history), time.perf_counter() - start, stopped_by, history)
+    seconds = spent + time.perf_counter() - start
+    return TrainResult(best[1], best[0], len(history), seconds, stopped_by, history)
 
 
-def _train_epoch(model, opt, obs, act, config: TrainConfig, gen: torch.Generator) -> float:
+def _stop_reason(history: list, best_epoch: int, config: TrainConfig, elapsed: float) -> str | None:
+    """Why training stops after the last epoch of ``history``: early stopping, the time budget,
+    or None (go on; the epoch count ends the loop by itself)."""
+    if not history:
+        return None
+    if history[-1][0] - best_epoch >= config.patience:
+        return "early_stopping"
+    if elapsed > 60 * config.max_minutes:
+        return "time_budget"
+    if len(history) >= config.epochs:
+        return "epochs"
+    return None
+
+
+def _cpu_state(model: SequenceModel) -> dict[str, torch.Tensor]:
+    """A copy of the weights on the CPU (the best epoch's; what a resume file stores)."""
+    return {k: v.detach().to("cpu", copy=True) for k, v in model.state_dict().items()}
+
+
+def _fingerprint(model: SequenceModel, obs, act, v_obs, config: TrainConfig) -> dict:
+    """What a resume file must match: the model's class and parameter shapes, the data's shapes
+    and sums, the config (but the fields that only bound the run: epochs, patience, time)."""
+    cfg = {k: v for k, v in asdict(config).items() if k not in ("epochs", "patience", "max_minutes", "progress")}
+    return {
+        "format": RESUME_FORMAT,
+        "model": type(model).__name__,
+        "parameters": {k: list(v.shape) for k, v in model.state_dict().items()},
+        "data": [
+            list(obs.shape),
+            list(act.shape),
+            list(v_obs.shape),
+            float(obs.double().sum()),
+            float(act.double().sum()),
+        ],
+        "config": cfg,
+    }
+
+
+def _save_resume(path: Path, fingerprint: dict, model, opt, gen, best, history, elapsed: float) -> None:
+    state = {
+        "fingerprint": fingerprint,
+        "model": _cpu_state(model),
+        "optimizer": opt.state_dict(),
+        "generator": gen.get_state(),
+        "best": best,
+        "history": history,
+        "elapsed": elapsed,
+    }
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save(state, tmp)
+    os.replace(tmp, path)  # (atomic: an interruption while saving leaves the previous epoch's file)
+
+
+def _load_resume(path: Path, fingerprint: dict, model, opt, gen):
+    """Restore a run from its resume file: ``(best, history, elapsed)``, the model, optimiser and
+    generator set to the end of its last epoch."""
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # (a truncated or foreign file: say which, not a pickle traceback)
+        raise CheckpointError(f"{path}: not a readable resume file ({type(exc).__name__}: {exc})") from exc
+    if not isinstance(state, dict) or state.get("fingerprint") != fingerprint:
+        raise CheckpointError(
+            f"{path} holds another training run (other data, model or settings); delete it or give another --resume"
+        )
+    device = next(model.parameters()).device
+    model.load_state_dict(state["model"])
+    model.to(device)
+    opt.load_state_dict(state["optimizer"])
+    gen.set_state(state["generator"])
+    val, epoch, weights = state["best"]
+    history = [tuple(row) for row in state["history"]]
+    return (float(val), int(epoch), weights), history, float(state["elapsed"])
+
+
+def _train_epoch(model, opt, obs, act, config: TrainConfig, gen: torch.Generator, params) -> float:
+    """One pass over the training windows; the mean loss per window (over every process's rows)."""
     model.train()
     perm = torch.randperm(len(obs), generator=gen)
     total, count = 0.0, 0
+    _, size = distributed.world()
     for s in range(0, len(obs), config.batch_size):
         idx = perm[s : s + config.batch_size]
-        o, a = obs[idx], act[idx]
-        valid = _valid_for(model, o.shape[:2], config, gen)
+        valid = _valid_for(model, (len(idx), obs.shape[1]), config, gen)  # (the whole batch's, every process)
+        if size > 1 and len(idx) >= size:
+            rows = distributed.shard(torch.arange(len(idx)))
+            idx, valid = idx[rows], valid[rows]
+        o, a = obs[idx.to(obs.device)], act[idx.to(obs.device)]
+        valid = valid.to(obs.device)
         loss = training_loss(model, model(o, a, valid), o, a, config, variance=True)
         if not torch.isfinite(loss):
             raise TrainingDiverged(
@@ -272,8 +397,9 @@ def _train_epoch(model, opt, obs, act, config: TrainConfig, gen: torch.Generator
             )
         opt.zero_grad(set_to_none=True)
         loss.backward()
+        distributed.average_gradients(params)
         torch.nn.utils.clip_grad_norm_(model.parameters(), config.grad_clip)
         opt.step()
         total += loss.item() * len(idx)
         count += len(idx)
-    return total / count
+    return distributed.weighted_mean(total, count)

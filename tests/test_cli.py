@@ -140,3 +140,40 @@ def test_train_budget_is_epochs_and_patience_not_minutes(tmp_path, capsys):
     assert (train["epochs"], train["patience"], train["max_minutes"]) == (3, 1, None)
     assert train["stopped_by"] in ("epochs", "patience") and train["epochs_run"] <= 3
     assert "stopped by" in capsys.readouterr().out
+
+
+@pytest.mark.mujoco
+def test_train_resumes_from_its_state_file_and_runs_under_torchrun(tmp_path, capsys):
+    """``--resume`` keeps ``<out>.resume.pt``; a second call with more epochs goes on from it (the
+    epochs it holds are not run again). Two ``torchrun`` processes train and rank 0 alone saves."""
+    import subprocess
+    import sys
+
+    import torch
+
+    from acrkn_mpc.cli import main
+    from learned_models.base import SequenceModel
+    from sim.collect import collect_episodes
+
+    data = tmp_path / "d.npz"
+    collect_episodes("hydraulic", 6, 60, 0, data, progress=False)
+    small = ["--lod", "4", "--num-basis", "2", "--encoder", "8", "--decoder", "8", "--control-hidden", "8"]
+    out = tmp_path / "m.pt"
+    argv = ["train", "--data", str(data), "--window", "20", "--ks", "1", "--patience", "50", *small, "--out", str(out)]
+    assert main([*argv, "--epochs", "2", "--resume"]) == 0
+    state = torch.load(tmp_path / "m.resume.pt", weights_only=True)
+    assert len(state["history"]) == 2
+    assert main([*argv, "--epochs", "3", "--resume"]) == 0
+    assert [row[0] for row in torch.load(tmp_path / "m.resume.pt", weights_only=True)["history"]] == [0, 1, 2]
+    assert SequenceModel.load(out).metadata["train"]["epochs_run"] == 3
+    if not torch.cuda.is_available():
+        with pytest.raises(SystemExit) as exc:
+            main([*argv, "--device", "cuda"])
+        assert exc.value.code == 2 and "no CUDA device" in capsys.readouterr().err
+    parallel = tmp_path / "p.pt"
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc-per-node", "2"]
+    args = ["-m", "acrkn_mpc.cli", "train", "--data", str(data), "--window", "20", "--ks", "1", "--epochs", "2"]
+    run = subprocess.run([*cmd, *args, *small, "--out", str(parallel)], capture_output=True, text=True, timeout=120)
+    assert run.returncode == 0, run.stderr[-3000:]
+    assert run.stdout.count("wrote ") == 1 and "2 processes, 64 windows per batch in all" in run.stdout
+    assert SequenceModel.load(parallel).metadata["train"]["processes"] == 2

@@ -1,5 +1,10 @@
 """``acrkn-mpc train``: train a learned dynamics model on PAM data or an episode file, score it
-on the test split and save a checkpoint."""
+on the test split and save a checkpoint.
+
+On a GPU with ``--device cuda``; data-parallel over processes when started by ``torchrun``
+(``torchrun --nproc-per-node 2 -m acrkn_mpc.cli train ...``: gloo on the CPU, NCCL on GPUs, each
+process trains on its share of every batch, rank 0 prints, scores and saves); ``--resume`` keeps
+a per-epoch state file, so that an interrupted run goes on where it stopped."""
 
 from __future__ import annotations
 
@@ -7,6 +12,7 @@ import argparse
 import json
 import sys
 import time
+from dataclasses import replace
 from typing import Any
 
 from acrkn_mpc.cli.common import (
@@ -71,26 +77,43 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--seed", type=int, default=0, help="torch seed")
     p.add_argument("--out", type=writable_file, default="runs/model.pt", help="checkpoint to write")
+    p.add_argument("--device", default="cpu", help="torch device to train on: cpu, cuda, cuda:1, ... (default cpu)")
+    p.add_argument(
+        "--resume",
+        nargs="?",
+        const="auto",
+        default=None,
+        help="keep a state file after every epoch and go on from it if it exists (default path: <out>.resume.pt)",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
     """Train, score on the test split, save."""
     import torch
 
+    from learned_models import distributed
     from learned_models.data import load_dataset, make_windows, split_episodes
     from learned_models.evaluate import k_step_rmse
     from learned_models.registry import ModelSizes, build_model
     from learned_models.train import TrainConfig, train_model
 
     check_ks(args)  # before the data and the training, not after them
+    device = training_device(args.device)
+    resume = (
+        None if args.resume is None else (args.out.with_suffix(".resume.pt") if args.resume == "auto" else args.resume)
+    )
     torch.set_num_threads(args.threads)
     torch.manual_seed(args.seed)
+    parallel = distributed.init_from_environment(device)
+    rank, world = distributed.world()
+    say = print if rank == 0 else (lambda *a, **k: None)
     episodes = load_dataset(args.data, args.action_input, args.pam_file)
     split = split_episodes(episodes, seed=args.split_seed)
     train, val, test = (make_windows(part, args.window) for part in (split.train, split.val, split.test))
-    print(
+    say(
         f"data {args.data}: {len(episodes)} episodes; "
         f"windows train/val/test {len(train[0])}/{len(val[0])}/{len(test[0])}"
+        + (f"; {world} processes, {args.batch_size} windows per batch in all" if parallel else "")
     )
     model = build_model(args.model, episodes.obs_dim, episodes.act_dim, _sizes(args, ModelSizes))
     cfg = TrainConfig(
@@ -103,7 +126,10 @@ def run(args: argparse.Namespace) -> int:
         seed=args.seed,
     )
     t0 = time.perf_counter()
-    result = train_model(model, train, val, cfg)
+    result = train_model(model, train, val, replace(cfg, progress=rank == 0), device=device, resume=resume)
+    if rank != 0:  # (the others trained the same weights; rank 0 scores and saves them)
+        torch.distributed.destroy_process_group()
+        return 0
     print(
         f"trained {args.model}: best validation loss {result.best_val:.4f} at epoch {result.best_epoch} "
         f"({result.epochs_run} epochs, stopped by {result.stopped_by}, {time.perf_counter() - t0:.0f} s)"
@@ -113,7 +139,25 @@ def run(args: argparse.Namespace) -> int:
     meta = _metadata(args, result, score, episodes)
     path = model.save(args.out, **json.loads(json.dumps(meta)))
     print(f"wrote {path}")
+    if parallel:
+        torch.distributed.destroy_process_group()
     return 0
+
+
+def training_device(text: str):
+    """The ``torch.device`` of ``--device``; a :class:`UsageError` for a name torch does not know
+    or a device this machine does not have (CUDA without a GPU)."""
+    import torch
+
+    try:
+        device = torch.device(text)
+    except (RuntimeError, ValueError) as exc:
+        raise UsageError(f"--device {text!r}: {exc}") from None
+    if device.type == "cuda" and not torch.cuda.is_available():
+        raise UsageError(f"--device {text}: this machine has no CUDA device (use --device cpu)")
+    if device.type not in ("cpu", "cuda"):
+        raise UsageError(f"--device {text}: only cpu and cuda devices are supported")
+    return device
 
 
 def check_ks(args: argparse.Namespace) -> None:
@@ -159,8 +203,16 @@ def _metadata(args: argparse.Namespace, result: Any, score: Any, episodes: Any) 
             "epochs": args.epochs,
             "patience": args.patience,
             "max_minutes": args.max_minutes,
+            "device": args.device,
+            "processes": _world_size(),
         },
         "test_rmse": {str(k): v for k, v in score.rmse.items()},
         "command": "acrkn-mpc train " + " ".join(sys.argv[2:]),
         **{k: v for k, v in episodes.metadata.items() if isinstance(v, (str, int, float, list, dict))},
     }
+
+
+def _world_size() -> int:
+    from learned_models import distributed
+
+    return distributed.world()[1]
