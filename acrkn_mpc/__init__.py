@@ -23,7 +23,7 @@ if TYPE_CHECKING:
     from controllers import PD, ComputedTorque, FeedForwardPD, MPCSolution, Supervisor, SupervisorConfig
     from learned_models.acrkn import ACRKN, ACRKNConfig
     from learned_models.pretrained import load_pretrained
-    from sim import make_reference, make_robot, run_closed_loop
+    from sim import Effects, make_reference, make_robot, register_robot, robot_from_mjcf, run_closed_loop
 
 # public name -> the module that defines it
 _EXPORTS = {
@@ -43,6 +43,9 @@ _EXPORTS = {
     "make_robot": "sim",
     "make_reference": "sim",
     "run_closed_loop": "sim",
+    "robot_from_mjcf": "sim",
+    "Effects": "sim",
+    "register_robot": "sim",
 }
 
 __all__ = [  # the keys of _EXPORTS (tests/test_cli.py checks)
@@ -62,6 +65,9 @@ __all__ = [  # the keys of _EXPORTS (tests/test_cli.py checks)
     "make_robot",
     "make_reference",
     "run_closed_loop",
+    "robot_from_mjcf",
+    "Effects",
+    "register_robot",
 ]
 
 

@@ -11,8 +11,9 @@ from sim.errors import ActionError, OverrideError, SimError, SimulationError, Un
 from sim.nominal import NominalModel
 from sim.protocol import NominalDynamics, OracleRobot, Robot
 from sim.reference import Reference, ReferenceWindow, make_reference, reference_from_waypoints
-from sim.registry import ROBOTS, make_robot, robot_config
+from sim.registry import ROBOTS, known_robots, make_robot, register_robot, robot_config
 from sim.robots.base import MujocoRobot, RobotSpec
+from sim.robots.user import Effects, UserRobot, robot_from_mjcf
 from sim.runner import ClosedLoopResult, run_closed_loop
 
 __all__ = [
@@ -20,6 +21,7 @@ __all__ = [
     "ActionError",
     "ClosedLoopResult",
     "CollectConfig",
+    "Effects",
     "MujocoRobot",
     "NominalDynamics",
     "NominalModel",
@@ -32,12 +34,16 @@ __all__ = [
     "SimError",
     "SimulationError",
     "UnknownRobotError",
+    "UserRobot",
     "collect_episodes",
+    "known_robots",
     "make_reference",
     "make_robot",
     "read_episodes",
     "reference_from_waypoints",
+    "register_robot",
     "robot_config",
+    "robot_from_mjcf",
     "run_closed_loop",
     "write_episodes",
 ]

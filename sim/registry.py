@@ -23,6 +23,9 @@ ROBOTS: dict[str, tuple[type, Callable[[Any], MujocoRobot]]] = {
     "hydraulic": (HydraulicConfig, make_hydraulic),
 }
 
+#: robots added by :func:`register_robot`: name -> factory(**overrides) -> robot
+USER_ROBOTS: dict[str, Callable[..., Any]] = {}
+
 #: control period range (s) per robot; the physics step is 1 ms for all
 DT_RANGE = {"panda": (0.001, 0.010), "pam": (0.001, 0.02), "hydraulic": (0.001, 0.02)}
 #: the most physics steps per control step (``dt / timestep``): the default 1 ms physics step
@@ -31,10 +34,38 @@ DT_RANGE = {"panda": (0.001, 0.010), "pam": (0.001, 0.02), "hydraulic": (0.001, 
 MAX_SUBSTEPS = 100
 
 
+def register_robot(name: str, factory: Callable[..., Any], replace: bool = False) -> None:
+    """Make your own robot known to :func:`make_robot` (and so to the collectors and tables that
+    build robots by name): ``make_robot(name, **overrides)`` then returns ``factory(**overrides)``,
+    e.g. ``register_robot("arm", lambda **kw: robot_from_mjcf("arm.xml", name="arm", **kw))``.
+    The factory validates its own overrides. With ``collect_episodes(workers > 1)`` the
+    registration must happen at import time of a module the workers import, or under ``fork``.
+
+    Raises:
+        ValueError: ``name`` is a shipped robot, or already registered (unless ``replace``).
+    """
+    if not isinstance(name, str) or not name:
+        raise ValueError(f"a robot name must be a non-empty string, got {name!r}")
+    if name in ROBOTS:
+        raise ValueError(f"{name!r} is a shipped robot; register yours under another name")
+    if name in USER_ROBOTS and not replace:
+        raise ValueError(f"robot {name!r} is registered already (replace=True to replace it)")
+    if not callable(factory):
+        raise ValueError(f"the factory of robot {name!r} must be callable, got {factory!r}")
+    USER_ROBOTS[name] = factory
+
+
+def known_robots() -> list[str]:
+    """The shipped robots and those added by :func:`register_robot`."""
+    return sorted(ROBOTS) + sorted(USER_ROBOTS)
+
+
 def robot_config(name: str, **overrides: Any) -> Any:
     """The frozen config of robot ``name`` with ``overrides`` applied (validated)."""
+    if name in USER_ROBOTS:
+        raise UnknownRobotError(f"robot {name!r} was registered with a factory; it has no config of its own")
     if name not in ROBOTS:
-        raise UnknownRobotError(f"unknown robot {name!r}; known robots: {sorted(ROBOTS)}")
+        raise UnknownRobotError(f"unknown robot {name!r}; known robots: {known_robots()}")
     cls = ROBOTS[name][0]
     fields = {f.name: f for f in dataclasses.fields(cls)}
     unknown = sorted(set(overrides) - set(fields))
@@ -118,7 +149,8 @@ def make_robot(name: str, **overrides: Any) -> MujocoRobot:
     """Build a simulated robot.
 
     Args:
-        name: one of ``ROBOTS`` ("panda", "pam", "hydraulic").
+        name: one of ``ROBOTS`` ("panda", "pam", "hydraulic"), or a name given to
+            :func:`register_robot` (then the factory builds it from ``overrides``).
         **overrides: fields of the robot's config, e.g. ``payload_kg`` (kg at the tool),
             ``friction_scale``, ``stiffness_scale``, ``dt`` (control period, s).
 
@@ -129,6 +161,8 @@ def make_robot(name: str, **overrides: Any) -> MujocoRobot:
             outside ``DT_RANGE`` or over ``MAX_SUBSTEPS``, crossed joint limits or a home outside
             them, a Panda ``parameters_file`` that is not one); one line naming the field.
     """
+    if name in USER_ROBOTS:
+        return USER_ROBOTS[name](**overrides)
     cfg = robot_config(name, **overrides)
     try:
         return ROBOTS[name][1](cfg)
