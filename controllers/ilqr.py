@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from controllers import ilqr_kernels
 from controllers.boxqp import BoxQPResult, box_qp, cho_solve, cholesky
 from controllers.dynamics import Dynamics, accumulator_dim, rollout
 from controllers.objective import (
@@ -46,6 +47,9 @@ class ILQRConfig:
             returns the best plan so far with status "time_budget".
         mu_init, mu_min, mu_max, mu_factor: Levenberg-Marquardt regularisation of ``Q_uu``.
         line_search: Step sizes tried, all in one batched rollout.
+        compiled: run the backward pass as the compiled kernel of
+            :mod:`controllers.ilqr_kernels` (the same numbers to rounding); None = where numba
+            is available, False = the numpy sweep (the reference).
     """
 
     max_iterations: int = 50
@@ -56,6 +60,7 @@ class ILQRConfig:
     mu_max: float = 1e10
     mu_factor: float = 10.0
     line_search: tuple[float, ...] = (1.0, 0.5, 0.25, 0.1, 0.03, 0.01)
+    compiled: bool | None = None
 
 
 @dataclass(frozen=True)
@@ -86,6 +91,10 @@ class ILQR:
         self.config = config or ILQRConfig()
         self._n_mixed = dynamics.state_dim - accumulator_dim(dynamics)  # columns of A that are not [0; I]
         bounds.check_output_dim(dynamics.output_dim)
+        compiled = self.config.compiled
+        if compiled and not ilqr_kernels.compiled_available():
+            raise ValueError("ILQRConfig(compiled=True) needs numba (see controllers.ilqr_kernels)")
+        self.compiled = ilqr_kernels.compiled_available() if compiled is None else bool(compiled)
 
     def reset(self) -> None:
         """Nothing to forget: a solve depends only on its arguments."""
@@ -284,6 +293,12 @@ class ILQR:
         F_all = np.concatenate([lin.A[:, :, :n], lin.B], axis=2)  # (T, nx, n + nu)
         l_ext = np.zeros((T, nx, nz + 1))  # stage terms of x_{k+1} in [Qzz | Qz] layout
         l_ext[:, :, :nx], l_ext[:, :, nz] = lxx, lx
+        if self.compiled:
+            lo, hi, edge = self._du_windows(us, u_prev)
+            ok, ks, Ks, e_lin, e_quad = ilqr_kernels.backward_pass(
+                F_all, l_ext, np.ascontiguousarray(lu), np.ascontiguousarray(lp), luu, lpp, lo, hi, edge, mu, n
+            )
+            return _Policy(ks, Ks, (e_lin, e_quad)) if ok else None
         V = np.zeros((nz, nz + 1))  # [Vzz | Vz]
         V[:nx] = l_ext[T - 1]  # terminal output term of x_T
         ks, Ks = np.zeros((T, nu)), np.zeros((T, nu, nz))

@@ -300,7 +300,9 @@ def bench_horizon(model, dyn, H: int, args, rows: list, details: list) -> None:
     timing = {}
     for name in ("ilqr", "qp"):
         if name == "ilqr":
-            solver = ILQR(dyn, H, bounds, ILQRConfig(max_iterations=args.ilqr_iterations))
+            solver = ILQR(
+                dyn, H, bounds, ILQRConfig(max_iterations=args.ilqr_iterations, compiled=not args.no_compiled)
+            )
         else:
             solver = OSQPMPC(
                 dyn, H, bounds, QPConfig(sqp_iterations=args.sqp_iterations, max_iter=args.qp_max_iterations)
@@ -337,7 +339,9 @@ def bench_horizon(model, dyn, H: int, args, rows: list, details: list) -> None:
         costs["qp"].append(shared_cost(dyn, x0, cost, bounds, qp.solve(x0, cost, warm_start=guess).actions))
         entry = {"horizon": H, "sample": i, "ilqr": costs["ilqr"][-1], "qp": costs["qp"][-1]}
         if args.converged_iterations:  # how far the real-time iterations are from iLQR's own optimum
-            conv = ILQR(dyn, H, bounds, ILQRConfig(max_iterations=args.converged_iterations))
+            conv = ILQR(
+                dyn, H, bounds, ILQRConfig(max_iterations=args.converged_iterations, compiled=not args.no_compiled)
+            )
             entry["ilqr_converged"] = shared_cost(dyn, x0, cost, bounds, conv.solve(x0, cost, warm_start=guess).actions)
         if pt is not None:
             t0 = time.perf_counter()
@@ -388,7 +392,7 @@ def bench_horizon(model, dyn, H: int, args, rows: list, details: list) -> None:
                 p50_ms=p50,
                 p99_ms=p99,
                 cost=costs[name][-1],
-                compiled=bool(own and dyn.numpy_step.compiled),
+                compiled=bool(own and dyn.numpy_step.compiled and not args.no_compiled),
                 iterations=iterations,
             )
         )
@@ -478,7 +482,7 @@ def write_markdown(path: Path, rows, rat, details, args, machine_str, command) -
         + "`cost` = one shared evaluation (`controllers.evaluate_cost` on the nonlinear rollout of each "
         "solver's plan) on the last sampled problem (the one IPOPT solves; every solver, same problem).",
         "",
-        "| horizon | solver | compiled model step | iterations | p50 (ms) | p99 (ms) | cost |",
+        "| horizon | solver | compiled (numba) | iterations | p50 (ms) | p99 (ms) | cost |",
         "|---|---|---|---|---|---|---|",
     ]
     for r in rows:
@@ -577,7 +581,9 @@ def main(argv=None) -> None:
     p.add_argument("--ipopt-max-iter", type=int, default=250, help="the shipped table's")
     p.add_argument("--converged-iterations", type=int, default=100, help="iLQR iterations of the converged run")
     p.add_argument("--no-mpc-pytorch", action="store_true")
-    p.add_argument("--no-compiled", action="store_true", help="the numpy model step instead of the numba kernels")
+    p.add_argument(
+        "--no-compiled", action="store_true", help="the numpy model step and iLQR sweep instead of the numba kernels"
+    )
     p.add_argument("--no-ipopt", action="store_true", help="no IPOPT (neither plain nor by continuation)")
     add_continuation_arguments(p)
     p.add_argument("--seed", type=int, default=0)
