@@ -85,6 +85,10 @@ class MPCConfig:
             next step warm-starts from it, which keeps the QP step's tail time near its median.
         time_budget_s: per-step solve budget (s), None = none (missed control periods are
             reported by the runner); an anytime solve stops with its best plan so far.
+        output_limit_weight: None = no output limits; else the joint position and velocity
+            limits (:func:`output_limits`) are soft bounds of the plan's predicted outputs, each
+            unit of violation squared costing this much (in the units of ``position_weight``);
+            ``diagnostics["output_violation"]`` reports the plan's largest.
         jump_threshold: a reference step larger than this (rad) counts as a jump.
     """
 
@@ -103,6 +107,7 @@ class MPCConfig:
     qp_max_iterations: int = 200
     time_budget_s: float | None = None
     jump_threshold: float = 0.2
+    output_limit_weight: float | None = None
 
     def __post_init__(self) -> None:
         if self.solver not in ("ilqr", "qp"):
@@ -134,6 +139,9 @@ class MPCConfig:
             )
         if not (np.isfinite(self.jump_threshold) and self.jump_threshold > 0):
             raise ValueError(f"jump_threshold must be finite and > 0, got {self.jump_threshold!r}")
+        w = self.output_limit_weight
+        if w is not None and not (isinstance(w, (int, float)) and np.isfinite(w) and w > 0):
+            raise ValueError(f"output_limit_weight must be finite and > 0, or None; got {w!r}")
 
 
 def without_inverse_effort(settings: dict[str, Any]) -> dict[str, Any]:
@@ -145,16 +153,48 @@ def without_inverse_effort(settings: dict[str, Any]) -> dict[str, Any]:
     return {k: v for k, v in settings.items() if k not in ("effort_reference", "effort_weight")}
 
 
-def action_bounds(config: MPCConfig, low: np.ndarray, high: np.ndarray) -> Bounds:
-    """The hard actuator bounds, with ``config.rate_limit`` as a per-step rate bound (shared by
-    :class:`MPC` and the oracle MPC)."""
-    if config.rate_limit is None:
-        return Bounds(low, high)
-    half = (np.asarray(high, dtype=np.float64) - np.asarray(low, dtype=np.float64)) / 2
-    shares = np.asarray(config.rate_limit, dtype=np.float64)
-    if shares.ndim == 1 and shares.shape != half.shape:
-        raise ValueError(f"rate_limit has {shares.size} shares for {half.size} actions")
-    return Bounds(low, high, rate_max=shares * half)
+def action_bounds(
+    config: MPCConfig, low: np.ndarray, high: np.ndarray, outputs: ObservationRange | None = None
+) -> Bounds:
+    """The hard actuator bounds, with ``config.rate_limit`` as a per-step rate bound, and with
+    ``config.output_limit_weight`` the soft output bounds ``outputs`` (shared by :class:`MPC`
+    and the oracle MPC)."""
+    rate = None
+    if config.rate_limit is not None:
+        half = (np.asarray(high, dtype=np.float64) - np.asarray(low, dtype=np.float64)) / 2
+        shares = np.asarray(config.rate_limit, dtype=np.float64)
+        if shares.ndim == 1 and shares.shape != half.shape:
+            raise ValueError(f"rate_limit has {shares.size} shares for {half.size} actions")
+        rate = shares * half
+    if config.output_limit_weight is None or outputs is None:
+        return Bounds(low, high, rate_max=rate)
+    weight = config.output_limit_weight
+    return Bounds(low, high, rate_max=rate, output_low=outputs[0], output_high=outputs[1], slack_quadratic=weight)
+
+
+def output_limits(model: Any, low: ArrayLike | None = None, high: ArrayLike | None = None) -> ObservationRange:
+    """The soft output limits ``(low, high)``, ``(d_o,)`` each, of an MPC on ``model``: ``low`` /
+    ``high`` when given, else the model's metadata ``joint_low`` / ``joint_high`` on the positions
+    and ``+-velocity_limit`` on the velocities (what ``sim`` writes into the episode files).
+
+    Raises:
+        ValueError: none given and the metadata has no joint limits, or not ``(d_o,)`` with low < high.
+    """
+    d_o = int(model.obs_dim)
+    if low is None and high is None:
+        meta = getattr(model, "metadata", {}) or {}
+        if meta.get("joint_low") is None or meta.get("joint_high") is None or meta.get("velocity_limit") is None:
+            raise ValueError(
+                "output_limit_weight needs the joint limits: the model's metadata has no joint_low / joint_high / "
+                "velocity_limit; pass output_low= and output_high= (e.g. from the robot)"
+            )
+        vel = np.asarray(meta["velocity_limit"], dtype=np.float64)
+        low = np.concatenate([np.asarray(meta["joint_low"], dtype=np.float64), -vel])
+        high = np.concatenate([np.asarray(meta["joint_high"], dtype=np.float64), vel])
+    bounds = observation_range(low, high, d_o, "the MPC's output limits")
+    if bounds is None:
+        raise ValueError("output_low and output_high must be given together")
+    return bounds
 
 
 def model_mpc_config(model: Any) -> MPCConfig:
@@ -330,6 +370,9 @@ class MPC(RecedingHorizonMPC):
             observation with an entry outside it is a missing sample, counted in
             ``diagnostics["rejected_observations"]``. Default: the model's metadata, else a box of
             100 standard deviations of its training observations (:func:`model_observation_range`).
+        output_low, output_high: ``(d_o,)`` the soft output limits used with
+            ``config.output_limit_weight`` (default: the model's joint and velocity limits,
+            :func:`output_limits`).
         nis_threshold: the smoothed innovation statistic above which ``diagnostics`` say
             ``model_mismatch`` (:mod:`acrkn_mpc.monitor`; ``nis`` and ``nis_mean`` are reported
             every step regardless). Default: the model's settings (``"monitor"`` entry), else
@@ -349,6 +392,8 @@ class MPC(RecedingHorizonMPC):
         observation_low: Any = None,
         observation_high: Any = None,
         nis_threshold: float | None = None,
+        output_low: Any = None,
+        output_high: Any = None,
     ) -> None:
         parts = _parts_of(model)  # (a TypeError before its config or metadata is read)
         base = config or model_mpc_config(model)
@@ -365,7 +410,8 @@ class MPC(RecedingHorizonMPC):
         if nis_threshold is None:
             nis_threshold = (getattr(model, "metadata", {}).get("monitor") or {}).get("nis_threshold")
         self.dynamics, self.tracker = parts(model, (self.low + self.high) / 2, self.observation_range, nis_threshold)
-        bounds = action_bounds(c, self.low, self.high)
+        limits = None if c.output_limit_weight is None else output_limits(model, output_low, output_high)
+        bounds = action_bounds(c, self.low, self.high, limits)
         H = c.horizon  # the chain's last row asks for the window's last row
         chain = None
         if c.effort_reference == "inverse":

@@ -64,11 +64,15 @@ class RecedingHorizon:
     def reset(self) -> None:
         self.previous = None
 
-    def step(self, solve: Callable[[], MPCSolution]) -> tuple[np.ndarray, MPCSolution | None]:
+    def step(
+        self, solve: Callable[[], MPCSolution], u_prev: np.ndarray | None = None
+    ) -> tuple[np.ndarray, MPCSolution | None]:
         """Run ``solve`` and pick the action to send.
 
         Args:
             solve: ``() -> MPCSolution`` for the current step (e.g. ``lambda: solver.solve(x0, cost, guess)``).
+            u_prev: the action applied last; with a rate bound the action sent is kept inside its
+                rate window too, whichever source it came from (plan, shifted plan, fallback).
 
         Returns:
             ``(action (nu,), solution)``; the solution's status says which source was used.
@@ -82,7 +86,7 @@ class RecedingHorizon:
         late = self.deadline_s is not None and time.perf_counter() - t0 > self.deadline_s
         if sol is not None and sol.status.ok and not late and self._usable(sol.actions):
             self.previous = sol
-            return self._guard(sol.first_action), sol
+            return self._guard(sol.first_action, u_prev), sol
         reason = error or ("over_deadline" if late else f"status {sol.status.value if sol else ''}")
         elapsed = time.perf_counter() - t0
         if self.previous is not None:
@@ -96,16 +100,19 @@ class RecedingHorizon:
                 info={"reason": reason},
             )
             self.previous = shifted
-            return self._guard(shifted.first_action), shifted
-        action = self._guard(np.asarray(self.fallback(), dtype=np.float64))
+            return self._guard(shifted.first_action, u_prev), shifted
+        action = self._guard(np.asarray(self.fallback(), dtype=np.float64), u_prev)
         return action, _fallback_solution(action, elapsed, reason)
 
     def _usable(self, actions: np.ndarray) -> bool:
         b = self.bounds
         return bool(np.isfinite(actions).all() and (actions >= b.action_low).all() and (actions <= b.action_high).all())
 
-    def _guard(self, action: np.ndarray) -> np.ndarray:
+    def _guard(self, action: np.ndarray, u_prev: np.ndarray | None = None) -> np.ndarray:
         action = np.where(np.isfinite(action), action, 0.0)
+        if u_prev is not None and self.bounds.rate_max is not None:
+            low, high = self.bounds.first_window(u_prev)
+            return np.clip(action, low, high)
         return np.clip(action, self.bounds.action_low, self.bounds.action_high)
 
 
@@ -289,7 +296,7 @@ class RecedingHorizonMPC:
         x0 = est.state()
         guess = self._guess(y_ref, jump)
         cost = self.weights.build(y_ref, u_prev=est.last_action, u_ref=u_ref)
-        action, sol = self.receding.step(lambda: self.solver.solve(x0, cost, warm_start=guess))
+        action, sol = self.receding.step(lambda: self.solver.solve(x0, cost, warm_start=guess), est.last_action)
         est.applied(action)
         self._report(sol, t0, jump)
         return action
@@ -379,6 +386,8 @@ class RecedingHorizonMPC:
             "iterations": None if sol is None else sol.iterations,
             "cost": None if sol is None else float(sol.cost),
             "predicted_outputs": None if sol is None else sol.outputs,
+            # the plan's largest predicted soft output-bound violation (output units; 0 without bounds)
+            "output_violation": None if sol is None else float(sol.output_violation),
             # the solver's own time split, e.g. linearize_s / backward_s / forward_s for iLQR
             "timing": {} if sol is None else {k: v for k, v in sol.info.items() if k.endswith("_s")},
             "reference_jump": jump,

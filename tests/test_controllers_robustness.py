@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import itertools
+from dataclasses import replace
 from types import SimpleNamespace
 
 import numpy as np
@@ -152,6 +153,22 @@ def test_receding_horizon_fallbacks():
     late.previous = good
     _, sol = late.step(lambda: good)
     assert sol.status is SolveStatus.FALLBACK_SHIFTED_PLAN and sol.info["reason"] == "over_deadline"
+
+
+def test_with_a_rate_bound_every_source_of_the_action_keeps_the_rate_window():
+    """The fallback controller's 99 (clipped to 4 by the actuator bound alone) and a shifted plan
+    both leave at most ``rate_max`` from the last applied action."""
+    bounds = Bounds([-4.0], [4.0], rate_max=[0.5])
+    helper = RecedingHorizon(bounds, fallback=lambda: np.array([99.0]))
+    failed = ILQR(pendulum(), T, bounds, ILQRConfig(max_iterations=3))
+    bad = np.array([np.nan, 0.0])
+    action, sol = helper.step(lambda: failed.solve(bad, WEIGHTS.build(_reference(0), action_dim=1)), np.array([1.0]))
+    assert sol.status is SolveStatus.FAILED_FALLBACK
+    np.testing.assert_array_equal(action, [1.5])
+    helper.previous = replace(sol, actions=np.array([[-4.0], [-4.0]]), status=SolveStatus.CONVERGED)
+    action, sol = helper.step(lambda: failed.solve(bad, WEIGHTS.build(_reference(1), action_dim=1)), np.array([1.5]))
+    assert sol.status is SolveStatus.FALLBACK_SHIFTED_PLAN
+    np.testing.assert_array_equal(action, [1.0])
 
 
 def test_shift_plan_repeats_last():

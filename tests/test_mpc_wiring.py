@@ -234,6 +234,36 @@ def test_mpc_rate_limit_bounds_every_action_change_and_binds(solver):
         MPCConfig(rate_limit=0.0)
 
 
+@pytest.mark.parametrize("solver", ["ilqr", "qp"])
+def test_output_limits_hold_the_plan_back_and_report_the_violation(solver):
+    """With ``output_limit_weight`` the joint limits of the model's metadata (0.02 rad here) are
+    soft bounds of the plan: a reference at 2 rad pulls the unbounded plan far past them, the
+    bounded one less, and ``diagnostics["output_violation"]`` says by how much."""
+    from acrkn_mpc.mpc import MPCConfig, output_limits
+
+    model = _model()
+    model.metadata.update(joint_low=[-0.02] * N_J, joint_high=[0.02] * N_J, velocity_limit=[50.0] * N_J)
+    free = MPC(model, config=MPCConfig(horizon=8, solver=solver))
+    bounded = MPC(model, config=MPCConfig(horizon=8, solver=solver, output_limit_weight=1e8))
+    peaks, violations = {}, {}
+    for name, mpc in (("free", free), ("bounded", bounded)):
+        for _ in range(4):
+            mpc.act(np.zeros(2 * N_J), _reference(8, 2.0), valid=True)
+        peaks[name] = float(np.abs(mpc.diagnostics["predicted_outputs"][:, :N_J]).max())
+        violations[name] = mpc.diagnostics["output_violation"]
+    assert violations["free"] == 0.0  # (no bounds, nothing to violate)
+    assert peaks["free"] > 0.1, "the reference does not pull the plan past the limits: the test shows nothing"
+    assert peaks["bounded"] < 0.7 * peaks["free"]  # (the actuator bounds cannot stop it at once: iLQR 0.42, QP 0.56)
+    assert violations["bounded"] == pytest.approx(peaks["bounded"] - 0.02, rel=1e-6, abs=1e-9)
+    low, high = output_limits(model)
+    np.testing.assert_array_equal(high, [0.02] * N_J + [50.0] * N_J)
+    del model.metadata["joint_low"]
+    with pytest.raises(ValueError, match="joint limits"):
+        MPC(model, config=MPCConfig(horizon=8, output_limit_weight=1.0))
+    with pytest.raises(ValueError, match="output_limit_weight"):
+        MPCConfig(output_limit_weight=-1.0)
+
+
 def test_mpc_rate_limit_takes_one_share_per_action():
     """``rate_limit=(0.02, 0.08)``: each action within its own share of its half range (2), both
     bounds binding; a share count that does not match the actions is an error."""
