@@ -444,6 +444,12 @@ def versions() -> str:
     import osqp
 
     try:
+        import numba
+
+        nb = f"numba {numba.__version__}"
+    except ImportError:
+        nb = "numba not installed"
+    try:
         import mpc  # noqa: F401
 
         pt = "mpc.pytorch 0.0.6 (pip --no-deps)"
@@ -451,7 +457,7 @@ def versions() -> str:
         pt = "mpc.pytorch not installed"
     return (
         f"numpy {np.__version__}, torch {torch.__version__} (1 thread), casadi {ca.__version__} (IPOPT), "
-        f"osqp {osqp.__version__}, {pt}"
+        f"osqp {osqp.__version__}, {nb}, {pt}"
     )
 
 
