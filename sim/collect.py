@@ -18,6 +18,7 @@ about a radian around it, while the tracking references cross the whole range.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass
@@ -37,7 +38,19 @@ STARTS = ("home", "random")
 
 @dataclass(frozen=True)
 class CollectConfig:
-    """Excitation settings (s, Hz, fractions)."""
+    """Excitation settings (s, Hz, fractions).
+
+    Attributes:
+        speed: the references' speed range, share of the robot's limits, ``0 < low <= high <= 1``.
+        noise_frac: command noise std, share of the half action range, >= 0.
+        noise_cutoff_hz: the noise's low-pass cutoff (Hz), > 0.
+        open_loop_share: share of the time in open-loop segments, in [0, 1].
+        segment_s: the segments' length range (s), ``0 < low <= high``.
+        start: where episodes start, one of ``STARTS``.
+
+    Raises:
+        ValueError: a field outside its range (the command line checks the same, earlier).
+    """
 
     speed: tuple[float, float] = (0.2, 0.5)
     noise_frac: float = 0.05
@@ -49,6 +62,25 @@ class CollectConfig:
     def __post_init__(self) -> None:
         if self.start not in STARTS:
             raise ValueError(f"start must be one of {STARTS}, got {self.start!r}")
+        _check_range("speed", self.speed, 1.0)
+        _check_range("segment_s", self.segment_s, math.inf)
+        if not (math.isfinite(self.noise_frac) and self.noise_frac >= 0):
+            raise ValueError(f"noise_frac must be finite and >= 0, got {self.noise_frac!r}")
+        if not (math.isfinite(self.noise_cutoff_hz) and self.noise_cutoff_hz > 0):
+            raise ValueError(f"noise_cutoff_hz must be finite and > 0, got {self.noise_cutoff_hz!r}")
+        if not 0 <= self.open_loop_share <= 1:
+            raise ValueError(f"open_loop_share must be in [0, 1], got {self.open_loop_share!r}")
+
+
+def _check_range(name: str, value: tuple[float, float], top: float) -> None:
+    """``ValueError`` unless ``value`` is ``(low, high)`` with ``0 < low <= high <= top``, finite."""
+    try:
+        low, high = (float(v) for v in value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a (low, high) pair of numbers, got {value!r}") from None
+    if not (math.isfinite(low) and math.isfinite(high) and 0 < low <= high <= top):
+        bound = f" <= {top:g}" if math.isfinite(top) else ""
+        raise ValueError(f"{name} must satisfy 0 < low <= high{bound}, got {value!r}")
 
 
 def _episode_seed(seed: int, index: int) -> np.random.SeedSequence:

@@ -547,3 +547,14 @@ def test_a_read_only_folder_is_refused(tmp_path, monkeypatch, capsys):
     finally:
         folder.chmod(0o700)
     assert exc.value.code == 2 and "cannot create files in" in capsys.readouterr().err
+
+
+@pytest.mark.mujoco
+def test_a_hydraulic_arm_without_end_stop_stiffness_is_refused():
+    """Its links hang on the motors through the backlash's end stops: at stiffness 0 they would
+    fall free (an infinite stop time constant), so 0 is out of range there, unlike on pam."""
+    import sim
+
+    with pytest.raises(sim.OverrideError, match="stiffness_scale"):
+        sim.make_robot("hydraulic", stiffness_scale=0.0)
+    sim.make_robot("pam", stiffness_scale=0.0)  # (the passive spring off: still a robot)

@@ -83,6 +83,25 @@ def test_random_start_episodes_begin_at_rest_across_the_joint_range():
         CollectConfig(start="anywhere")
 
 
+@pytest.mark.parametrize(
+    ("field", "value", "match"),
+    [
+        ("speed", (0.5, 0.2), "speed must satisfy"),
+        ("speed", (0.2, 1.5), "speed must satisfy"),
+        ("speed", "fast", "speed must be a"),
+        ("segment_s", (0.0, 1.0), "segment_s must satisfy"),
+        ("noise_frac", -0.1, "noise_frac"),
+        ("noise_cutoff_hz", float("nan"), "noise_cutoff_hz"),
+        ("open_loop_share", 1.5, "open_loop_share"),
+    ],
+)
+def test_an_excitation_no_collection_can_run_is_refused_where_it_is_made(field, value, match):
+    from sim.collect import CollectConfig
+
+    with pytest.raises(ValueError, match=match):
+        CollectConfig(**{field: value})
+
+
 def test_overrides_reach_the_metadata(tmp_path):
     path = collect_episodes(
         "hydraulic", 1, 40, seed=0, out_path=tmp_path, progress=False, overrides={"payload_kg": 5.0}

@@ -52,6 +52,8 @@ class HydraulicConfig:
     """
 
     RANGES: ClassVar[dict[str, FieldRange]] = COMMON_RANGES | {
+        # the backlash's end stops carry the link: without their stiffness it is not connected
+        "stiffness_scale": POSITIVE,
         "deadzone": FieldRange(0.0, 1.0, high_open=True),  # (a share of the range; 1 closes the valve)
         "valve_s": POSITIVE,
         "backlash_rad": NON_NEGATIVE,
