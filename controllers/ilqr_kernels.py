@@ -179,39 +179,68 @@ def backward_pass(  # pragma: no cover - compiled
     T, nx = F_all.shape[0], F_all.shape[1]
     nu = lu.shape[1]
     nz = nx + nu
+    m = n + nu  # the mixed columns of [A, B]
     ks = np.zeros((T, nu))
     Ks = np.zeros((T, nu, nz))
+    F_T = np.ascontiguousarray(F_all.transpose(0, 2, 1))  # (T, n + nu, nx), once for the sweep
     V = np.zeros((nz, nz + 1))
     V[:nx] = l_ext[T - 1]
     Q = np.zeros((nz, nz + 1))
     Q[nx:, nx:nz] = lpp
     Quz = np.zeros((nu, nz))
     Quz[:, nx:] = -lpp
-    left = np.zeros((2 * nu, nz))
-    right = np.zeros((2 * nu, nz + 1))
-    e_lin, e_quad = 0.0, 0.0
+    # buffers every stage reuses (no allocation in the loop but the box QP's)
+    E = np.empty((m, nz + 1))
+    Ex = np.empty((m, nx))
+    FVF = np.empty((m, m))
+    Qu = np.empty(nu)
+    Quu = np.empty((nu, nu))
+    H = np.empty((nu, nu))
     L = np.zeros((nu, nu))
+    left_T = np.empty((nz, 2 * nu))  # [K ; Quz]'
+    right = np.empty((2 * nu, nz + 1))
+    update = np.empty((nz, nz + 1))
+    e_lin, e_quad = 0.0, 0.0
     for k in range(T - 1, -1, -1):
         F = F_all[k]
-        E = np.ascontiguousarray(F.T) @ np.ascontiguousarray(V[:nx])  # (n + nu, nz + 1)
-        FVF = np.ascontiguousarray(E[:, :nx]) @ F
-        EW, EB = E[:n], E[n:]
-        Qu = lu[k] + EB[:, nz] + V[nx:, nz]
-        BVp = EB[:, nx:nz]
-        Quu = luu + FVF[n:, n:] + BVp + BVp.T + V[nx:, nx:nz]
-        Quu = 0.5 * (Quu + Quu.T)
-        Quz[:, :n] = FVF[n:, :n] + EW[:, nx:nz].T
-        Quz[:, n:nx] = EB[:, n:nx] + V[n:nx, nx:nz].T
-        Q[:n, :n] = FVF[:n, :n]
-        Q[:n, n:nx] = EW[:, n:nx]
-        Q[n:nx, :n] = EW[:, n:nx].T
-        Q[n:nx, n:nx] = V[n:nx, n:nx]
-        Q[:n, nz] = EW[:, nz]
-        Q[n:nx, nz] = V[n:nx, nz]
-        Q[nx:, nz] = lp[k]
+        np.dot(F_T[k], V[:nx], E)  # [W ; B]' [Vxx | Vxp | Vx]
+        for i in range(m):
+            for j in range(nx):
+                Ex[i, j] = E[i, j]
+        np.dot(Ex, F, FVF)
+        for a in range(nu):
+            Qu[a] = lu[k, a] + E[n + a, nz] + V[nx + a, nz]
+            for b in range(nu):
+                Quu[a, b] = luu[a, b] + FVF[n + a, n + b] + E[n + a, nx + b] + E[n + b, nx + a] + V[nx + a, nx + b]
+        for a in range(nu):
+            for b in range(a, nu):
+                sym = 0.5 * (Quu[a, b] + Quu[b, a])
+                Quu[a, b] = sym
+                Quu[b, a] = sym
+        for a in range(nu):
+            for j in range(n):
+                Quz[a, j] = FVF[n + a, j] + E[j, nx + a]
+            for j in range(n, nx):
+                Quz[a, j] = E[n + a, j] + V[j, nx + a]
+        for i in range(n):
+            for j in range(n):
+                Q[i, j] = FVF[i, j]
+            for j in range(n, nx):
+                Q[i, j] = E[i, j]
+                Q[j, i] = E[i, j]
+            Q[i, nz] = E[i, nz]
+        for i in range(n, nx):
+            for j in range(n, nx):
+                Q[i, j] = V[i, j]
+            Q[i, nz] = V[i, nz]
+        for a in range(nu):
+            Q[nx + a, nz] = lp[k, a]
         if k > 0:
             Q[:nx] += l_ext[k - 1]
-        H = Quu + mu * np.eye(nu)
+        for a in range(nu):
+            for b in range(nu):
+                H[a, b] = Quu[a, b]
+            H[a, a] += mu
         K = Ks[k]
         if not _cholesky(H, L):
             return False, ks, Ks, 0.0, 0.0
@@ -253,11 +282,22 @@ def backward_pass(  # pragma: no cover - compiled
         Quu_k = Quu @ kk
         e_lin += kk @ Qu
         e_quad += 0.5 * (kk @ Quu_k)
-        left[:nu] = K
-        left[nu:] = Quz
-        right[:nu, :nz] = Quu @ K + Quz
-        right[:nu, nz] = Quu_k + Qu
-        right[nu:, :nz] = K
-        right[nu:, nz] = kk
-        V = Q + np.ascontiguousarray(left.T) @ right
+        # V = Q + [K ; Quz]' [[Quu K + Quz, Quu k + Qu] ; [K, k]]
+        for j in range(nz):
+            for a in range(nu):
+                left_T[j, a] = K[a, j]
+                left_T[j, nu + a] = Quz[a, j]
+        for a in range(nu):
+            for j in range(nz):
+                acc = Quz[a, j]
+                for b in range(nu):
+                    acc += Quu[a, b] * K[b, j]
+                right[a, j] = acc
+                right[nu + a, j] = K[a, j]
+            right[a, nz] = Quu_k[a] + Qu[a]
+            right[nu + a, nz] = kk[a]
+        np.dot(left_T, right, update)
+        for i in range(nz):
+            for j in range(nz + 1):
+                V[i, j] = Q[i, j] + update[i, j]
     return True, ks, Ks, e_lin, e_quad

@@ -301,7 +301,10 @@ def bench_horizon(model, dyn, H: int, args, rows: list, details: list) -> None:
     for name in ("ilqr", "qp"):
         if name == "ilqr":
             solver = ILQR(
-                dyn, H, bounds, ILQRConfig(max_iterations=args.ilqr_iterations, compiled=not args.no_compiled)
+                dyn,
+                H,
+                bounds,
+                ILQRConfig(max_iterations=args.ilqr_iterations, compiled=False if args.no_compiled else None),
             )
         else:
             solver = OSQPMPC(
@@ -340,7 +343,10 @@ def bench_horizon(model, dyn, H: int, args, rows: list, details: list) -> None:
         entry = {"horizon": H, "sample": i, "ilqr": costs["ilqr"][-1], "qp": costs["qp"][-1]}
         if args.converged_iterations:  # how far the real-time iterations are from iLQR's own optimum
             conv = ILQR(
-                dyn, H, bounds, ILQRConfig(max_iterations=args.converged_iterations, compiled=not args.no_compiled)
+                dyn,
+                H,
+                bounds,
+                ILQRConfig(max_iterations=args.converged_iterations, compiled=False if args.no_compiled else None),
             )
             entry["ilqr_converged"] = shared_cost(dyn, x0, cost, bounds, conv.solve(x0, cost, warm_start=guess).actions)
         if pt is not None:

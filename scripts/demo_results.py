@@ -9,6 +9,9 @@ are deterministic on a given CPU; the solve times are this machine's.
 
 from __future__ import annotations
 
+import scripts.single_thread_blas  # noqa: F401  (first, as acrkn-mpc demo: one BLAS thread before numpy loads)
+
+# isort: split
 import argparse
 import json
 import os
@@ -31,6 +34,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", type=Path, default=ROOT / "docs" / "results" / "demo", help="path without suffix")
     p.add_argument("--steps", type=int, default=None, help="stop after N control steps (tests; default: all)")
     args = p.parse_args(argv)
+    torch.set_num_threads(1)  # (as acrkn-mpc demo does: the figures are the command's)
     with tempfile.TemporaryDirectory() as tmp:
         config = DemoConfig(robot=args.robot, out=Path(tmp), video=False, n_steps=args.steps)
         summary = run_demo(config)

@@ -10,12 +10,16 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 from types import ModuleType
 
 from acrkn_mpc.cli.common import HelpFormatter, UsageError, add_parser, positive_int
 
 COMMANDS = ("demo", "collect", "train", "evaluate", "bench")
+#: the commands that run an MPC loop: its small matrix products are fastest on one BLAS thread,
+#: and several threads contend badly on a loaded machine (docs/notebook/2026-12-20-speed-rate-limits.md)
+SINGLE_BLAS_THREAD = ("demo", "collect", "bench")
 
 __all__ = ["COMMANDS", "UsageError", "build_parser", "main", "positive_int"]
 
@@ -54,6 +58,8 @@ def main(argv: list[str] | None = None) -> int:
     """
     parser = build_parser()
     args = parser.parse_args(argv)
+    if args.command in SINGLE_BLAS_THREAD:  # (read when numpy loads; a value already set wins)
+        os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     try:
         return int(_command(args.command).run(args) or 0)
     except UsageError as exc:
