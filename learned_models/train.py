@@ -301,7 +301,7 @@ def train_model(
 
 def _stop_reason(history: list, best_epoch: int, config: TrainConfig, elapsed: float) -> str | None:
     """Why training stops after the last epoch of ``history``: early stopping, the time budget,
-    or None (go on; the epoch count ends the loop by itself)."""
+    the epoch count, or None (go on)."""
     if not history:
         return None
     if history[-1][0] - best_epoch >= config.patience:
