@@ -170,6 +170,9 @@ def test_train_resumes_from_its_state_file_and_runs_under_torchrun(tmp_path, cap
         with pytest.raises(SystemExit) as exc:
             main([*argv, "--device", "cuda"])
         assert exc.value.code == 2 and "no CUDA device" in capsys.readouterr().err
+    from acrkn_mpc.cli.train import training_device
+
+    assert training_device("auto").type == ("cuda" if torch.cuda.is_available() else "cpu")
     parallel = tmp_path / "p.pt"
     cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc-per-node", "2"]
     args = ["-m", "acrkn_mpc.cli", "train", "--data", str(data), "--window", "20", "--ks", "1", "--epochs", "2"]

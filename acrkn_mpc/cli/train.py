@@ -77,7 +77,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--seed", type=int, default=0, help="torch seed")
     p.add_argument("--out", type=writable_file, default="runs/model.pt", help="checkpoint to write")
-    p.add_argument("--device", default="cpu", help="torch device to train on: cpu, cuda, cuda:1, ... (default cpu)")
+    p.add_argument(
+        "--device", default="cpu", help="torch device to train on: cpu, cuda, cuda:1, ..., or auto (cuda when present)"
+    )
     p.add_argument(
         "--resume",
         nargs="?",
@@ -145,10 +147,13 @@ def run(args: argparse.Namespace) -> int:
 
 
 def training_device(text: str):
-    """The ``torch.device`` of ``--device``; a :class:`UsageError` for a name torch does not know
-    or a device this machine does not have (CUDA without a GPU)."""
+    """The ``torch.device`` of ``--device`` ("auto": CUDA when present, else the CPU); a
+    :class:`UsageError` for a name torch does not know or a device this machine does not have
+    (CUDA without a GPU)."""
     import torch
 
+    if text == "auto":
+        text = "cuda" if torch.cuda.is_available() else "cpu"
     try:
         device = torch.device(text)
     except (RuntimeError, ValueError) as exc:
