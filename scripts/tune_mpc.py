@@ -104,8 +104,8 @@ def main(argv=None) -> int:
         over = sum(m.get("rate_violations", 0) for m in metrics)
         print(
             f"  {name:32s} mean {np.mean(rmse):.4f} rad ({per}), median {np.median(rmse):.4f}, command change rms "
-            f"{rate:.4f} (largest {largest:.2f}, {over} steps over the rate limit), max error {worst:.4f} rad, above {args.fail_above:g} on "
-            f"{len(lost)} of {len(metrics)} {lost}, {time.perf_counter() - t0:.0f} s",
+            f"{rate:.4f} (largest {largest:.2f}, {over} steps over the rate limit), max error {worst:.4f} rad, "
+            f"above {args.fail_above:g} on {len(lost)} of {len(metrics)} {lost}, {time.perf_counter() - t0:.0f} s",
             flush=True,
         )
     return 0
