@@ -211,9 +211,11 @@ def test_supervised_panda_mpc_tracks_again_after_a_1000_step_blackout():
     comes back from on its own (holding a pose, it recovers from 0.5 rad off in every joint in
     about 100 steps and loses the arm from 1 rad off): under the demo's supervisor computed torque
     brings it back and the MPC, its belief restarted, takes over again. Measured (the blackout on
-    steps 50-1049, references 1 / 2 / 3): the arm 3.2 / 3.9 / 2.8 rad off at its end, below 0.05
-    rad for good 267 / 221 / 199 steps after it, the MPC in charge again 376 / 281 / 256 steps
-    after it, 0.0041 / 0.0074 / 0.0081 rad at most over the last 100 steps."""
+    steps 50-1049, references 1 / 2 / 3, the compiled model step and sweep): the arm 4.8 / 3.9 /
+    2.8 rad off at its end, below 0.05 rad for good 359 / 221 / 199 steps after it, the MPC in
+    charge again 464 / 281 / 256 steps after it, 0.0041 / 0.0074 / 0.0081 rad at most over the
+    last 100 steps. The blind phase is chaotic: with the numpy step (the same numbers to 1e-12 a
+    step) reference 1 ends 3.2 rad off and is back for good after 267 steps."""
     model = load_pretrained("panda")
 
     def supervised(robot):
@@ -224,6 +226,6 @@ def test_supervised_panda_mpc_tracks_again_after_a_1000_step_blackout():
     result, error, run = _blackout_run(supervised, 50, 1000, 600)
     assert result.error is None
     assert error[1050] > 1.0 and all(run.stale[50 + RESTART_AFTER - 1 : 1050])
-    assert error[1050 + 350 :].max() < 0.05
+    assert error[1050 + 420 :].max() < 0.05
     assert run.mode[1050 + 500 :] == ["primary"] * 100  # the MPC is in charge again
     assert error[-100:].max() < 0.02
