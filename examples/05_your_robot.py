@@ -14,27 +14,11 @@ import torch
 from acrkn_mpc import MPC, PD, ComputedTorque, Effects, make_reference, register_robot, robot_from_mjcf, run_closed_loop
 from experiments.pipeline import RobotModelSpec, collect_and_train
 from sim.collect import CollectConfig
+from sim.robots.user import PLANAR_ARM_MJCF
 
-# A 2-link arm in the vertical plane; any MJCF with one motor per hinge (or slide) joint works.
-ARM = """<mujoco model="planar2">
-  <compiler angle="radian"/>
-  <option timestep="0.001" integrator="implicitfast"/>
-  <worldbody>
-    <body name="l1" pos="0 0 1">
-      <joint name="j1" type="hinge" axis="0 1 0" range="-2.5 2.5"/>
-      <geom type="capsule" fromto="0 0 0 0.5 0 0" size="0.03" mass="1.5"/>
-      <body name="l2" pos="0.5 0 0">
-        <joint name="j2" type="hinge" axis="0 1 0" range="-2.5 2.5"/>
-        <geom type="capsule" fromto="0 0 0 0.4 0 0" size="0.025" mass="0.8"/>
-        <site name="tip" pos="0.4 0 0"/>
-      </body>
-    </body>
-  </worldbody>
-  <actuator>
-    <motor name="m1" joint="j1" gear="2" ctrlrange="-15 15"/>
-    <motor name="m2" joint="j2" gear="1" ctrlrange="-8 8"/>
-  </actuator>
-</mujoco>"""
+# A 2-link arm in the vertical plane (sim/assets/planar2_arm.xml): any MJCF with one motor per
+# hinge (or slide) joint works, given as a path or as the XML itself.
+ARM = PLANAR_ARM_MJCF
 
 # What the rigid-body model does not know: a 30 ms actuator lag, friction, a 0.5 kg payload.
 EFFECTS = Effects(actuator_lag_s=0.03, coulomb=0.3, viscous=0.2, payload_kg=0.5)

@@ -52,9 +52,13 @@ def average_gradients(params: list[torch.nn.Parameter]) -> None:
     dist.all_reduce(flat, op=dist.ReduceOp.SUM)
     flat /= size
     offset = 0
-    for p, g in zip(params, grads, strict=True):
-        n = g.numel()
-        p.grad = flat[offset : offset + n].view_as(p).clone()
+    for p in params:
+        n = p.numel()
+        mean = flat[offset : offset + n].view_as(p)
+        if p.grad is None:
+            p.grad = mean
+        else:
+            p.grad.copy_(mean)
         offset += n
 
 

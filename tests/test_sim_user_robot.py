@@ -14,28 +14,11 @@ import pytest
 from acrkn_mpc import PD, ComputedTorque, Effects, make_reference, register_robot, robot_from_mjcf, run_closed_loop
 from sim import OverrideError, collect_episodes, make_robot, read_episodes
 from sim.registry import USER_ROBOTS
+from sim.robots.user import PLANAR_ARM_MJCF
 
 pytestmark = pytest.mark.mujoco
 
-ARM = """<mujoco model="planar2">
-  <compiler angle="radian"/>
-  <option timestep="0.001" integrator="implicitfast"/>
-  <worldbody>
-    <body name="l1" pos="0 0 1">
-      <joint name="j1" type="hinge" axis="0 1 0" range="-2.5 2.5"/>
-      <geom type="capsule" fromto="0 0 0 0.5 0 0" size="0.03" mass="1.5"/>
-      <body name="l2" pos="0.5 0 0">
-        <joint name="j2" type="hinge" axis="0 1 0" range="-2.5 2.5"/>
-        <geom type="capsule" fromto="0 0 0 0.4 0 0" size="0.025" mass="0.8"/>
-        <site name="tip" pos="0.4 0 0"/>
-      </body>
-    </body>
-  </worldbody>
-  <actuator>
-    <motor name="m1" joint="j1" gear="2" ctrlrange="-15 15"/>
-    <motor name="m2" joint="j2" gear="1" ctrlrange="-8 8"/>
-  </actuator>
-</mujoco>"""
+ARM = PLANAR_ARM_MJCF.read_text()  # the arm of examples/05_your_robot.py
 
 EFFECTS = Effects(actuator_lag_s=0.03, coulomb=(0.5, 0.2), viscous=0.3, payload_kg=0.5, deadzone=0.05)
 

@@ -23,6 +23,9 @@ import numpy as np
 from sim.errors import OverrideError
 from sim.robots.base import MujocoRobot, RobotSpec
 
+#: a 2-link arm in the vertical plane, shipped for the example and the tests (an MJCF file)
+PLANAR_ARM_MJCF = Path(__file__).resolve().parents[1] / "assets" / "planar2_arm.xml"
+
 _ACTUATED = (int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE))
 
 
